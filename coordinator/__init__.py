@@ -1,0 +1,1 @@
+"""The formation adaptation: r_k^alpha, r^alpha and k_d from the robots' repulsion (eqs. 19-21)."""

@@ -1,0 +1,1 @@
+"""Shared pieces with no single owner: scenarios, protocol, trace, analysis and the CLI."""

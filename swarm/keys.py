@@ -1,0 +1,81 @@
+"""Key expressions, built in one place and namespaced by run id (docs/protocol.md).
+
+Every key starts with its publisher's name, ``swarm/<run>/<owner>/...``, so a router ACL can
+allow each node to publish only under its own prefix.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "swarm"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+
+
+def valid_run_id(run_id: str) -> bool:
+    return bool(_RUN_ID.match(run_id))
+
+
+@dataclass(frozen=True)
+class Keys:
+    run: str
+
+    def __post_init__(self) -> None:
+        if not valid_run_id(self.run):
+            raise ValueError(f"run id {self.run!r} must be 1-64 of [A-Za-z0-9_-]")
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.run}"
+
+    # world -> everyone
+    def state(self) -> str:
+        return f"{self.prefix}/world/state"
+
+    # world -> recorder (ground truth; robots only learn what they sense)
+    def obstacles(self) -> str:
+        return f"{self.prefix}/world/obstacles"
+
+    # world -> agent i
+    def sensing(self, robot: int) -> str:
+        return f"{self.prefix}/world/sensing/{robot}"
+
+    # agent i -> coordinator
+    def repulsion(self, robot: int) -> str:
+        return f"{self.prefix}/agent/{robot}/repulsion"
+
+    # coordinator -> agents
+    def rk(self) -> str:
+        return f"{self.prefix}/coordinator/rk"
+
+    # agent i -> world
+    def command(self, robot: int) -> str:
+        return f"{self.prefix}/agent/{robot}/command"
+
+    # recorder-derived visualisation (MCAP only, never published on Zenoh)
+    def scene(self) -> str:
+        return f"{self.prefix}/viz/scene"
+
+    def all(self) -> str:
+        return f"{self.prefix}/**"
+
+    def kind_of(self, key: str) -> str | None:
+        """The message kind a key carries (``state``, ``sensing``, ...), or None if foreign."""
+        if not key.startswith(self.prefix + "/"):
+            return None
+        parts = key[len(self.prefix) + 1 :].split("/")
+        match parts:
+            case ["world", "state"]:
+                return "state"
+            case ["world", "obstacles"]:
+                return "obstacles"
+            case ["world", "sensing", robot] if robot.isdigit():
+                return "sensing"
+            case ["agent", robot, ("repulsion" | "command") as kind] if robot.isdigit():
+                return kind
+            case ["coordinator", "rk"]:
+                return "rk"
+            case ["viz", "scene"]:
+                return "scene"
+        return None

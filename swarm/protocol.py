@@ -1,0 +1,230 @@
+"""Typed, versioned messages and their msgpack codec: the one validation layer.
+
+Every payload, on Zenoh or in a trace, is a msgpack map with the header fields
+``v`` (schema version), ``tick``, ``t`` (sim time, s), ``sender`` and ``stamp_ns`` (sender's
+wall clock at send, ns since the Unix epoch), plus the fields of its kind. Vectors are lists
+of float64 ``[x, y]`` pairs in metres, m/s or N, so the numbers survive bit for bit.
+
+:func:`decode` checks everything a hostile or broken peer could get wrong (type, shape,
+finiteness, version) and raises :class:`ProtocolError`; nodes count those and go on.
+The full field list is in docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of the expected kind."""
+
+
+@dataclass(frozen=True)
+class Header:
+    tick: int
+    t: float
+    sender: str
+    stamp_ns: int
+
+
+@dataclass(frozen=True)
+class State:
+    """world -> all: every robot's state and the target (shared, as in the paper)."""
+
+    kind: ClassVar[str] = "state"
+    header: Header
+    p: np.ndarray  # (N, 2) m
+    v: np.ndarray  # (N, 2) m/s
+    target_p: np.ndarray  # (2,) m
+    target_v: np.ndarray  # (2,) m/s
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """world -> recorder: every obstacle's true position and velocity."""
+
+    kind: ClassVar[str] = "obstacles"
+    header: Header
+    p: np.ndarray  # (M, 2)
+    v: np.ndarray  # (M, 2)
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """world -> agent i: the obstacles robot i senses within r^beta, in obstacle order."""
+
+    kind: ClassVar[str] = "sensing"
+    header: Header
+    robot: int
+    ids: np.ndarray  # (K,) int obstacle indices
+    p: np.ndarray  # (K, 2)
+    v: np.ndarray  # (K, 2)
+
+
+@dataclass(frozen=True)
+class Repulsion:
+    """agent i -> coordinator: the inputs of eq. 19 for robot i."""
+
+    kind: ClassVar[str] = "repulsion"
+    header: Header
+    robot: int
+    magnitude_sum: float  # sum over sensed o of ||F_i^o||
+    count: float  # sum over o of c_i^o
+
+
+@dataclass(frozen=True)
+class Rk:
+    """coordinator -> agents: eqs. 19-21 for this tick."""
+
+    kind: ClassVar[str] = "rk"
+    header: Header
+    r_k: float
+    r_alpha: float
+    k_d: float
+
+
+@dataclass(frozen=True)
+class Command:
+    """agent i -> world: u_i of eq. 8."""
+
+    kind: ClassVar[str] = "command"
+    header: Header
+    robot: int
+    u: np.ndarray  # (2,)
+
+
+Message = State | Obstacles | Sensing | Repulsion | Rk | Command
+KINDS: dict[str, type[Message]] = {
+    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command)
+}
+_HEADER_FIELDS = ("v", "tick", "t", "sender", "stamp_ns")
+
+
+def to_wire(message: Message) -> dict[str, Any]:
+    h = message.header
+    out: dict[str, Any] = {
+        "v": SCHEMA_VERSION,
+        "tick": h.tick,
+        "t": h.t,
+        "sender": h.sender,
+        "stamp_ns": h.stamp_ns,
+    }
+    for f in fields(message):
+        if f.name == "header":
+            continue
+        value = getattr(message, f.name)
+        out[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
+    return out
+
+
+def encode(message: Message) -> bytes:
+    return msgpack.packb(to_wire(message), use_bin_type=True)
+
+
+def _float(data: dict[str, Any], name: str) -> float:
+    value = data.get(name)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise ProtocolError(f"{name}: not finite")
+    return float(value)
+
+
+def _int(data: dict[str, Any], name: str, minimum: int = 0) -> int:
+    value = data.get(name)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(f"{name}: expected an integer, got {type(value).__name__}")
+    if value < minimum:
+        raise ProtocolError(f"{name}: {value} < {minimum}")
+    return value
+
+
+def _vectors(data: dict[str, Any], name: str, rows: int | None = None) -> np.ndarray:
+    value = data.get(name)
+    if not isinstance(value, list):
+        raise ProtocolError(f"{name}: expected a list, got {type(value).__name__}")
+    try:
+        array = np.array(value, dtype=float).reshape(-1, 2) if value else np.zeros((0, 2))
+    except (TypeError, ValueError):
+        raise ProtocolError(f"{name}: expected [x, y] pairs of numbers") from None
+    if len(value) and (array.shape[0] != len(value)):
+        raise ProtocolError(f"{name}: expected [x, y] pairs")
+    if rows is not None and array.shape[0] != rows:
+        raise ProtocolError(f"{name}: expected {rows} rows, got {array.shape[0]}")
+    if not np.all(np.isfinite(array)):
+        raise ProtocolError(f"{name}: not finite")
+    return array
+
+
+def _vector(data: dict[str, Any], name: str) -> np.ndarray:
+    value = data.get(name)
+    if not isinstance(value, list) or len(value) != 2:
+        raise ProtocolError(f"{name}: expected [x, y]")
+    x, y = _float({"x": value[0]}, "x"), _float({"y": value[1]}, "y")
+    return np.array([x, y])
+
+
+def _header(data: dict[str, Any]) -> Header:
+    version = data.get("v")
+    if version != SCHEMA_VERSION:
+        raise ProtocolError(f"v: schema version {version!r}, expected {SCHEMA_VERSION}")
+    sender = data.get("sender")
+    if not isinstance(sender, str) or not sender or len(sender) > 64:
+        raise ProtocolError("sender: expected a non-empty string of at most 64 characters")
+    return Header(_int(data, "tick"), _float(data, "t"), sender, _int(data, "stamp_ns"))
+
+
+def from_wire(kind: str, data: Any) -> Message:
+    if not isinstance(data, dict):
+        raise ProtocolError(f"expected a map, got {type(data).__name__}")
+    cls = KINDS.get(kind)
+    if cls is None:
+        raise ProtocolError(f"unknown message kind {kind!r}")
+    expected = set(_HEADER_FIELDS) | {f.name for f in fields(cls) if f.name != "header"}
+    unknown = set(data) - expected
+    if unknown:
+        raise ProtocolError(f"unknown fields {sorted(map(str, unknown))}")
+    header = _header(data)
+    if cls is State:
+        p = _vectors(data, "p")
+        return State(
+            header, p, _vectors(data, "v", p.shape[0]), _vector(data, "target_p"),
+            _vector(data, "target_v"),
+        )  # fmt: skip
+    if cls is Obstacles:
+        p = _vectors(data, "p")
+        return Obstacles(header, p, _vectors(data, "v", p.shape[0]))
+    if cls is Sensing:
+        ids = data.get("ids")
+        if not isinstance(ids, list) or not all(
+            isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in ids
+        ):
+            raise ProtocolError("ids: expected a list of non-negative integers")
+        p = _vectors(data, "p", len(ids))
+        return Sensing(
+            header, _int(data, "robot"), np.array(ids, dtype=np.int64), p,
+            _vectors(data, "v", len(ids)),
+        )  # fmt: skip
+    if cls is Repulsion:
+        return Repulsion(
+            header, _int(data, "robot"), _float(data, "magnitude_sum"), _float(data, "count")
+        )
+    if cls is Rk:
+        return Rk(header, _float(data, "r_k"), _float(data, "r_alpha"), _float(data, "k_d"))
+    return Command(header, _int(data, "robot"), _vector(data, "u"))
+
+
+def decode(kind: str, payload: bytes) -> Message:
+    """Decode and validate one payload; raises ProtocolError only."""
+    try:
+        data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise ProtocolError(f"not msgpack: {exc.__class__.__name__}") from None
+    return from_wire(kind, data)

@@ -1,0 +1,317 @@
+"""Scenarios: TOML files validated into frozen models.
+
+A scenario is data. Every controller parameter of Table I, every parameter the paper leaves
+open, the robots, obstacles, target, step and integrator live here with documented defaults
+(see docs/model.md). Loading never raises anything but :class:`ScenarioError`, whose message
+is one line naming the file, the field and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+BUILTIN_PACKAGE = "swarm.scenarios"
+
+Vec2 = tuple[float, float]
+Waypoint = tuple[float, float, float]  # (t [s], x [m], y [m])
+NonNegative = Annotated[float, Field(ge=0.0)]
+Positive = Annotated[float, Field(gt=0.0)]
+
+
+class ScenarioError(Exception):
+    """A scenario that cannot be used; str() is the one-line message for the user."""
+
+    def __init__(self, source: str, field: str, reason: str) -> None:
+        self.source, self.field, self.reason = source, field, reason
+        super().__init__(f"{source}: {field}: {reason}")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class Meta(_Strict):
+    name: str = "unnamed"
+    description: str = ""
+
+
+class Sim(_Strict):
+    dt: Positive = 0.01
+    duration: Positive = 600.0
+    integrator: Literal["zoh", "semi_implicit_euler", "explicit_euler"] = "zoh"
+
+
+class Controller(_Strict):
+    """Table I (decimal commas read as points) plus what the paper omits."""
+
+    r1_alpha: Positive = 10.0
+    r0_alpha: Positive = 20.0
+    k_iv_j: NonNegative = 1.0
+    k_ip_1j: Positive = 50.0
+    k_ip_2j: Positive = 1.2
+    r_beta: Positive = 30.0
+    k_ip_o: NonNegative = 100.0
+    k_ip_delta: NonNegative = 1.0
+    r_tau: Positive = 50.0
+    k_ip_t: NonNegative = 1.6
+    k_iv_t: NonNegative = 0.9
+    # Not in the paper: see docs/model.md.
+    k_iv_o: NonNegative = 1.0
+    c: NonNegative = 1.0
+    target_gain: Literal["scaled", "literal"] = "scaled"
+
+    @model_validator(mode="after")
+    def _ranges_ordered(self) -> Controller:
+        if self.r1_alpha >= self.r0_alpha:
+            raise ValueError(
+                f"r1_alpha ({self.r1_alpha}) must be smaller than r0_alpha ({self.r0_alpha})"
+            )
+        return self
+
+
+class Robots(_Strict):
+    mass: Positive = 1.0
+    positions: list[Vec2]
+    velocities: list[Vec2] | None = None
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Robots:
+        if len(self.positions) < 2:
+            raise ValueError(f"need at least 2 robots, got {len(self.positions)}")
+        if self.velocities is not None and len(self.velocities) != len(self.positions):
+            raise ValueError(
+                f"{len(self.velocities)} velocities for {len(self.positions)} positions"
+            )
+        return self
+
+
+class Mover(_Strict):
+    """A point that is stationary, moves with constant velocity, or follows waypoints.
+
+    With ``waypoints`` ([t, x, y] rows, t strictly increasing) the point is held at the
+    first waypoint before its time, moves piecewise linearly, and stops at the last one.
+    """
+
+    position: Vec2 | None = None
+    velocity: Vec2 = (0.0, 0.0)
+    waypoints: list[Waypoint] | None = None
+
+    @model_validator(mode="after")
+    def _one_motion(self) -> Mover:
+        if self.waypoints is None:
+            if self.position is None:
+                raise ValueError("needs a position or waypoints")
+            return self
+        if self.position is not None or self.velocity != (0.0, 0.0):
+            raise ValueError("give either position/velocity or waypoints, not both")
+        if len(self.waypoints) < 2:
+            raise ValueError("waypoints need at least 2 rows of [t, x, y]")
+        times = [w[0] for w in self.waypoints]
+        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            raise ValueError("waypoint times must be strictly increasing")
+        return self
+
+
+class World(_Strict):
+    # Robots and obstacles are points in the paper; this is the distance below which the
+    # analysis counts a collision and below which a start position is refused.
+    collision_radius: NonNegative = 1.0
+
+
+class Trace(_Strict):
+    # Period of the foxglove.SceneUpdate channel; the data channels carry every tick.
+    scene_period: Positive = 0.5
+
+
+class Scenario(_Strict):
+    meta: Meta = Meta()
+    sim: Sim = Sim()
+    controller: Controller = Controller()
+    world: World = World()
+    trace: Trace = Trace()
+    robots: Robots
+    obstacles: list[Mover] = []
+    target: Mover
+
+    @model_validator(mode="after")
+    def _starts_clear(self) -> Scenario:
+        radius = self.world.collision_radius
+        starts = self.robots.positions
+        for o, obstacle in enumerate(self.obstacles):
+            op = obstacle.position if obstacle.waypoints is None else obstacle.waypoints[0][1:]
+            for i, p in enumerate(starts):
+                if math.dist(p, op) <= radius:
+                    raise ValueError(
+                        f"robot {i} starts {math.dist(p, op):.3g} m from obstacle {o}, "
+                        f"within the collision radius {radius}"
+                    )
+        for i, p in enumerate(starts):
+            for j in range(i):
+                if math.dist(p, starts[j]) <= radius:
+                    raise ValueError(
+                        f"robots {j} and {i} start within the collision radius {radius}"
+                    )
+        return self
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots.positions)
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.sim.duration / self.sim.dt))
+
+
+@dataclass(frozen=True)
+class LoadedScenario:
+    """A validated scenario together with where it came from (for the trace attachment)."""
+
+    scenario: Scenario
+    source: str
+    text: str
+
+
+def builtin_names() -> list[str]:
+    files = resources.files(BUILTIN_PACKAGE).iterdir()
+    return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
+
+
+def _read_source(name_or_path: str) -> tuple[str, str]:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        try:
+            return str(path), path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ScenarioError(str(path), "file", exc.strerror or str(exc)) from None
+    if name_or_path in builtin_names():
+        res = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
+        return name_or_path, res.read_text(encoding="utf-8")
+    known = ", ".join(builtin_names())
+    raise ScenarioError(name_or_path, "scenario", f"no such file or built-in (built-ins: {known})")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``SECTION.KEY=VALUE``; VALUE is TOML, and a bare word is taken as a string."""
+    if "=" not in text:
+        raise ScenarioError("--set", text, "expected SECTION.KEY=VALUE")
+    dotted, raw = text.split("=", 1)
+    path = [part.strip() for part in dotted.split(".")]
+    if len(path) < 2 or not all(path):
+        raise ScenarioError("--set", dotted, "expected SECTION.KEY")
+    try:
+        value = tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path, value
+
+
+def _apply_override(data: dict[str, Any], path: list[str], value: Any) -> None:
+    node: Any = data
+    for i, part in enumerate(path[:-1]):
+        if isinstance(node, list):
+            try:
+                node = node[int(part)]
+            except (ValueError, IndexError):
+                raise ScenarioError("--set", ".".join(path[: i + 1]), "no such entry") from None
+            continue
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict | list):
+            raise ScenarioError("--set", ".".join(path[: i + 1]), "is not a table")
+    if isinstance(node, list):
+        raise ScenarioError("--set", ".".join(path), "cannot set a whole list entry")
+    node[path[-1]] = value
+
+
+def _format_location(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(part) for part in loc) or "scenario"
+
+
+def scaled_positions(
+    positions: list[Vec2], n: int, spacing: float, keep_clear: list[Vec2], clearance: float
+) -> list[Vec2]:
+    """Deterministic start positions for ``n`` robots near the original start.
+
+    The first ``min(n, len(positions))`` robots keep their places. Extra robots go on a
+    Vogel (sunflower) spiral around the original centroid, skipping points closer than
+    ``spacing`` to another robot or ``clearance`` to an obstacle, so the start stays valid.
+    """
+    kept = [tuple(map(float, p)) for p in positions[:n]]
+    if n <= len(kept):
+        return kept  # type: ignore[return-value]
+    cx = sum(p[0] for p in positions) / len(positions)
+    cy = sum(p[1] for p in positions) / len(positions)
+    golden_angle = math.pi * (3.0 - math.sqrt(5.0))
+    k = 0
+    while len(kept) < n:
+        radius = spacing * math.sqrt(k + 0.5)
+        point = (cx + radius * math.cos(k * golden_angle), cy + radius * math.sin(k * golden_angle))
+        k += 1
+        if any(math.dist(point, q) < spacing for q in kept):
+            continue
+        if any(math.dist(point, q) <= clearance for q in keep_clear):
+            continue
+        kept.append(point)
+    return kept  # type: ignore[return-value]
+
+
+def _scale_robots(data: dict[str, Any], n: int) -> None:
+    robots = data.get("robots")
+    if not isinstance(robots, dict) or not isinstance(robots.get("positions"), list):
+        return  # validation reports the missing robots
+    if n < 2:
+        raise ScenarioError("--robots", "robots", f"need at least 2 robots, got {n}")
+    controller = data.get("controller", {})
+    spacing = float(controller.get("r1_alpha", Controller().r1_alpha))
+    obstacle_points: list[Vec2] = []
+    for obstacle in data.get("obstacles", []):
+        if isinstance(obstacle, dict):
+            point = obstacle.get("position") or (obstacle.get("waypoints") or [[0, 0, 0]])[0][1:]
+            obstacle_points.append(tuple(point))  # type: ignore[arg-type]
+    clearance = float(controller.get("r_beta", Controller().r_beta))
+    robots["positions"] = scaled_positions(
+        robots["positions"], n, spacing, obstacle_points, clearance
+    )
+    velocities = robots.get("velocities")
+    if isinstance(velocities, list):
+        robots["velocities"] = (velocities + [[0.0, 0.0]] * n)[:n]
+
+
+def load_scenario(
+    name_or_path: str,
+    overrides: list[str] | tuple[str, ...] = (),
+    robots: int | None = None,
+    duration: float | None = None,
+) -> LoadedScenario:
+    """Load, override, scale and validate a scenario. Raises only ScenarioError."""
+    source, text = _read_source(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "toml", str(exc)) from None
+    for override in overrides:
+        path, value = parse_override(override)
+        _apply_override(data, path, value)
+    if duration is not None:
+        _apply_override(data, ["sim", "duration"], duration)
+    if robots is not None:
+        _scale_robots(data, robots)
+    return LoadedScenario(validate_scenario(data, source), source, text)
+
+
+def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        field = _format_location(error["loc"])
+        reason = error["msg"].removeprefix("Value error, ")
+        if error["type"] == "extra_forbidden":
+            reason = "unknown key"
+        raise ScenarioError(source, field, reason) from None
