@@ -8,6 +8,7 @@ is one line naming the file, the field and the reason.
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass
@@ -114,7 +115,7 @@ class Mover(_Strict):
         if len(self.waypoints) < 2:
             raise ValueError("waypoints need at least 2 rows of [t, x, y]")
         times = [w[0] for w in self.waypoints]
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(times)):
             raise ValueError("waypoint times must be strictly increasing")
         return self
 
@@ -166,7 +167,7 @@ class Scenario(_Strict):
 
     @property
     def n_ticks(self) -> int:
-        return int(round(self.sim.duration / self.sim.dt))
+        return round(self.sim.duration / self.sim.dt)
 
 
 @dataclass(frozen=True)
