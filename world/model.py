@@ -60,3 +60,9 @@ class WorldModel:
             self.p, self.v, u, self.scenario.robots.mass, sim.dt, sim.integrator
         )
         self.tick += 1
+
+
+def sensed_by(obs: Observation, robot: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What robot ``robot`` senses: obstacle ids, positions and velocities, in obstacle order."""
+    ids = np.flatnonzero(obs.sensed[robot])
+    return ids, obs.obstacle_p[ids], obs.obstacle_v[ids]

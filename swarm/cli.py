@@ -1,0 +1,132 @@
+"""The ``swarm`` command line.
+
+Each subcommand is a small ``add_*`` function that declares its arguments and a handler;
+handlers import their modules lazily so ``swarm --help`` stays fast. Any user error is one
+line on stderr and exit status 2; Ctrl-C is exit status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from swarm.errors import UserError
+from swarm.scenario import ScenarioError
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is a single line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
+    parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
+    parser.add_argument("--robots", type=int, metavar="N", help="scale the scenario to N robots")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override any scenario value (VALUE is TOML); repeatable",
+    )
+
+
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios",
+        description="List the built-in scenarios, one line each.\n\nexample:\n  swarm scenarios",
+        formatter_class=_formatter,
+    )
+
+    def handler(args: argparse.Namespace) -> int:
+        from swarm.scenario import builtin_names, load_scenario
+
+        for name in builtin_names():
+            scenario = load_scenario(name).scenario
+            print(
+                f"{name:<22} {scenario.n_robots:>3} robots  {len(scenario.obstacles):>3} obstacles"
+                f"  {scenario.sim.duration:>6.0f} s  {scenario.meta.description}"
+            )
+        return 0
+
+    parser.set_defaults(handler=handler)
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "simulate",
+        help="single-process reference run, written as an MCAP trace",
+        description=(
+            "Run the whole swarm in one process: the exact reference the distributed\n"
+            "processes are checked against. Writes an MCAP trace and prints a summary.\n\n"
+            "examples:\n"
+            "  swarm simulate paper-fig5\n"
+            "  swarm simulate paper-fig7 -o fig7.mcap --duration 300\n"
+            "  swarm simulate my.toml --robots 16 --set controller.c=0.5"
+        ),
+        formatter_class=_formatter,
+    )
+    add_scenario_arguments(parser)
+    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace file (runs/NAME.mcap)")
+    parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    def handler(args: argparse.Namespace) -> int:
+        from swarm.simulate_cmd import run_simulate
+
+        return run_simulate(args)
+
+    parser.set_defaults(handler=handler)
+
+
+COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenarios, _add_simulate]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="swarm",
+        description=(
+            "Distributed adaptive formation control (Dang & Horn) over Eclipse Zenoh.\n\n"
+            "examples:\n"
+            "  swarm scenarios                  list the built-in scenarios\n"
+            "  swarm simulate paper-fig5        single-process reference run\n"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+        ),
+        formatter_class=_formatter,
+    )
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "handler"):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.handler(args))
+    except (ScenarioError, UserError) as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("swarm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""``swarm simulate``: the reference loop wired to a trace file and a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from swarm.errors import UserError
+from swarm.keys import Keys, valid_run_id
+from swarm.reference import simulate
+from swarm.scenario import load_scenario
+from swarm.scene import scene_update
+from swarm.trace import TraceWriter
+from swarm.tracing import tick_messages
+
+PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
+
+
+def default_run_id(name: str) -> str:
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in name)[:40] or "run"
+    return f"{safe}-{secrets.token_hex(3)}"
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    scenario = loaded.scenario
+    run_id = args.run_id or default_run_id(scenario.meta.name)
+    if not valid_run_id(run_id):
+        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
+    keys = Keys(run_id)
+    output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
+    ctrl = scenario.controller
+    scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
+    total = scenario.n_ticks
+    show = not args.no_progress and sys.stderr.isatty()
+    started = time.perf_counter()
+    ticks = 0
+    try:
+        writer = TraceWriter(output, keys, loaded, producer="swarm simulate")
+    except OSError as exc:
+        raise UserError(f"{output}: {exc.strerror or exc}") from None
+    with writer, tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar:
+        for record in simulate(scenario):
+            stamp = time.time_ns()
+            for key, message in tick_messages(keys, record, stamp):
+                writer.write(key, message, log_ns=stamp)
+            if record.obs.tick % scene_every == 0:
+                obs = record.obs
+                writer.write_scene(
+                    scene_update(
+                        obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
+                        obs.target_p, ctrl.r_tau,
+                    ),
+                    stamp,
+                )  # fmt: skip
+            ticks += 1
+            if ticks % PROGRESS_EVERY == 0:
+                bar.update(PROGRESS_EVERY)
+        bar.update(ticks % PROGRESS_EVERY)
+    wall = time.perf_counter() - started
+    print(
+        f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
+        f"({ticks * scenario.sim.dt:.1f} s sim) in {wall:.1f} s wall "
+        f"({ticks / max(wall, 1e-9):,.0f} ticks/s)\ntrace: {output}"
+    )
+    return 0
