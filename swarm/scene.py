@@ -63,9 +63,9 @@ def _time(t: float) -> dict[str, int]:
 
 
 def _points(xy: np.ndarray, z: float = 0.0) -> list[dict[str, float]]:
-    return [
-        {"x": x, "y": y, "z": z} for x, y in np.asarray(xy, dtype=float).reshape(-1, 2).tolist()
-    ]
+    # Millimetres are plenty for drawing and keep the JSON (and the file) small.
+    rounded = np.round(np.asarray(xy, dtype=float).reshape(-1, 2), 3)
+    return [{"x": x, "y": y, "z": z} for x, y in rounded.tolist()]
 
 
 def _pose(x: float, y: float, z: float = 0.0) -> dict[str, Any]:
