@@ -1,7 +1,7 @@
 """Typed, versioned messages and their msgpack codec: the one validation layer.
 
 Every payload, on Zenoh or in a trace, is a msgpack map with the header fields
-``v`` (schema version), ``tick``, ``t`` (sim time, s), ``sender`` and ``stamp_ns`` (sender's
+``ver`` (schema version), ``tick``, ``t`` (sim time, s), ``sender`` and ``stamp_ns`` (sender's
 wall clock at send, ns since the Unix epoch), plus the fields of its kind. Vectors are lists
 of float64 ``[x, y]`` pairs in metres, m/s or N, so the numbers survive bit for bit.
 
@@ -104,13 +104,14 @@ Message = State | Obstacles | Sensing | Repulsion | Rk | Command
 KINDS: dict[str, type[Message]] = {
     cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command)
 }
-_HEADER_FIELDS = ("v", "tick", "t", "sender", "stamp_ns")
+# The version key is ``ver``, not ``v``: ``v`` is the velocity field of State, Obstacles, Sensing.
+_HEADER_FIELDS = ("ver", "tick", "t", "sender", "stamp_ns")
 
 
 def to_wire(message: Message) -> dict[str, Any]:
     h = message.header
     out: dict[str, Any] = {
-        "v": SCHEMA_VERSION,
+        "ver": SCHEMA_VERSION,
         "tick": h.tick,
         "t": h.t,
         "sender": h.sender,
@@ -172,9 +173,9 @@ def _vector(data: dict[str, Any], name: str) -> np.ndarray:
 
 
 def _header(data: dict[str, Any]) -> Header:
-    version = data.get("v")
+    version = data.get("ver")
     if version != SCHEMA_VERSION:
-        raise ProtocolError(f"v: schema version {version!r}, expected {SCHEMA_VERSION}")
+        raise ProtocolError(f"ver: schema version {version!r}, expected {SCHEMA_VERSION}")
     sender = data.get("sender")
     if not isinstance(sender, str) or not sender or len(sender) > 64:
         raise ProtocolError("sender: expected a non-empty string of at most 64 characters")
