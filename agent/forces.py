@@ -32,10 +32,28 @@ class ObstacleForce:
 
 
 def _offsets(p: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectors p_i - q and their lengths, shapes (n, K, 2) and (n, K)."""
+    """Vectors p_i - q and their lengths, shapes (n, K, 2) and (n, K).
+
+    Only IEEE-754 basic operations (no hypot, einsum or BLAS), so the bits are the same on
+    every conforming host, not just on this one.
+    """
     diff = p[:, None, :] - points[None, :, :]
-    distance = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
-    return diff, distance
+    square = diff * diff
+    return diff, np.sqrt(square[..., 0] + square[..., 1])
+
+
+def _sum_rows(row: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
+    """Sum per-pair vectors (L, 2) into their rows (n, 2), adding in pair order.
+
+    ``np.bincount`` accumulates sequentially in index order, and pairs come from
+    ``np.nonzero`` in row-major order, so a row's sum is the same sequence of additions
+    whether it is computed alone or within all rows: that is what makes the robot process
+    and the reference bit-identical, without relying on numpy's reduction strategy.
+    """
+    out = np.empty((n, 2))
+    out[:, 0] = np.bincount(row, weights=terms[:, 0], minlength=n)
+    out[:, 1] = np.bincount(row, weights=terms[:, 1], minlength=n)
+    return out
 
 
 def obstacle_force(
@@ -48,21 +66,24 @@ def obstacle_force(
 ) -> ObstacleForce:
     """Eqs. 9, 11 and 12.
 
-    ``sensed`` is c_i^o as floats, shape (n, K): 1 where obstacle o is within r^beta of robot i
-    (eq. 10), else 0. A robot process is given only its sensed obstacles, so its row is all ones.
+    ``sensed`` is c_i^o, shape (n, K), boolean or 0/1: obstacle o is within r^beta of robot i
+    (eq. 10). A robot process is given only its sensed obstacles, so its row is all ones.
     """
-    diff, distance = _offsets(p, obstacle_p)
+    n = p.shape[0]
+    row, col = np.nonzero(sensed)
+    diff = p[row] - obstacle_p[col]
+    distance = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
     d = np.maximum(distance, MIN_DISTANCE)
     # Eq. 12's scalar factor; it is >= 0 for d <= r^beta, so it is also ||F_i^o||.
-    magnitude = sensed * (
-        (1.0 / d - 1.0 / ctrl.r_beta) * ctrl.k_ip_o / (d * d) - ctrl.k_ip_delta * (d - ctrl.r_beta)
+    magnitude = (1.0 / d - 1.0 / ctrl.r_beta) * ctrl.k_ip_o / (d * d) - ctrl.k_ip_delta * (
+        d - ctrl.r_beta
     )
-    repulsion = magnitude[..., None] * (diff / d[..., None])
-    damping = ctrl.k_iv_o * sensed[..., None] * (v[:, None, :] - obstacle_v[None, :, :])
+    repulsion = (magnitude / d)[:, None] * diff
+    damping = ctrl.k_iv_o * (v[row] - obstacle_v[col])
     return ObstacleForce(
-        force=(repulsion - damping).sum(axis=1),
-        magnitude_sum=magnitude.sum(axis=1),
-        count=sensed.sum(axis=1),
+        force=_sum_rows(row, repulsion - damping, n),
+        magnitude_sum=np.bincount(row, weights=magnitude, minlength=n),
+        count=np.bincount(row, minlength=n).astype(float),
     )
 
 
@@ -77,16 +98,19 @@ def neighbour_force(
     ctrl: Controller,
 ) -> np.ndarray:
     """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` (indices into ``all_p``)."""
-    diff, distance = _offsets(p, all_p)
-    is_self = rows[:, None] == np.arange(all_p.shape[0])[None, :]
-    linked = ((distance <= r_alpha) & ~is_self).astype(float)  # c_i^j, eq. 15
-    d = np.maximum(distance, MIN_DISTANCE)
+    n = p.shape[0]
+    _, distance = _offsets(p, all_p)
+    linked = distance <= r_alpha  # c_i^j, eqs. 2 and 15
+    linked[np.arange(n), rows] = False  # j != i
+    row, col = np.nonzero(linked)
+    diff = p[row] - all_p[col]
+    d = np.maximum(distance[row, col], MIN_DISTANCE)
     k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
     # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md).
-    scalar = linked * ((k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha))
-    attraction_repulsion = scalar[..., None] * (diff / d[..., None])
-    damping = ctrl.k_iv_j * linked[..., None] * (v[:, None, :] - all_v[None, :, :])
-    return (attraction_repulsion - damping).sum(axis=1)
+    scalar = (k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha)
+    attraction_repulsion = (scalar / d)[:, None] * diff
+    damping = ctrl.k_iv_j * (v[row] - all_v[col])
+    return _sum_rows(row, attraction_repulsion - damping, n)
 
 
 def target_gain(r_k: float, ctrl: Controller) -> float:
@@ -108,10 +132,11 @@ def target_force(
     """Eqs. 22 and 23: f_i^t, shape (n, 2)."""
     diff = p - target_p[None, :]
     distance = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
-    inside = (distance < ctrl.r_tau)[:, None]
-    far_scale = (k_t / np.maximum(distance, MIN_DISTANCE))[:, None]
-    attraction = np.where(inside, -(k_t / ctrl.r_tau) * diff, -far_scale * diff)
-    return attraction - ctrl.k_iv_t * (v - target_v[None, :])
+    # Eq. 23's two branches share the direction; only the scale differs.
+    scale = np.where(
+        distance < ctrl.r_tau, k_t / ctrl.r_tau, k_t / np.maximum(distance, MIN_DISTANCE)
+    )
+    return -scale[:, None] * diff - ctrl.k_iv_t * (v - target_v[None, :])
 
 
 def control(f_o: np.ndarray, f_j: np.ndarray, f_t: np.ndarray) -> np.ndarray:

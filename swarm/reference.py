@@ -31,9 +31,7 @@ class TickRecord:
 def close_loop(obs: Observation, scenario: Scenario) -> TickRecord:
     ctrl = scenario.controller
     rows = np.arange(obs.p.shape[0])
-    repulsion = repulsion_step(
-        obs.p, obs.v, obs.obstacle_p, obs.obstacle_v, obs.sensed.astype(float), ctrl
-    )
+    repulsion = repulsion_step(obs.p, obs.v, obs.obstacle_p, obs.obstacle_v, obs.sensed, ctrl)
     adaptation = adapt(repulsion.magnitude_sum, repulsion.count, ctrl)
     u = command_step(rows, obs.p, obs.v, obs.target_p, obs.target_v, repulsion, adaptation, ctrl)
     return TickRecord(obs, repulsion, adaptation, u)
