@@ -94,6 +94,16 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
 COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenarios, _add_simulate]
 
 
+def _add_distributed(sub: argparse._SubParsersAction) -> None:
+    from swarm.nodes_cli import NODE_COMMANDS
+
+    for add in NODE_COMMANDS:
+        add(sub)
+
+
+COMMANDS.append(_add_distributed)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="swarm",

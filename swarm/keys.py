@@ -57,6 +57,32 @@ class Keys:
     def scene(self) -> str:
         return f"{self.prefix}/viz/scene"
 
+    # control: the end-of-run handshake (docs/protocol.md)
+    def end(self) -> str:
+        return f"{self.prefix}/world/end"
+
+    def tally(self, member: str) -> str:
+        """``member`` is ``world``, ``coordinator``, ``recorder`` or ``agent/<i>``."""
+        return f"{self.prefix}/{member}/tally"
+
+    # queryables served by the world
+    def config(self) -> str:
+        return f"{self.prefix}/world/config"
+
+    def slots(self) -> str:
+        return f"{self.prefix}/world/slots"
+
+    # liveliness tokens, one per node
+    def alive(self, member: str) -> str:
+        return f"{self.prefix}/alive/{member}"
+
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+    def member_of_alive(self, key: str) -> str | None:
+        head = f"{self.prefix}/alive/"
+        return key[len(head) :] if key.startswith(head) else None
+
     def all(self) -> str:
         return f"{self.prefix}/**"
 
@@ -76,6 +102,12 @@ class Keys:
                 return kind
             case ["coordinator", "rk"]:
                 return "rk"
+            case ["world", "end"]:
+                return "end"
+            case ["world" | "coordinator" | "recorder", "tally"]:
+                return "tally"
+            case ["agent", robot, "tally"] if robot.isdigit():
+                return "tally"
             case ["viz", "scene"]:
                 return "scene"
         return None

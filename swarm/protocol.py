@@ -100,10 +100,31 @@ class Command:
     u: np.ndarray  # (2,)
 
 
-Message = State | Obstacles | Sensing | Repulsion | Rk | Command
+@dataclass(frozen=True)
+class End:
+    """world -> all: the run is over; ``header.tick`` is the last tick the world published."""
+
+    kind: ClassVar[str] = "end"
+    header: Header
+    ticks: int  # ticks published (0 .. ticks-1)
+    reason: str  # "complete", or why the run stopped early
+    ok: bool
+
+
+@dataclass(frozen=True)
+class Tally:
+    """node -> recorder (and recorder -> world): messages published (or recorded) per key."""
+
+    kind: ClassVar[str] = "tally"
+    header: Header
+    counts: dict[str, int]
+
+
+Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally
 KINDS: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command)
+    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally)
 }
+DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "command"))
 # The version key is ``ver``, not ``v``: ``v`` is the velocity field of State, Obstacles, Sensing.
 _HEADER_FIELDS = ("ver", "tick", "t", "sender", "stamp_ns")
 
@@ -219,6 +240,22 @@ def from_wire(kind: str, data: Any) -> Message:
         )
     if cls is Rk:
         return Rk(header, _float(data, "r_k"), _float(data, "r_alpha"), _float(data, "k_d"))
+    if cls is End:
+        reason = data.get("reason")
+        ok = data.get("ok")
+        if not isinstance(reason, str) or len(reason) > 1000:
+            raise ProtocolError("reason: expected a string of at most 1000 characters")
+        if not isinstance(ok, bool):
+            raise ProtocolError("ok: expected a boolean")
+        return End(header, _int(data, "ticks"), reason, ok)
+    if cls is Tally:
+        counts = data.get("counts")
+        if not isinstance(counts, dict) or not all(
+            isinstance(k, str) and isinstance(n, int) and not isinstance(n, bool) and n >= 0
+            for k, n in counts.items()
+        ):
+            raise ProtocolError("counts: expected a map of key -> non-negative integer")
+        return Tally(header, dict(counts))
     return Command(header, _int(data, "robot"), _vector(data, "u"))
 
 

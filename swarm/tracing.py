@@ -1,47 +1,74 @@
-"""The messages of one closed-loop tick, exactly as the distributed nodes publish them.
+"""The messages of one closed-loop tick, built in one place for every producer.
 
-The reference run writes these into its trace, so its layout matches the recorder's.
+The world, agent and coordinator nodes publish messages made by these builders, and the
+reference run writes the same messages into its trace, so both traces have one layout and
+one sender naming ("world", "coordinator", "agent/<i>").
 """
 
 from __future__ import annotations
 
+import numpy as np
+
+from agent.forces import ObstacleForce
+from coordinator.adaptation import Adaptation
 from swarm.keys import Keys
 from swarm.protocol import Command, Header, Message, Obstacles, Repulsion, Rk, Sensing, State
 from swarm.reference import TickRecord
-from world.model import sensed_by
+from world.model import Observation, sensed_by
 
 WORLD = "world"
 COORDINATOR = "coordinator"
+RECORDER = "recorder"
+
+Out = tuple[str, Message]
 
 
 def agent_name(robot: int) -> str:
     return f"agent/{robot}"
 
 
-def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int) -> list[tuple[str, Message]]:
+def world_messages(keys: Keys, obs: Observation, stamp_ns: int) -> list[Out]:
+    """State, obstacles and every robot's sensing for one observation, in send order."""
+    header = Header(obs.tick, obs.t, WORLD, stamp_ns)
+    out: list[Out] = [
+        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v)),
+        (keys.obstacles(), Obstacles(header, obs.obstacle_p, obs.obstacle_v)),
+    ]
+    for i in range(obs.p.shape[0]):
+        ids, p, v = sensed_by(obs, i)
+        out.append((keys.sensing(i), Sensing(header, i, ids, p, v)))
+    return out
+
+
+def repulsion_message(
+    keys: Keys, tick: int, t: float, robot: int, repulsion: ObstacleForce, row: int, stamp_ns: int
+) -> Out:
+    """Robot ``robot``'s eq. 19 inputs, taken from row ``row`` of ``repulsion``."""
+    header = Header(tick, t, agent_name(robot), stamp_ns)
+    message = Repulsion(
+        header, robot, float(repulsion.magnitude_sum[row]), float(repulsion.count[row])
+    )
+    return keys.repulsion(robot), message
+
+
+def rk_message(keys: Keys, tick: int, t: float, adaptation: Adaptation, stamp_ns: int) -> Out:
+    header = Header(tick, t, COORDINATOR, stamp_ns)
+    return keys.rk(), Rk(header, adaptation.r_k, adaptation.r_alpha, adaptation.k_d)
+
+
+def command_message(
+    keys: Keys, tick: int, t: float, robot: int, u: np.ndarray, stamp_ns: int
+) -> Out:
+    """Robot ``robot``'s u_i; ``u`` is its (2,) row."""
+    return keys.command(robot), Command(Header(tick, t, agent_name(robot), stamp_ns), robot, u)
+
+
+def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int) -> list[Out]:
     """(key, message) pairs in the order the lockstep protocol sends them within a tick."""
     obs, tick, t = record.obs, record.obs.tick, record.obs.t
-    world = Header(tick, t, WORLD, stamp_ns)
-    out: list[tuple[str, Message]] = [
-        (keys.state(), State(world, obs.p, obs.v, obs.target_p, obs.target_v)),
-        (keys.obstacles(), Obstacles(world, obs.obstacle_p, obs.obstacle_v)),
-    ]
+    out = world_messages(keys, obs, stamp_ns)
     n = obs.p.shape[0]
-    for i in range(n):
-        ids, p, v = sensed_by(obs, i)
-        out.append((keys.sensing(i), Sensing(world, i, ids, p, v)))
-    rep = record.repulsion
-    for i in range(n):
-        header = Header(tick, t, agent_name(i), stamp_ns)
-        out.append(
-            (
-                keys.repulsion(i),
-                Repulsion(header, i, float(rep.magnitude_sum[i]), float(rep.count[i])),
-            )
-        )
-    ad = record.adaptation
-    out.append((keys.rk(), Rk(Header(tick, t, COORDINATOR, stamp_ns), ad.r_k, ad.r_alpha, ad.k_d)))
-    for i in range(n):
-        header = Header(tick, t, agent_name(i), stamp_ns)
-        out.append((keys.command(i), Command(header, i, record.u[i])))
+    out.extend(repulsion_message(keys, tick, t, i, record.repulsion, i, stamp_ns) for i in range(n))
+    out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
+    out.extend(command_message(keys, tick, t, i, record.u[i], stamp_ns) for i in range(n))
     return out

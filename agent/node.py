@@ -1,0 +1,222 @@
+"""``swarm agent``: one robot's controller (eqs. 8-24) as its own process.
+
+It knows what the paper's robot knows: the shared state and target, the obstacles it senses
+(from the world, on its own key) and the coordinator's r_k^alpha. Its two steps call
+:func:`agent.controller.repulsion_step` and :func:`agent.controller.command_step` on its own
+row, the same functions the reference calls on all rows, so lockstep is bit-identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+
+from agent.controller import command_step, repulsion_step
+from agent.forces import ObstacleForce
+from coordinator.adaptation import Adaptation, adapt
+from swarm.keys import Keys
+from swarm.protocol import End, Header, Rk, Sensing, State, Tally
+from swarm.runtime import (
+    EXIT_OK,
+    Handler,
+    Inbound,
+    Logic,
+    NodeFailure,
+    Out,
+    Presence,
+    RunConfig,
+    Runtime,
+    drive,
+    environment,
+    fetch_config,
+    log,
+    net_from_args,
+    node_main,
+    run_from_args,
+    wait_for,
+)
+from swarm.tracing import WORLD, agent_name, command_message, repulsion_message
+
+
+class Agent(Logic):
+    """Robot ``robot``'s controller. Lockstep: repulsion on (state, sensing) of tick k, then
+    the command on r_k of tick k. Realtime: both on a timer, from the latest data."""
+
+    def __init__(
+        self, robot: int, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns
+    ):
+        super().__init__()
+        self.robot, self.keys, self.config, self.counts, self.clock = (
+            robot, keys, config, counts, clock,
+        )  # fmt: skip
+        self.ctrl = config.scenario.controller
+        self.rows = np.array([robot])
+        self.state: State | None = None
+        self.sensing: Sensing | None = None
+        self.rk: Rk | None = None
+        self.repulsion: ObstacleForce | None = None
+        self.repulsion_tick = -1  # the tick self.repulsion belongs to
+        self.commanded_tick = -1
+        self.realtime = config.mode == "realtime"
+        self._period = 1.0 / (config.agent_rate * config.speed)
+        self._next = 0.0
+        self.started = False
+
+    def handlers(self) -> dict[str, Handler]:
+        return {
+            "state": self.on_state,
+            "sensing": self.on_sensing,
+            "rk": self.on_rk,
+            "end": self.on_end,
+        }
+
+    # -- the two steps, on this robot's row only
+    def _repulse(self, state: State, sensing: Sensing) -> ObstacleForce:
+        i = self.robot
+        ones = np.ones((1, sensing.ids.shape[0]))
+        return repulsion_step(
+            state.p[i : i + 1], state.v[i : i + 1], sensing.p, sensing.v, ones, self.ctrl
+        )
+
+    def _command(
+        self, state: State, repulsion: ObstacleForce, adaptation: Adaptation
+    ) -> np.ndarray:
+        u = command_step(
+            self.rows, state.p, state.v, state.target_p, state.target_v, repulsion, adaptation,
+            self.ctrl,
+        )  # fmt: skip
+        return u[0]
+
+    # -- handlers
+    def on_state(self, event: Inbound) -> list[Out]:
+        self.state = event.message
+        self.started = True
+        return [] if self.realtime else self._lockstep_repulsion()
+
+    def on_sensing(self, event: Inbound) -> list[Out]:
+        self.sensing = event.message
+        return [] if self.realtime else self._lockstep_repulsion()
+
+    def _lockstep_repulsion(self) -> list[Out]:
+        state, sensing = self.state, self.sensing
+        if state is None or sensing is None or state.header.tick != sensing.header.tick:
+            return []  # the other half of tick k is on its way
+        tick = state.header.tick
+        if tick <= self.repulsion_tick:
+            return []
+        self.repulsion = self._repulse(state, sensing)
+        self.repulsion_tick = tick
+        out = [repulsion_message(self.keys, tick, state.header.t, self.robot, self.repulsion, 0,
+                                 self.clock())]  # fmt: skip
+        if self.rk is not None and self.rk.header.tick == tick:
+            out.extend(self._lockstep_command())
+        return out
+
+    def on_rk(self, event: Inbound) -> list[Out]:
+        self.rk = event.message
+        return [] if self.realtime else self._lockstep_command()
+
+    def _lockstep_command(self) -> list[Out]:
+        rk, state = self.rk, self.state
+        if rk is None or state is None or self.repulsion is None:
+            return []
+        tick = rk.header.tick
+        if tick != self.repulsion_tick or tick <= self.commanded_tick:
+            return []
+        u = self._command(state, self.repulsion, Adaptation(rk.r_k, rk.r_alpha, rk.k_d))
+        self.commanded_tick = tick
+        return [command_message(self.keys, tick, state.header.t, self.robot, u, self.clock())]
+
+    # -- realtime: act on the latest data at the agent's own rate
+    def deadline(self) -> float | None:
+        if not self.realtime or self.state is None:
+            return None
+        if self._next == 0.0:
+            self._next = time.monotonic()
+        return self._next
+
+    def on_timer(self, now: float) -> list[Out]:
+        self._next = max(self._next + self._period, now - self._period)
+        state, sensing = self.state, self.sensing
+        if state is None or sensing is None:
+            return []
+        repulsion = self._repulse(state, sensing)
+        tick, t = state.header.tick, state.header.t
+        rk = self.rk
+        if rk is None:  # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
+            adaptation = adapt(np.zeros(1), np.zeros(1), self.ctrl)
+        else:
+            adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
+        u = self._command(state, repulsion, adaptation)
+        stamp = self.clock()
+        return [
+            repulsion_message(self.keys, tick, t, self.robot, repulsion, 0, stamp),
+            command_message(self.keys, tick, t, self.robot, u, stamp),
+        ]
+
+    # -- the end of the run
+    def on_end(self, event: Inbound) -> list[Out]:
+        end: End = event.message
+        self.finished = True
+        header = Header(end.header.tick, end.header.t, agent_name(self.robot), self.clock())
+        return [(self.keys.tally(agent_name(self.robot)), Tally(header, dict(self.counts)))]
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        if presence.member == WORLD and not presence.alive and self.started:
+            raise NodeFailure("the world left the run without ending it")
+        return []
+
+    def on_stop(self) -> list[Out]:
+        header = Header(max(self.repulsion_tick, 0), 0.0, agent_name(self.robot), self.clock())
+        return [(self.keys.tally(agent_name(self.robot)), Tally(header, dict(self.counts)))]
+
+    def stalled(self, idle: float) -> str | None:
+        if self.started and idle > self.config.peer_timeout:
+            return f"no data from the world or the coordinator for {self.config.peer_timeout:g} s"
+        return None
+
+
+def claim_slot(rt: Runtime, wanted: int | None, timeout: float) -> int:
+    answer = wait_for(
+        rt, lambda: rt.query(rt.keys.slots(), {"robot": wanted}, 1.0), timeout, "the slot claim"
+    )
+    robot = answer.get("robot")
+    if isinstance(robot, bool) or not isinstance(robot, int) or robot < 0:
+        raise NodeFailure(f"the world answered the slot claim with {answer!r}")
+    return robot
+
+
+def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
+    # Shared keys first, so the subscriptions are in place before the token says "up".
+    rt.subscribe(rt.keys.state())
+    rt.subscribe(rt.keys.rk())
+    rt.subscribe(rt.keys.end())
+    rt.watch_members()
+    config = fetch_config(rt, start_timeout)
+    robot = claim_slot(rt, wanted, start_timeout)
+    if robot >= config.scenario.n_robots:
+        raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
+    rt.member = agent_name(robot)
+    rt.subscribe(rt.keys.sensing(robot))
+    rt.announce()
+    log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}")
+    agent = Agent(robot, rt.keys, config, rt.counters.sent)
+    drive(rt, agent)
+    log(rt.member, f"done; {rt.rejected_summary()}")
+    return EXIT_OK
+
+
+def main(args: argparse.Namespace) -> int:
+    from swarm.errors import UserError
+
+    env = environment()
+    if args.id is not None and args.id < 0:
+        raise UserError(f"--id {args.id}: robot ids start at 0")
+    net = net_from_args(args, env)
+    keys = run_from_args(args, env)
+    member = "agent" if args.id is None else agent_name(args.id)
+    with Runtime(net, keys, member) as rt:
+        return node_main(member, lambda: run_agent(rt, args.id, args.start_timeout))

@@ -1,0 +1,143 @@
+"""``swarm coordinator``: eqs. 19-21 from every robot's repulsion, published as r_k^alpha.
+
+Lockstep: r_k of tick k is computed once all N repulsions of tick k are in, by
+:func:`coordinator.adaptation.adapt` on the sums in robot order, as the reference does.
+Realtime: on its own timer, from the latest repulsion of each robot (zero for a robot not
+heard from yet).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+
+from coordinator.adaptation import adapt
+from swarm.keys import Keys
+from swarm.protocol import End, Header, Repulsion, Tally
+from swarm.runtime import (
+    EXIT_OK,
+    Handler,
+    Inbound,
+    Logic,
+    NodeFailure,
+    Out,
+    Presence,
+    Rejected,
+    RunConfig,
+    Runtime,
+    drive,
+    environment,
+    fetch_config,
+    log,
+    net_from_args,
+    node_main,
+    run_from_args,
+)
+from swarm.tracing import COORDINATOR, WORLD, rk_message
+
+
+class Coordinator(Logic):
+    def __init__(self, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns):
+        super().__init__()
+        self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
+        self.ctrl = config.scenario.controller
+        self.n = config.scenario.n_robots
+        self.realtime = config.mode == "realtime"
+        # lockstep: the tick being gathered and what has arrived for it
+        self.tick = 0
+        self.t = 0.0
+        self.magnitudes = np.zeros(self.n)
+        self.counts_sensed = np.zeros(self.n)
+        self.have = np.zeros(self.n, dtype=bool)
+        self.latest_tick = -1
+        self._period = 1.0 / (config.coordinator_rate * config.speed)
+        self._next = 0.0
+        self.started = False
+
+    def handlers(self) -> dict[str, Handler]:
+        return {"repulsion": self.on_repulsion, "end": self.on_end}
+
+    def on_repulsion(self, event: Inbound) -> list[Out]:
+        message: Repulsion = event.message
+        self.started = True
+        robot, tick = message.robot, message.header.tick
+        if robot >= self.n:
+            raise Rejected(f"robot {robot} is not in this run of {self.n}")
+        if self.realtime:
+            self.magnitudes[robot] = message.magnitude_sum
+            self.counts_sensed[robot] = message.count
+            if tick >= self.latest_tick:
+                self.latest_tick, self.t = tick, message.header.t
+            return []
+        if tick != self.tick:
+            raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
+        if self.have[robot]:
+            raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
+        self.magnitudes[robot] = message.magnitude_sum
+        self.counts_sensed[robot] = message.count
+        self.have[robot] = True
+        self.t = message.header.t
+        if not self.have.all():
+            return []
+        adaptation = adapt(self.magnitudes, self.counts_sensed, self.ctrl)
+        out = [rk_message(self.keys, tick, self.t, adaptation, self.clock())]
+        self.have[:] = False
+        self.tick += 1
+        return out
+
+    def deadline(self) -> float | None:
+        if not self.realtime or not self.started:
+            return None
+        if self._next == 0.0:
+            self._next = time.monotonic()
+        return self._next
+
+    def on_timer(self, now: float) -> list[Out]:
+        self._next = max(self._next + self._period, now - self._period)
+        adaptation = adapt(self.magnitudes, self.counts_sensed, self.ctrl)
+        return [rk_message(self.keys, max(self.latest_tick, 0), self.t, adaptation, self.clock())]
+
+    def _tally(self, tick: int, t: float) -> list[Out]:
+        header = Header(tick, t, COORDINATOR, self.clock())
+        return [(self.keys.tally(COORDINATOR), Tally(header, dict(self.counts)))]
+
+    def on_end(self, event: Inbound) -> list[Out]:
+        end: End = event.message
+        self.finished = True
+        return self._tally(end.header.tick, end.header.t)
+
+    def on_stop(self) -> list[Out]:
+        return self._tally(self.tick, self.t)
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        if presence.member == WORLD and not presence.alive and self.started:
+            raise NodeFailure("the world left the run without ending it")
+        return []
+
+    def stalled(self, idle: float) -> str | None:
+        if self.started and idle > self.config.peer_timeout:
+            return f"no repulsion from the agents for {self.config.peer_timeout:g} s"
+        return None
+
+
+def run_coordinator(rt: Runtime, start_timeout: float) -> int:
+    rt.subscribe(f"{rt.keys.prefix}/agent/*/repulsion")
+    rt.subscribe(rt.keys.end())
+    rt.watch_members()
+    config = fetch_config(rt, start_timeout)
+    rt.announce()
+    log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode})")
+    drive(rt, Coordinator(rt.keys, config, rt.counters.sent))
+    log(COORDINATOR, f"done; {rt.rejected_summary()}")
+    return EXIT_OK
+
+
+def main(args: argparse.Namespace) -> int:
+    env = environment()
+    net = net_from_args(args, env)
+    keys = run_from_args(args, env)
+    with Runtime(net, keys, COORDINATOR) as rt:
+        return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

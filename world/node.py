@@ -1,0 +1,393 @@
+"""``swarm world``: the world process. It owns eq. 1, the movers and the obstacle sensing.
+
+It drives :class:`world.model.WorldModel` exactly as the reference loop does (observe, then
+advance with every robot's command) and publishes what each robot may know: the shared state
+and target to all, each robot's sensed obstacles to that robot only, the obstacles' truth to
+the recorder. It also serves the run's configuration and the robot slots, holds the start
+barrier, and ends the run with the end-of-run handshake (docs/protocol.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from swarm.keys import Keys
+from swarm.protocol import DATA_KINDS, End, Header, Tally
+from swarm.runtime import (
+    EXIT_FAILED,
+    EXIT_OK,
+    POLL_S,
+    Handler,
+    Inbound,
+    Interrupted,
+    Logic,
+    NodeFailure,
+    Out,
+    Presence,
+    Rejected,
+    Request,
+    RunConfig,
+    Runtime,
+    Stop,
+    drive,
+    environment,
+    log,
+    net_from_args,
+    node_main,
+    run_from_args,
+)
+from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name, world_messages
+from world.model import WorldModel
+
+PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
+PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
+
+
+@dataclass
+class Slots:
+    """Which robot slots are claimed, and which members hold a liveliness token."""
+
+    n: int
+    claimed: set[int] = field(default_factory=set)
+    alive: set[str] = field(default_factory=set)
+
+    def claim(self, wanted: Any, started: bool) -> dict[str, Any] | str:
+        if started:
+            return "the run has started; no robot slot is free"
+        if wanted is None:
+            free = [i for i in range(self.n) if i not in self.claimed]
+            if not free:
+                return f"all {self.n} robot slots are claimed"
+            robot = free[0]
+        elif isinstance(wanted, bool) or not isinstance(wanted, int):
+            return f"robot id {wanted!r}: expected an integer"
+        elif not 0 <= wanted < self.n:
+            return f"robot id {wanted} is out of range: this run has robots 0..{self.n - 1}"
+        elif wanted in self.claimed:
+            return f"robot id {wanted} is already claimed by another agent"
+        else:
+            robot = wanted
+        self.claimed.add(robot)
+        return {"robot": robot}
+
+    def missing(self, recorder: bool) -> list[str]:
+        out = []
+        for i in range(self.n):
+            name = agent_name(i)
+            if name not in self.alive:
+                out.append(name if i in self.claimed else f"{name} (slot not claimed)")
+        if COORDINATOR not in self.alive:
+            out.append(COORDINATOR)
+        if recorder and RECORDER not in self.alive:
+            out.append(RECORDER)
+        return out
+
+    def on_presence(self, presence: Presence, started: bool) -> None:
+        if presence.alive:
+            self.alive.add(presence.member)
+            return
+        self.alive.discard(presence.member)
+        if not started and presence.member.startswith("agent/"):
+            # an agent that left before the start frees its slot for a replacement
+            self.claimed.discard(int(presence.member.split("/")[1]))
+
+
+class World(Logic):
+    """Lockstep and realtime world logic; no Zenoh in here."""
+
+    def __init__(self, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns):
+        super().__init__()
+        self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
+        scenario = config.scenario
+        self.model = WorldModel(scenario)
+        self.n = scenario.n_robots
+        self.total = scenario.n_ticks
+        self.slots = Slots(self.n)
+        self.started = False
+        self.ended: End | None = None
+        self.recorder_tally: Tally | None = None
+        self.u = np.zeros((self.n, 2))
+        self.have = np.zeros(self.n, dtype=bool)
+        self.published = 0  # ticks whose observation went out
+        self.last_command = np.zeros(self.n)  # realtime: monotonic time of each robot's last u
+        self._t0 = 0.0
+        self._step_period = scenario.sim.dt / config.speed
+        self._next_progress = 0.0
+        self.failure: str | None = None
+
+    # -- membership and the start barrier
+    def ready(self) -> bool:
+        return not self.slots.missing(self.config.recorder)
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        self.slots.on_presence(presence, self.started)
+        member = presence.member
+        needed = member.startswith("agent/") or member in (COORDINATOR, RECORDER)
+        if self.started and not presence.alive and self.ended is None and needed:
+            return self.end(False, f"{member} left the run at tick {self.model.tick}")
+        return []
+
+    def on_request(self, request: Request) -> dict[str, Any] | str:
+        if request.key == self.keys.config():
+            return self.config.to_body()
+        if request.key == self.keys.slots():
+            return self.slots.claim(request.body.get("robot"), self.started)
+        return super().on_request(request)
+
+    def start(self, now: float) -> list[Out]:
+        self.started = True
+        self._t0 = now
+        self.last_command[:] = now
+        return self._observe()
+
+    def _observe(self) -> list[Out]:
+        self.published += 1
+        return world_messages(self.keys, self.model.observe(), self.clock())
+
+    # -- lockstep: advance k -> k+1 only with every robot's command of tick k
+    def handlers(self) -> dict[str, Handler]:
+        return {"command": self.on_command, "tally": self.on_tally}
+
+    def on_command(self, event: Inbound) -> list[Out]:
+        message = event.message
+        if self.ended is not None:
+            return []
+        robot = message.robot
+        if self.config.mode == "realtime":
+            self.u[robot] = message.u
+            self.last_command[robot] = time.monotonic()
+            return []
+        if message.header.tick != self.model.tick:
+            raise Rejected(f"command for tick {message.header.tick} during tick {self.model.tick}")
+        if self.have[robot]:
+            raise Rejected(f"a second command from {agent_name(robot)} for tick {self.model.tick}")
+        self.u[robot] = message.u
+        self.have[robot] = True
+        if not self.have.all():
+            return []
+        self.model.advance(self.u.copy())
+        self.have[:] = False
+        if self.model.tick >= self.total:
+            return self.end(True, "complete")
+        return self._observe()
+
+    # -- realtime: integrate on the wall clock, with whatever commands have arrived
+    def deadline(self) -> float | None:
+        if self.config.mode != "realtime" or not self.started or self.ended is not None:
+            return None
+        return self._t0 + self.published * self._step_period
+
+    def on_timer(self, now: float) -> list[Out]:
+        self.model.advance(self.u.copy())
+        if self.model.tick >= self.total:
+            return self.end(True, "complete")
+        return self._observe()
+
+    def stalled(self, idle: float) -> str | None:
+        if not self.started or self.ended is not None:
+            return None
+        timeout = self.config.peer_timeout
+        if self.config.mode == "lockstep" and idle > timeout:
+            missing = ", ".join(agent_name(i) for i in np.flatnonzero(~self.have))
+            return (
+                f"tick {self.model.tick}: no command from {missing} within {timeout:g} s "
+                "(an agent or the coordinator is not responding)"
+            )
+        if self.config.mode == "realtime":
+            silent = self.last_command < time.monotonic() - timeout
+            if self.published * self._step_period > timeout and silent.any():
+                names = ", ".join(agent_name(i) for i in np.flatnonzero(silent))
+                return f"no command from {names} for {timeout:g} s"
+        return None
+
+    # -- the end of the run
+    def end(self, ok: bool, reason: str) -> list[Out]:
+        if self.ended is not None:
+            return []
+        header = Header(max(self.published - 1, 0), self.model.t, WORLD, self.clock())
+        if not ok:
+            self.failure = reason
+        # The tally goes first: the recorder knows how many world messages to expect.
+        tally = Tally(header, dict(self.counts))
+        self.ended = End(header, self.published, reason, ok)
+        if not self.config.recorder:
+            self.finished = True
+        return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
+
+    def on_tally(self, event: Inbound) -> list[Out]:
+        if event.message.header.sender == RECORDER:
+            self.recorder_tally = event.message
+            self.finished = self.ended is not None
+        return []
+
+    def on_stop(self) -> list[Out]:
+        return self.end(False, "interrupted")
+
+    def progress(self, now: float) -> None:
+        if now >= self._next_progress:
+            self._next_progress = now + PROGRESS_PERIOD_S
+            print(f"{PROGRESS_TAG} {self.model.tick} {self.model.t:.6f}", flush=True)
+
+
+def barrier(rt: Runtime, world: World, timeout: float) -> None:
+    """Serve config and slot queries until every member is alive, or fail naming who is not."""
+    deadline = time.monotonic() + timeout
+    while not world.ready():
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            missing = ", ".join(world.slots.missing(world.config.recorder))
+            raise NodeFailure(f"start barrier timed out after {timeout:g} s; missing: {missing}")
+        event = rt.next(min(POLL_S, remaining))
+        if isinstance(event, Presence):
+            world.on_presence(event)
+        elif isinstance(event, Request):
+            answer = world.on_request(event)
+            if isinstance(answer, str):
+                rt.refuse(event, answer)
+            else:
+                rt.reply(event, answer)
+        elif isinstance(event, Stop):
+            raise Interrupted(event.signal)
+        elif isinstance(event, Inbound):
+            rt.reject(event.message.kind, "received before the start barrier")
+
+
+def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
+    world = World(rt.keys, config, rt.counters.sent)
+    rt.subscribe(f"{rt.keys.prefix}/agent/*/command")
+    rt.subscribe(rt.keys.tally(RECORDER))
+    rt.serve(rt.keys.config())
+    rt.serve(rt.keys.slots())
+    rt.watch_members()
+    rt.announce()
+    n = config.scenario.n_robots
+    log(WORLD, f"run {rt.keys.run}: waiting for {n} agents, the coordinator"
+        + (" and the recorder" if config.recorder else ""))  # fmt: skip
+    barrier(rt, world, start_timeout)
+    started = time.monotonic()
+    log(
+        WORLD, f"all {n + 1 + config.recorder} members up; {config.mode} run of {world.total} ticks"
+    )
+    rt.publish_all(world.start(time.monotonic()))
+    progress = _with_progress(world)
+    try:
+        drive(rt, progress)
+    except Interrupted:
+        # the End went out in on_stop; wait briefly for the recorder to confirm
+        _drain_until_recorded(rt, world)
+        raise
+    wall = time.monotonic() - started
+    ticks = world.model.tick
+    print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
+    log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
+        + rt.rejected_summary())  # fmt: skip
+    if world.recorder_tally is not None:
+        missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
+        if missing:
+            log(WORLD, f"the recorder is missing world messages: {missing}")
+            return EXIT_FAILED
+    if world.failure is not None:
+        log(WORLD, f"error: {world.failure}")
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _unrecorded(keys: Keys, sent: Counter[str], recorded: dict[str, int]) -> str:
+    short = {
+        k: (n, recorded.get(k, 0))
+        for k, n in sent.items()
+        if keys.kind_of(k) in DATA_KINDS and recorded.get(k, 0) != n
+    }
+    return ", ".join(f"{k}: sent {a}, recorded {b}" for k, (a, b) in sorted(short.items()))
+
+
+def _drain_until_recorded(rt: Runtime, world: World) -> None:
+    if not world.config.recorder:
+        return
+    deadline = time.monotonic() + min(world.config.peer_timeout, 5.0)
+    while world.recorder_tally is None and time.monotonic() < deadline:
+        event = rt.next(0.2)
+        if isinstance(event, Inbound) and event.message.kind == "tally":
+            world.on_tally(event)
+        elif isinstance(event, Stop):
+            return  # a second signal: stop now
+
+
+def _with_progress(world: World) -> World:
+    """Progress lines ride on the world's own handlers, so no extra thread is needed."""
+    command, timer = world.on_command, world.on_timer
+
+    def on_command(event: Inbound) -> list[Out]:
+        out = command(event)
+        if out:
+            world.progress(time.monotonic())
+        return out
+
+    def on_timer(now: float) -> list[Out]:
+        out = timer(now)
+        world.progress(now)
+        return out
+
+    world.on_command = on_command  # type: ignore[method-assign]
+    world.on_timer = on_timer  # type: ignore[method-assign]
+    return world
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode"
+    )
+    parser.add_argument(
+        "--speed", type=float, default=1.0, help="realtime: sim seconds per wall second"
+    )
+    parser.add_argument(
+        "--agent-rate", type=float, metavar="HZ", help="realtime: agent rate, Hz of sim time (1/dt)"
+    )
+    parser.add_argument(
+        "--coordinator-rate", type=float, metavar="HZ", help="realtime: coordinator rate (1/dt)"
+    )
+    parser.add_argument(
+        "--start-timeout", type=float, default=60.0, metavar="S",
+        help="seconds to wait for every member at the start (60)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--peer-timeout", type=float, default=10.0, metavar="S",
+        help="seconds a running node waits for a silent peer before it stops the run (10)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-recorder", action="store_true", help="do not wait for a recorder (benchmarks)"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    from swarm.errors import UserError
+    from swarm.scenario import load_scenario
+
+    env = environment()
+    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
+        raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
+    rate = 1.0 / loaded.scenario.sim.dt
+    for name in ("agent_rate", "coordinator_rate"):
+        value = getattr(args, name)
+        if value is not None and value <= 0:
+            raise UserError(f"--{name.replace('_', '-')} must be positive")
+    config = RunConfig(
+        loaded,
+        args.mode,
+        args.speed,
+        args.agent_rate or rate,
+        args.coordinator_rate or rate,
+        args.peer_timeout,
+        not args.no_recorder,
+    )
+    net = net_from_args(args, env)
+    keys = run_from_args(args, env)
+    with Runtime(net, keys, WORLD) as rt:
+        return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))
