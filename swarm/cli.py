@@ -104,6 +104,38 @@ def _add_distributed(sub: argparse._SubParsersAction) -> None:
 COMMANDS.append(_add_distributed)
 
 
+def _add_analyze(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "analyze",
+        help="metrics of a trace: formation time, distances, shrink/split, target",
+        description=(
+            "Read an MCAP trace (from swarm simulate or the recorder) and print its metrics:\n"
+            "formation time, minimum distances, collisions, shrink and split intervals,\n"
+            "components, time to target (definitions: docs/trace-format.md).\n\n"
+            "examples:\n"
+            "  swarm analyze runs/paper-fig5.mcap\n"
+            "  swarm analyze runs/paper-fig5.mcap --json\n"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+        ),
+        formatter_class=_formatter,
+    )
+    parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
+    parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    parser.add_argument(
+        "--plots", metavar="DIR", help="write trajectories.png, size.png, distances.png to DIR"
+    )
+
+    def handler(args: argparse.Namespace) -> int:
+        from swarm.analyze_cmd import run_analyze
+
+        return run_analyze(args)
+
+    parser.set_defaults(handler=handler)
+
+
+COMMANDS.append(_add_analyze)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="swarm",
