@@ -10,6 +10,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from swarm.analysis import analyze
+from swarm.analyze_cmd import summary_lines
 from swarm.errors import UserError
 from swarm.keys import Keys, valid_run_id
 from swarm.reference import simulate
@@ -68,4 +70,6 @@ def run_simulate(args: argparse.Namespace) -> int:
         f"({ticks * scenario.sim.dt:.1f} s sim) in {wall:.1f} s wall "
         f"({ticks / max(wall, 1e-9):,.0f} ticks/s)\ntrace: {output}"
     )
+    # Reading the closed file back also proves it is a valid, complete trace.
+    print("\n".join(summary_lines(analyze(output))))
     return 0
