@@ -16,14 +16,17 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
 BUILTIN_PACKAGE = "swarm.scenarios"
 
-Vec2 = tuple[float, float]
-Waypoint = tuple[float, float, float]  # (t [s], x [m], y [m])
-NonNegative = Annotated[float, Field(ge=0.0)]
-Positive = Annotated[float, Field(gt=0.0)]
+# Strict: a TOML string or boolean is not a number (lax pydantic would read "12" or true as
+# one). Finite: TOML allows inf and nan, which would only fail later, deep in the loop.
+Number = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+Vec2 = tuple[Number, Number]
+Waypoint = tuple[Number, Number, Number]  # (t [s], x [m], y [m])
+NonNegative = Annotated[float, Strict(), Field(ge=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
 
 
 class ScenarioError(Exception):
@@ -47,6 +50,12 @@ class Sim(_Strict):
     dt: Positive = 0.01
     duration: Positive = 600.0
     integrator: Literal["zoh", "semi_implicit_euler", "explicit_euler"] = "zoh"
+
+    @model_validator(mode="after")
+    def _countable(self) -> Sim:
+        if not math.isfinite(self.duration / self.dt):
+            raise ValueError(f"duration / dt ({self.duration} / {self.dt}) is not a finite count")
+        return self
 
 
 class Controller(_Strict):
