@@ -1,7 +1,7 @@
 """Metrics of one run, from its trace: what Section V of the paper reads off Figs. 5-9.
 
-:func:`analyze` returns a JSON-ready dict (the keys are listed in :data:`KEYS` and described
-in docs/trace-format.md, "Analysis"). Everything is vectorised over ticks; the pairwise
+:func:`analyze` returns a JSON-ready dict (the keys are :data:`KEYS` then :data:`EXTRA_KEYS`,
+described in docs/trace-format.md, "Analysis"). Everything is vectorised over ticks; the pairwise
 distances are computed in blocks of ticks so N = 100 robots fit in memory.
 
 Definitions (r_k = r_k^alpha and r^alpha from the coordinator's rk message of the same tick):
@@ -46,6 +46,25 @@ KEYS = (
     "max_components",
     "time_to_target_s",
     "final_target_distance",
+)
+# Also returned, for the summary and for scenario checks (docs/trace-format.md).
+EXTRA_KEYS = (
+    "first_obstacle_sensed_s",
+    "robot_collisions",
+    "obstacle_collisions",
+    "collision_radius",
+    "final_rk",
+    "final_components",
+    "time_shrunk_s",
+    "time_split_s",
+    "ticks",
+    "duration_s",
+    "robots",
+    "obstacles",
+    "scenario",
+    "run_id",
+    "incomplete_ticks",
+    "invalid_messages",
 )
 
 

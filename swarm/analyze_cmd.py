@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from swarm.analysis import KEYS, analyze
+from swarm.analysis import analyze
 from swarm.errors import UserError
 from swarm.tracereader import read_run
 
@@ -55,7 +55,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     run = read_run(path, commands=False)
     result = analyze(run)
     if args.json:
-        print(json.dumps({key: result[key] for key in KEYS}, indent=2))
+        print(json.dumps(result, indent=2))
     else:
         print("\n".join(summary_lines(result)))
         if run.incomplete_ticks or run.invalid_messages or run.missing:
