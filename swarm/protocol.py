@@ -126,6 +126,8 @@ KINDS: dict[str, type[Message]] = {
 }
 DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "command"))
 # The version key is ``ver``, not ``v``: ``v`` is the velocity field of State, Obstacles, Sensing.
+# Sensing ids become int64; a larger msgpack uint64 would overflow numpy, not fail validation.
+_MAX_ID = 2**63 - 1
 _HEADER_FIELDS = ("ver", "tick", "t", "sender", "stamp_ns")
 
 
@@ -159,6 +161,10 @@ def _float(data: dict[str, Any], name: str) -> float:
     return float(value)
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
 def _int(data: dict[str, Any], name: str, minimum: int = 0) -> int:
     value = data.get(name)
     if isinstance(value, bool) or not isinstance(value, int):
@@ -172,6 +178,9 @@ def _vectors(data: dict[str, Any], name: str, rows: int | None = None) -> np.nda
     value = data.get(name)
     if not isinstance(value, list):
         raise ProtocolError(f"{name}: expected a list, got {type(value).__name__}")
+    # numpy would read "1", b"1" and True as numbers; on the wire they are wrong types.
+    if not all(isinstance(row, list) and all(map(_is_number, row)) for row in value):
+        raise ProtocolError(f"{name}: expected [x, y] pairs of numbers")
     try:
         array = np.array(value, dtype=float).reshape(-1, 2) if value else np.zeros((0, 2))
     except (TypeError, ValueError):
@@ -226,7 +235,7 @@ def from_wire(kind: str, data: Any) -> Message:
     if cls is Sensing:
         ids = data.get("ids")
         if not isinstance(ids, list) or not all(
-            isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in ids
+            isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= _MAX_ID for i in ids
         ):
             raise ProtocolError("ids: expected a list of non-negative integers")
         p = _vectors(data, "p", len(ids))
