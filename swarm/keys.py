@@ -14,7 +14,13 @@ _RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 
 
 def valid_run_id(run_id: str) -> bool:
-    return bool(_RUN_ID.match(run_id))
+    # fullmatch: with match, "$" also accepts a trailing newline.
+    return bool(_RUN_ID.fullmatch(run_id))
+
+
+def _robot_index(text: str) -> bool:
+    """A robot index exactly as the builders write it: ASCII digits, no leading zero."""
+    return text.isascii() and text.isdigit() and text == str(int(text))
 
 
 @dataclass(frozen=True)
@@ -96,9 +102,9 @@ class Keys:
                 return "state"
             case ["world", "obstacles"]:
                 return "obstacles"
-            case ["world", "sensing", robot] if robot.isdigit():
+            case ["world", "sensing", robot] if _robot_index(robot):
                 return "sensing"
-            case ["agent", robot, ("repulsion" | "command") as kind] if robot.isdigit():
+            case ["agent", robot, ("repulsion" | "command") as kind] if _robot_index(robot):
                 return kind
             case ["coordinator", "rk"]:
                 return "rk"
@@ -106,7 +112,7 @@ class Keys:
                 return "end"
             case ["world" | "coordinator" | "recorder", "tally"]:
                 return "tally"
-            case ["agent", robot, "tally"] if robot.isdigit():
+            case ["agent", robot, "tally"] if _robot_index(robot):
                 return "tally"
             case ["viz", "scene"]:
                 return "scene"
