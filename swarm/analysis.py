@@ -125,12 +125,14 @@ def _components(packed: np.ndarray, n: int, pairs: tuple[np.ndarray, np.ndarray]
     return per_pattern[inverse.reshape(-1)][run_of_tick]
 
 
-def tick_series(run: RunData, collision_radius: float) -> TickSeries:
-    """Pairwise quantities per tick, in blocks of ticks."""
+def tick_series(
+    run: RunData, collision_radius: float, chunk_elements: int = CHUNK_ELEMENTS
+) -> TickSeries:
+    """Pairwise quantities per tick, in blocks of about ``chunk_elements`` pair distances."""
     t, n, m = run.n_ticks, run.n_robots, run.n_obstacles
     i, j = np.triu_indices(n, k=1)
     n_pairs = i.shape[0]
-    block = max(1, CHUNK_ELEMENTS // max(n_pairs, n * m, 1))
+    block = max(1, chunk_elements // max(n_pairs, n * m, 1))
     min_rr = np.full(t, np.inf)
     min_ro = np.full(t, np.inf)
     n_links = np.zeros(t, dtype=np.int64)

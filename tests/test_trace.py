@@ -1,0 +1,257 @@
+"""The trace: a simulate run read back bit for bit, its layout, bad files, and Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from swarm.cli import main
+from swarm.errors import UserError
+from swarm.keys import Keys
+from swarm.protocol import Header, Rk, State
+from swarm.reference import simulate
+from swarm.scenario import load_scenario
+from swarm.scene import SCENE_UPDATE_JSONSCHEMA
+from swarm.trace import METADATA_NAME, TraceWriter
+from swarm.tracereader import read_run
+from swarm.tracing import tick_messages
+
+DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
+RUN_ID = "trace-test"
+
+
+@pytest.fixture(scope="module")
+def trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("trace") / "fig5.mcap"
+    args = ["simulate", "paper-fig5", "-o", str(path), "--duration", str(DURATION)]
+    assert main([*args, "--run-id", RUN_ID, "--no-progress"]) == 0
+    return path
+
+
+def _check(schema: dict[str, Any], value: Any, where: str = "$") -> None:
+    """Enough of JSON Schema for Foxglove's schemas: type, required, properties, items, oneOf."""
+    types = {"object": dict, "array": list, "string": str, "boolean": bool}
+    kind = schema.get("type")
+    if kind in ("number", "integer"):
+        assert isinstance(value, int | float) and not isinstance(value, bool), where
+        assert kind == "number" or isinstance(value, int), where
+    elif kind is not None:
+        assert isinstance(value, types[kind]), f"{where}: expected {kind}"
+    if "oneOf" in schema:
+        assert any(option.get("const") == value for option in schema["oneOf"]), where
+    if isinstance(value, dict):
+        for key in schema.get("required", []):
+            assert key in value, f"{where}: missing {key}"
+        for key, item in value.items():
+            assert key in schema["properties"], f"{where}: unknown {key}"
+            _check(schema["properties"][key], item, f"{where}.{key}")
+    if isinstance(value, list):
+        for n, item in enumerate(value):
+            _check(schema["items"], item, f"{where}[{n}]")
+
+
+def test_positions_and_every_decoded_field_equal_the_reference_bit_for_bit(trace: Path) -> None:
+    scenario = load_scenario("paper-fig5", duration=DURATION).scenario
+    records = list(simulate(scenario))
+    run = read_run(trace)
+    assert run.n_ticks == len(records) == scenario.n_ticks
+    assert (run.incomplete_ticks, run.invalid_messages, run.missing) == (0, 0, {})
+    np.testing.assert_array_equal(run.tick, np.arange(len(records)))
+    # array_equal on float64: equal bit for bit (no NaNs are involved)
+    assert np.array_equal(run.p, np.stack([r.obs.p for r in records]))
+    assert np.array_equal(run.v, np.stack([r.obs.v for r in records]))
+    assert np.array_equal(run.t, np.array([r.obs.t for r in records]))
+    assert np.array_equal(run.target_p, np.stack([r.obs.target_p for r in records]))
+    assert np.array_equal(run.obstacle_p, np.stack([r.obs.obstacle_p for r in records]))
+    assert np.array_equal(run.r_k, np.array([r.adaptation.r_k for r in records]))
+    assert np.array_equal(run.r_alpha, np.array([r.adaptation.r_alpha for r in records]))
+    assert np.array_equal(run.k_d, np.array([r.adaptation.k_d for r in records]))
+    assert run.u is not None and np.array_equal(run.u, np.stack([r.u for r in records]))
+    sensed = np.stack([r.obs.sensed.sum(axis=1) for r in records])
+    assert run.sensed_count is not None and np.array_equal(run.sensed_count, sensed)
+    # the robots move, so equality is not between two constant arrays
+    assert not np.array_equal(run.p[0], run.p[-1])
+
+
+def test_the_file_has_its_metadata_attachments_and_a_valid_scene_channel(trace: Path) -> None:
+    with trace.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: a for a in reader.iter_attachments()}
+        scenes = [
+            (schema, channel, message)
+            for schema, channel, message in reader.iter_messages(topics=[Keys(RUN_ID).scene()])
+        ]
+    meta = metadata[METADATA_NAME]
+    assert meta["run_id"] == RUN_ID and meta["scenario"] == "paper-fig5"
+    assert meta["robots"] == "4" and meta["obstacles"] == "4" and meta["producer"]
+    config = json.loads(meta["config"])
+    assert config["sim"]["duration"] == DURATION
+    assert attachments["scenario.toml"].media_type == "application/toml"
+    assert b"paper-fig5" in attachments["scenario.toml"].data
+    assert json.loads(attachments["scenario.resolved.json"].data) == config
+    every = round(config["trace"]["scene_period"] / config["sim"]["dt"])
+    ticks = round(DURATION / config["sim"]["dt"])
+    assert len(scenes) == -(-ticks // every)  # ticks 0, every, 2 every, ... below ticks
+    schema, channel, _ = scenes[0]
+    assert channel.message_encoding == "json"
+    assert schema is not None and schema.name == "foxglove.SceneUpdate"
+    assert schema.encoding == "jsonschema"
+    assert json.loads(schema.data) == SCENE_UPDATE_JSONSCHEMA
+    assert SCENE_UPDATE_JSONSCHEMA["title"] == "foxglove.SceneUpdate"
+    for _, _, message in scenes:
+        scene = json.loads(message.data)
+        _check(SCENE_UPDATE_JSONSCHEMA, scene)
+        ids = [entity["id"] for entity in scene["entities"]]
+        assert ids == ["robots", "links", "obstacles", "target", "label"]
+        assert len(scene["entities"][0]["spheres"]) == 4
+    # The channel counts cover every channel, one message per tick on each data channel.
+    run = read_run(trace, commands=False)
+    assert run.u is None
+    data = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
+    assert len(data) == 3 + 3 * 4 and set(data.values()) == {run.n_ticks}
+
+
+def _write_interleaved(path: Path, drop_rk_at: int, garbage_at: int) -> list[Any]:
+    """A short trace written in shuffled order, as a recorder might receive it."""
+    loaded = load_scenario("paper-fig5", duration=0.5)
+    keys = Keys("shuffled")
+    records = list(simulate(loaded.scenario))
+    messages = [
+        (key, message)
+        for record in records
+        for key, message in tick_messages(keys, record, 1_000)
+        if not (isinstance(message, Rk) and message.header.tick == drop_rk_at)
+    ]
+    random.Random(7).shuffle(messages)
+    with TraceWriter(path, keys, loaded, producer="test") as writer:
+        for n, (key, message) in enumerate(messages):
+            writer.write(key, message, log_ns=2_000 + n)
+            if n == garbage_at:
+                writer.write_raw(keys.state(), b"\xc1 not msgpack", 1_000)
+    return records
+
+
+def test_messages_are_aligned_by_tick_not_by_file_order(tmp_path: Path) -> None:
+    path = tmp_path / "shuffled.mcap"
+    records = _write_interleaved(path, drop_rk_at=10, garbage_at=5)
+    run = read_run(path)
+    kept = [r for r in records if r.obs.tick != 10]
+    assert run.tick.tolist() == [r.obs.tick for r in kept]
+    assert np.array_equal(run.p, np.stack([r.obs.p for r in kept]))
+    assert np.array_equal(run.u, np.stack([r.u for r in kept]))
+    assert run.incomplete_ticks == 1  # tick 10 has a state but no rk
+    assert run.invalid_messages == 1
+
+
+def test_a_state_for_a_tick_seen_twice_keeps_the_first(tmp_path: Path) -> None:
+    path = tmp_path / "dup.mcap"
+    loaded = load_scenario("paper-fig5", duration=0.02)
+    keys = Keys("dup")
+    records = list(simulate(loaded.scenario))
+    with TraceWriter(path, keys, loaded, producer="test") as writer:
+        for record in records:
+            for key, message in tick_messages(keys, record, 1):
+                writer.write(key, message)
+        first = records[0].obs
+        h = Header(0, 0.0, "world", 1)
+        writer.write(keys.state(), State(h, first.p + 1.0, first.v, first.target_p, first.target_v))
+    run = read_run(path)
+    assert run.duplicate_messages == 1
+    assert np.array_equal(run.p[0], first.p)
+
+
+def test_a_truncated_file_is_one_line_user_error(trace: Path, tmp_path: Path) -> None:
+    data = trace.read_bytes()
+    for size in (4, 100, len(data) // 2, len(data) - 10):
+        cut = tmp_path / f"cut{size}.mcap"
+        cut.write_bytes(data[:size])
+        with pytest.raises(UserError) as caught:
+            read_run(cut)
+        assert "\n" not in str(caught.value) and str(cut) in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", b"garbage, not MCAP\n" * 10, b"\x89MCAP0\r\n" + bytes(range(256)) * 4],
+    ids=["empty", "text", "magic-then-noise"],
+)
+def test_garbage_is_one_line_user_error(tmp_path: Path, content: bytes) -> None:
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    with pytest.raises(UserError) as caught:
+        read_run(path)
+    assert "\n" not in str(caught.value)
+
+
+def test_an_mcap_file_that_is_not_a_swarm_trace_is_a_user_error(tmp_path: Path) -> None:
+    path = tmp_path / "other.mcap"
+    with path.open("wb") as f:
+        writer = Writer(f)
+        writer.start()
+        channel = writer.register_channel("/chatter", "json", 0)
+        writer.add_message(channel, log_time=1, data=b"{}", publish_time=1)
+        writer.finish()
+    with pytest.raises(UserError, match="not a swarm trace"):
+        read_run(path)
+    with pytest.raises(UserError, match=r"(?i)no such file"):
+        read_run(tmp_path / "missing.mcap")
+
+
+def test_swarm_analyze_on_a_bad_file_prints_one_line_and_exits_2(tmp_path: Path) -> None:
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n\x01")
+    done = subprocess.run(
+        [sys.executable, "-m", "swarm.cli", "analyze", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert done.stdout == "" and done.stderr.count("\n") == 1
+    assert done.stderr.startswith("swarm: error:")
+
+
+def test_ctrl_c_mid_run_leaves_a_readable_trace(tmp_path: Path) -> None:
+    path = tmp_path / "interrupted.mcap"
+    # A full-length run (60,000 ticks): it cannot finish before the signal arrives.
+    cmd = [sys.executable, "-m", "swarm.cli", "simulate", "paper-fig5", "-o", str(path)]
+    proc = subprocess.Popen(
+        [*cmd, "--no-progress"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+    )
+    try:
+        # Synchronise on the file: the writer has flushed its first chunks (MCAP chunks are
+        # ~1 MB), so the run is well under way. Poll, with a generous overall limit.
+        deadline = time.monotonic() + 120
+        while not (path.exists() and path.stat().st_size > 2_000_000):
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline, "the trace never grew"
+            time.sleep(0.02)  # polling interval, not synchronisation
+        os.kill(proc.pid, signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    run = read_run(path)
+    assert 0 < run.n_ticks < 60_000
+    assert run.tick.tolist() == list(range(run.n_ticks))
+    assert run.incomplete_ticks <= 1  # at most the tick being written when the signal came
