@@ -1,0 +1,56 @@
+"""Shared fixtures: Table I's controller, and the real CLI run as a subprocess."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from swarm.scenario import Controller
+
+# A small valid scenario: two robots 15 m apart, the target far away, no obstacles.
+MINIMAL_SCENARIO = """\
+[robots]
+positions = [[0.0, 0.0], [15.0, 0.0]]
+
+[target]
+position = [100.0, 0.0]
+"""
+
+
+@pytest.fixture
+def ctrl() -> Controller:
+    """Table I with the documented defaults for what the paper leaves open."""
+    return Controller()
+
+
+@pytest.fixture
+def swarm_cli(tmp_path: Path) -> Callable[..., subprocess.CompletedProcess[str]]:
+    """Run ``python -m swarm.cli ARGS`` in ``tmp_path``; never raises on a non-zero exit."""
+
+    def run(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "swarm.cli", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+
+    return run
+
+
+@pytest.fixture
+def write_scenario(tmp_path: Path) -> Callable[[str, str], Path]:
+    """Write TOML text to ``tmp_path/NAME`` and return the path."""
+
+    def write(text: str, name: str = "scenario.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    return write
