@@ -204,7 +204,8 @@ def _vector(data: dict[str, Any], name: str) -> np.ndarray:
 
 def _header(data: dict[str, Any]) -> Header:
     version = data.get("ver")
-    if version != SCHEMA_VERSION:
+    # type() is int: True and 1.0 both compare equal to 1.
+    if type(version) is not int or version != SCHEMA_VERSION:
         raise ProtocolError(f"ver: schema version {version!r}, expected {SCHEMA_VERSION}")
     sender = data.get("sender")
     if not isinstance(sender, str) or not sender or len(sender) > 64:
