@@ -32,14 +32,26 @@ def _stride(t: int) -> int:
 
 
 def _snapshot_ticks(run: RunData, analysis: dict[str, Any]) -> list[int]:
-    """Evenly spaced instants, plus the closest approach to an obstacle if it is not near one."""
-    ticks = np.linspace(0, run.n_ticks - 1, SNAPSHOTS).round().astype(int).tolist()
+    """Evenly spaced instants plus the closest approach to an obstacle, keeping only those
+    whose formations do not overlap on the plot (the last instant always stays)."""
+    candidates = np.linspace(0, run.n_ticks - 1, SNAPSHOTS).round().astype(int).tolist()
     when = analysis.get("min_obstacle_distance_time_s")
     if when is not None:
-        k = min(run.n_ticks - 1, int(np.searchsorted(run.t, when)))
-        if min(abs(k - other) for other in ticks) > run.n_ticks / (4 * SNAPSHOTS):
-            ticks.append(k)
-    return sorted(set(ticks))
+        candidates.append(min(run.n_ticks - 1, int(np.searchsorted(run.t, when))))
+    centre = run.p.mean(axis=1)
+    reach = np.linalg.norm(run.p - centre[:, None], axis=-1).max(axis=1)
+
+    def apart(a: int, b: int) -> bool:
+        return float(np.linalg.norm(centre[a] - centre[b])) > 1.1 * (reach[a] + reach[b])
+
+    kept: list[int] = []
+    for k in sorted(set(candidates)):
+        if all(apart(k, other) for other in kept):
+            kept.append(k)
+    last = run.n_ticks - 1
+    if last not in kept:
+        kept = [k for k in kept if apart(k, last)] + [last]
+    return sorted(set(kept))
 
 
 def _extent(run: RunData) -> tuple[float, float, float, float]:
@@ -99,12 +111,14 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
                 ms=9,
                 label="obstacle, $r^\\beta$" if o == 0 else None,
             )
+    crowded = run.n_robots > 20
+    link_width, dot = (0.4, 8) if crowded else (1.1, 22)
     for k in _snapshot_ticks(run, analysis):
         p = run.p[k]
         pairs = neighbour_pairs(p, float(run.r_alpha[k]))
         if len(pairs):
-            ax.add_collection(LineCollection(p[pairs], colors="black", linewidths=1.1))
-        ax.scatter(*p.T, s=22, c=colors, edgecolors="black", linewidths=0.5, zorder=3)
+            ax.add_collection(LineCollection(p[pairs], colors="black", linewidths=link_width))
+        ax.scatter(*p.T, s=dot, c=colors, edgecolors="black", linewidths=0.4, zorder=3)
         ax.annotate(
             f"{run.t[k]:.0f} s",
             p.max(axis=0),
@@ -113,7 +127,8 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
             fontsize=8,
         )
     ax.plot([], [], "-o", color="black", ms=4, lw=1.1, label="formation ($\\alpha$-links)")
-    ax.plot(*run.p[0].T, "o", mfc="none", mec="gray", ms=9, label="start")
+    if not crowded:
+        ax.plot(*run.p[0].T, "o", mfc="none", mec="gray", ms=9, label="start")
     pad = 0.04 * max(x1 - x0, y1 - y0)
     ax.set_xlim(x0 - pad, x1 + pad)
     ax.set_ylim(y0 - pad, y1 + pad)
