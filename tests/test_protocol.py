@@ -1,0 +1,429 @@
+"""swarm.protocol: every message round-trips; every malformed payload is a ProtocolError.
+
+And swarm.keys: every key maps back to its kind, foreign keys to None, bad run ids are refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import random
+from dataclasses import fields
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+
+from swarm.keys import Keys, valid_run_id
+from swarm.protocol import (
+    KINDS,
+    SCHEMA_VERSION,
+    Command,
+    End,
+    Header,
+    Message,
+    Obstacles,
+    ProtocolError,
+    Repulsion,
+    Rk,
+    Sensing,
+    State,
+    Tally,
+    decode,
+    encode,
+    to_wire,
+)
+
+H = Header(tick=42, t=0.42, sender="world", stamp_ns=1_700_000_000_123_456_789)
+# Values chosen so that a float32 or decimal detour anywhere would change their bits.
+P = np.array([[0.1, -2.0 / 3.0], [1e-300, 123456.789], [-0.0, np.pi]])
+V = np.array([[1.0 / 3.0, 0.2], [-5e-324, 7.0], [2.0**60, -1.5]])
+
+SAMPLES: dict[str, Message] = {
+    "state": State(H, P, V, np.array([400.0, 300.1]), np.array([0.3, -0.2])),
+    "obstacles": Obstacles(H, P, V),
+    "sensing": Sensing(H, 3, np.array([0, 4, 11]), P, V),
+    "repulsion": Repulsion(Header(42, 0.42, "agent/3", 5), 3, 35.08148148148148, 2.0),
+    "rk": Rk(Header(42, 0.42, "coordinator", 6), 16.000000000000004, 24.0, 33.739),
+    "command": Command(Header(42, 0.42, "agent/3", 7), 3, np.array([-0.96, 1e-17])),
+    "end": End(H, 43, "complete", True),
+    "tally": Tally(Header(42, 0.42, "agent/3", 8), {"swarm/r/agent/3/command": 43}),
+}
+EMPTY = {
+    "state": State(H, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(2), np.zeros(2)),
+    "obstacles": Obstacles(H, np.zeros((0, 2)), np.zeros((0, 2))),
+    "sensing": Sensing(H, 0, np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2))),
+    "tally": Tally(H, {}),
+}
+
+
+def assert_same_message(a: Message, b: Message) -> None:
+    assert type(a) is type(b)
+    assert a.header == b.header
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert isinstance(y, np.ndarray), f.name
+            assert x.shape == y.shape and x.tobytes() == y.astype(x.dtype).tobytes(), f.name
+        else:
+            assert type(x) is type(y) and x == y, f.name
+
+
+def wire(kind: str) -> dict[str, Any]:
+    return copy.deepcopy(to_wire(SAMPLES[kind]))
+
+
+def pack(data: Any) -> bytes:
+    return msgpack.packb(data, use_bin_type=True)
+
+
+def rejects(kind: str, payload: bytes) -> str:
+    with pytest.raises(ProtocolError) as info:
+        decode(kind, payload)
+    return str(info.value)
+
+
+def test_every_kind_has_a_sample() -> None:
+    assert set(SAMPLES) == set(KINDS)
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_round_trip_is_bit_exact(kind: str) -> None:
+    message = SAMPLES[kind]
+    assert message.kind == kind
+    back = decode(kind, encode(message))
+    assert_same_message(message, back)
+    assert encode(back) == encode(message)
+
+
+@pytest.mark.parametrize("kind", sorted(EMPTY))
+def test_round_trip_of_empty_collections(kind: str) -> None:
+    assert_same_message(EMPTY[kind], decode(kind, encode(EMPTY[kind])))
+
+
+def test_header_is_on_the_wire() -> None:
+    data = msgpack.unpackb(encode(SAMPLES["state"]))
+    assert data["ver"] == SCHEMA_VERSION
+    assert (data["tick"], data["t"], data["sender"], data["stamp_ns"]) == (
+        42, 0.42, "world", 1_700_000_000_123_456_789,
+    )  # fmt: skip
+    assert data["v"] == V.tolist()  # the velocity, not clobbered by the version
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xc1",
+        b"\xff\xff\xff",
+        b"\x92\x01",
+        b"\x81\xa1",
+        b"\x81\x01\x02",
+        b"\x82" + b"\x00" * 3,
+    ]
+    + [pack(x) for x in (None, 1, 1.5, "state", [1, 2], b"raw", True)],
+)
+def test_garbage_is_a_protocol_error(payload: bytes) -> None:
+    for kind in KINDS:
+        rejects(kind, payload)
+
+
+def test_trailing_bytes_and_truncation() -> None:
+    good = encode(SAMPLES["state"])
+    rejects("state", good + b"\x00")
+    for cut in range(len(good)):
+        rejects("state", good[:cut])
+
+
+def test_unknown_kind() -> None:
+    assert "unknown message kind" in rejects("bogus", encode(SAMPLES["rk"]))
+
+
+@pytest.mark.parametrize("version", [0, 2, -1, "1", 1.0, True, None, [1]])
+def test_wrong_version(version: Any) -> None:
+    data = wire("rk")
+    data["ver"] = version
+    assert "ver" in rejects("rk", pack(data))
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_every_missing_field(kind: str) -> None:
+    for name in wire(kind):
+        data = wire(kind)
+        del data[name]
+        rejects(kind, pack(data))
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_unknown_fields(kind: str) -> None:
+    for extra in ("extra", "V", "header", b"tick"):
+        data = wire(kind)
+        data[extra] = 1
+        assert "unknown fields" in rejects(kind, pack(data))
+
+
+# A value of each wrong type for each field; every one of them must be refused.
+NOT_A_NUMBER: list[Any] = ["1.0", b"1", None, [], {}, True, False, [1.0]]
+NOT_AN_INT: list[Any] = [*NOT_A_NUMBER, 1.0, 1.5]
+NOT_VECTORS: list[Any] = [
+    None, "[[1, 2]]", 1.0, {}, [1.0, 2.0], [[1.0]], [[1.0, 2.0, 3.0]], [[1.0, 2.0], [3.0]],
+    [["1", 2.0]], [[b"1", 2.0]], [[True, 2.0]], [[None, 2.0]], [[[1.0], 2.0]], [[{}, 1.0]],
+    [(1.0, 2.0, 3.0, 4.0)],
+]  # fmt: skip
+NOT_A_VECTOR: list[Any] = [
+    None, [], [1.0], [1.0, 2.0, 3.0], ["1", 2.0], [True, 1.0], [[1.0, 2.0]], "xy", {"x": 1},
+]  # fmt: skip
+WRONG: dict[str, list[Any]] = {
+    "tick": NOT_AN_INT,
+    "stamp_ns": NOT_AN_INT,
+    "t": NOT_A_NUMBER,
+    "sender": [None, "", "x" * 65, 1, b"world", ["world"]],
+    "p": NOT_VECTORS,
+    "v": NOT_VECTORS,
+    "target_p": NOT_A_VECTOR,
+    "target_v": NOT_A_VECTOR,
+    "u": NOT_A_VECTOR,
+    "robot": NOT_AN_INT,
+    "ids": [None, 1, [1.0, 2.0, 3.0], [True, 1, 2], ["0", 1, 2], [0, 1], [0, 1, 2, 3]],
+    "magnitude_sum": NOT_A_NUMBER,
+    "count": NOT_A_NUMBER,
+    "r_k": NOT_A_NUMBER,
+    "r_alpha": NOT_A_NUMBER,
+    "k_d": NOT_A_NUMBER,
+    "ticks": NOT_AN_INT,
+    "reason": [None, 1, b"complete", "x" * 1001, ["complete"]],
+    "ok": [1, 0, "true", None, 1.0],
+    "counts": [None, [], {"k": -1}, {"k": True}, {"k": 1.0}, {"k": "1"}, {"k": None}],
+}
+
+
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_wrong_types(kind: str) -> None:
+    for name in wire(kind):
+        if name == "ver":
+            continue  # test_wrong_version
+        for value in WRONG[name]:
+            data = wire(kind)
+            data[name] = value
+            rejects(kind, pack(data))
+
+
+@pytest.mark.parametrize("element", ["1.0", b"1", True, None, [1.0], {}])
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_wrong_element_types_inside_vectors(kind: str, element: Any) -> None:
+    # One element of one row, so every shape still matches: only the type is wrong.
+    for name, value in wire(kind).items():
+        if name in ("ver", "counts") or not isinstance(value, list) or not value:
+            continue
+        for row in range(len(value)):
+            data = wire(kind)
+            if isinstance(value[0], list):
+                data[name][row][1] = element
+            else:
+                data[name][row] = element
+            rejects(kind, pack(data))
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("kind", sorted(SAMPLES))
+def test_non_finite_numbers(kind: str, bad: float) -> None:
+    for name, value in wire(kind).items():
+        if isinstance(value, float):
+            data = wire(kind)
+            data[name] = bad
+            rejects(kind, pack(data))
+        elif isinstance(value, list) and value and isinstance(value[0], list):
+            for row in range(len(value)):
+                for col in (0, 1):
+                    data = wire(kind)
+                    data[name][row][col] = bad
+                    assert "not finite" in rejects(kind, pack(data))
+        elif isinstance(value, list) and len(value) == 2 and isinstance(value[0], float):
+            for col in (0, 1):
+                data = wire(kind)
+                data[name][col] = bad
+                rejects(kind, pack(data))
+
+
+def test_mismatched_shapes() -> None:
+    # v has one row fewer than p: a State or Obstacles for a different N.
+    for kind in ("state", "obstacles"):
+        data = wire(kind)
+        data["v"] = data["v"][:-1]
+        assert "rows" in rejects(kind, pack(data))
+    # Sensing: 3 ids but 2 positions.
+    data = wire("sensing")
+    data["p"] = data["p"][:2]
+    assert "rows" in rejects("sensing", pack(data))
+
+
+@pytest.mark.parametrize(("kind", "name"), [("rk", "tick"), ("rk", "stamp_ns"),
+                                            ("command", "robot"), ("sensing", "robot"),
+                                            ("end", "ticks"), ("repulsion", "robot")])  # fmt: skip
+def test_negative_integers(kind: str, name: str) -> None:
+    data = wire(kind)
+    data[name] = -1
+    assert name in rejects(kind, pack(data))
+
+
+def test_negative_and_oversized_sensing_ids() -> None:
+    for ids in ([0, -1, 2], [0, 1, 2**63], [0, 1, 2**64 - 1]):
+        data = wire("sensing")
+        data["ids"] = ids
+        assert "ids" in rejects("sensing", pack(data))
+
+
+@pytest.mark.parametrize("name", ["tick", "stamp_ns", "robot"])
+def test_bool_is_not_an_int(name: str) -> None:
+    # True == 1 and isinstance(True, int) in Python; on the wire a boolean is a boolean.
+    data = wire("command")
+    data[name] = True
+    assert name in rejects("command", pack(data))
+
+
+def test_ints_where_floats_are_expected_are_accepted() -> None:
+    # msgpack encodes 3.0 from other languages as the integer 3 sometimes; that is a number.
+    data = wire("rk")
+    data["r_k"], data["t"] = 16, 0
+    message = decode("rk", pack(data))
+    assert message.r_k == 16.0 and type(message.r_k) is float and message.header.t == 0.0
+    data = wire("command")
+    data["u"] = [1, -2]
+    assert decode("command", pack(data)).u.tolist() == [1.0, -2.0]
+
+
+def _random_value(rng: random.Random, depth: int = 0) -> Any:
+    choice = rng.randrange(12 if depth < 3 else 8)
+    if choice == 0:
+        return None
+    if choice == 1:
+        return rng.choice([True, False])
+    if choice == 2:
+        return rng.choice([0, 1, -1, 2**63 - 1, 2**64 - 1, -(2**63), rng.randrange(-100, 100)])
+    if choice == 3:
+        return rng.choice([0.0, -0.0, 1.5, math.nan, math.inf, -math.inf, 1e308, 5e-324])
+    if choice == 4:
+        return rng.choice(["", "world", "x" * 70, "\u00e9\u2603", "ver"])
+    if choice == 5:
+        return bytes(rng.randrange(256) for _ in range(rng.randrange(5)))
+    if choice == 6:
+        return msgpack.ExtType(rng.randrange(128), b"\x00\x01")
+    if choice == 7:
+        return rng.random()
+    if choice in (8, 9):
+        return [_random_value(rng, depth + 1) for _ in range(rng.randrange(4))]
+    return {rng.choice(["p", "v", "tick", "ids", "x"]): _random_value(rng, depth + 1)}
+
+
+def _decode_or_protocol_error(kind: str, payload: bytes) -> Message | None:
+    try:
+        message = decode(kind, payload)
+    except ProtocolError:
+        return None
+    # Anything accepted is a proper message that survives its own round trip.
+    assert type(message) is KINDS[kind]
+    assert_same_message(message, decode(kind, encode(message)))
+    return message
+
+
+def test_fuzz_decode_only_raises_protocol_error() -> None:
+    rng = random.Random(20251213)
+    accepted = 0
+    for _ in range(3000):
+        kind = rng.choice(sorted(SAMPLES))
+        good = encode(SAMPLES[kind])
+        mode = rng.randrange(4)
+        if mode == 0:  # flip, drop or insert a few bytes of a valid payload
+            payload = bytearray(good)
+            for _ in range(rng.randrange(1, 4)):
+                at = rng.randrange(len(payload))
+                op = rng.randrange(3)
+                if op == 0:
+                    payload[at] = rng.randrange(256)
+                elif op == 1:
+                    del payload[at]
+                else:
+                    payload.insert(at, rng.randrange(256))
+            payload = bytes(payload)
+        elif mode == 1:  # replace one field by a random value
+            data = wire(kind)
+            data[rng.choice(sorted(data))] = _random_value(rng)
+            payload = pack(data)
+        elif mode == 2:  # a random structure
+            payload = pack(_random_value(rng))
+        else:  # random bytes
+            payload = bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
+        # Decoded as its own kind and as another one.
+        for as_kind in (kind, rng.choice(sorted(SAMPLES))):
+            accepted += _decode_or_protocol_error(as_kind, payload) is not None
+    # Byte flips in float mantissas stay valid; so some, but not most, get through.
+    assert 0 < accepted < 3000
+
+
+# --- swarm.keys ---------------------------------------------------------------------------
+
+
+def test_kind_of_every_key() -> None:
+    keys = Keys("run-1")
+    expected = {
+        keys.state(): "state",
+        keys.obstacles(): "obstacles",
+        keys.sensing(0): "sensing",
+        keys.sensing(99): "sensing",
+        keys.repulsion(7): "repulsion",
+        keys.rk(): "rk",
+        keys.command(12): "command",
+        keys.scene(): "scene",
+        keys.end(): "end",
+        keys.tally("world"): "tally",
+        keys.tally("coordinator"): "tally",
+        keys.tally("recorder"): "tally",
+        keys.tally("agent/3"): "tally",
+    }
+    for key, kind in expected.items():
+        assert key.startswith("swarm/run-1/"), key
+        assert keys.kind_of(key) == kind, key
+    # Every message kind has a key (scene is the recorder's JSON channel, not a message).
+    assert set(expected.values()) - {"scene"} == set(KINDS)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "swarm/other/world/state",  # another run
+        "swarm/run-10/world/state",  # a run whose id extends ours
+        "swarm/run-1",
+        "swarm/run-1/",
+        "elsewhere/run-1/world/state",
+        "swarm/run-1/world/state/extra",
+        "swarm/run-1/world/sensing",
+        "swarm/run-1/world/sensing/x",
+        "swarm/run-1/world/sensing/-1",
+        "swarm/run-1/world/sensing/\u00b2",  # str.isdigit() says yes; int() says no
+        "swarm/run-1/agent/007/command",  # no builder writes a leading zero
+        "swarm/run-1/agent/3/unknown",
+        "swarm/run-1/agent/command",
+        "swarm/run-1/coordinator/rk/0",
+        "swarm/run-1/robot/tally",
+        "swarm/run-1/alive/world",
+        "swarm/run-1/world/config",
+    ],
+)
+def test_foreign_keys(key: str) -> None:
+    assert Keys("run-1").kind_of(key) is None
+
+
+@pytest.mark.parametrize(
+    "run", ["", "a/b", "a*", "**", "a b", "x" * 65, "\u00e9", "abc\n", "a$", "a.b", "swarm/x"]
+)
+def test_invalid_run_ids(run: str) -> None:
+    assert not valid_run_id(run)
+    with pytest.raises(ValueError, match="run id"):
+        Keys(run)
+
+
+@pytest.mark.parametrize("run", ["a", "x" * 64, "paper-fig5-a1b2c3", "Run_2"])
+def test_valid_run_ids(run: str) -> None:
+    assert valid_run_id(run)
+    assert Keys(run).all() == f"swarm/{run}/**"
