@@ -260,6 +260,10 @@ def scaled_positions(
     golden_angle = math.pi * (3.0 - math.sqrt(5.0))
     k = 0
     while len(kept) < n:
+        if k > 100 * n + 10_000:  # e.g. a clearance so large that no spiral point clears it
+            raise ScenarioError(
+                "--robots", "robots", f"cannot place {n} robots clear of the obstacles"
+            )
         radius = spacing * math.sqrt(k + 0.5)
         point = (cx + radius * math.cos(k * golden_angle), cy + radius * math.sin(k * golden_angle))
         k += 1
@@ -285,11 +289,13 @@ def _scale_robots(data: dict[str, Any], n: int) -> None:
             point = obstacle.get("position") or (obstacle.get("waypoints") or [[0, 0, 0]])[0][1:]
             obstacle_points.append(tuple(point))  # type: ignore[arg-type]
     clearance = float(controller.get("r_beta", Controller().r_beta))
+    given = len(robots["positions"])
     robots["positions"] = scaled_positions(
         robots["positions"], n, spacing, obstacle_points, clearance
     )
     velocities = robots.get("velocities")
-    if isinstance(velocities, list):
+    # Only a consistent list is resized; otherwise validation reports the file's mismatch.
+    if isinstance(velocities, list) and len(velocities) == given:
         robots["velocities"] = (velocities + [[0.0, 0.0]] * n)[:n]
 
 
@@ -311,7 +317,13 @@ def load_scenario(
     if duration is not None:
         _apply_override(data, ["sim", "duration"], duration)
     if robots is not None:
-        _scale_robots(data, robots)
+        try:
+            _scale_robots(data, robots)
+        except (TypeError, ValueError, IndexError, AttributeError):
+            # Scaling reads robots, controller and obstacles before validation; if they are
+            # malformed, validation names the field (and if it does not, this is a bug).
+            validate_scenario(data, source)
+            raise
     return LoadedScenario(validate_scenario(data, source), source, text)
 
 
