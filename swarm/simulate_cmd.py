@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from tqdm import tqdm
@@ -28,6 +32,28 @@ def default_run_id(name: str) -> str:
     return f"{safe}-{secrets.token_hex(3)}"
 
 
+@contextmanager
+def _stop_between_ticks() -> Iterator[threading.Event]:
+    """SIGINT/SIGTERM set an event instead of raising mid-write.
+
+    A KeyboardInterrupt raised inside the MCAP writer can leave half a record in the file,
+    which the summary written on close then follows: a corrupt trace. The loop checks the
+    event between ticks, so the file always ends with whole ticks and a valid summary.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
     scenario = loaded.scenario
@@ -46,8 +72,12 @@ def run_simulate(args: argparse.Namespace) -> int:
         writer = TraceWriter(output, keys, loaded, producer="swarm simulate")
     except OSError as exc:
         raise UserError(f"{output}: {exc.strerror or exc}") from None
-    with writer, tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar:
-        for record in simulate(scenario):
+    with (
+        _stop_between_ticks() as stop,
+        writer,
+        tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
+    ):
+        for record in simulate(scenario, should_stop=stop.is_set):
             stamp = time.time_ns()
             for key, message in tick_messages(keys, record, stamp):
                 writer.write(key, message, log_ns=stamp)
@@ -64,6 +94,9 @@ def run_simulate(args: argparse.Namespace) -> int:
             if ticks % PROGRESS_EVERY == 0:
                 bar.update(PROGRESS_EVERY)
         bar.update(ticks % PROGRESS_EVERY)
+    if stop.is_set():
+        print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
+        raise KeyboardInterrupt
     wall = time.perf_counter() - started
     print(
         f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
