@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -111,15 +112,20 @@ def _read(f: BinaryIO, n: int) -> bytes:
 
 def _records(f: BinaryIO) -> Iterator[tuple[int, bytes]]:
     """(opcode, content) of the top-level records this reader uses, up to the footer."""
+    size = os.fstat(f.fileno()).st_size
     if f.read(len(MAGIC)) != MAGIC:
         raise McapError("no MCAP magic at the start")
     while True:
         head = f.read(_RECORD_HEAD.size)
-        if not head:
-            raise _Truncated
         if len(head) != _RECORD_HEAD.size:
             raise _Truncated
         opcode, length = _RECORD_HEAD.unpack(head)
+        if f.tell() + length > size:
+            # Past the end: a cut file, or a garbled length (e.g. half a record followed by
+            # more records); never try to allocate it.
+            raise McapError(
+                f"record 0x{opcode:02x} of {length} bytes runs past the end of the file"
+            )
         if opcode in (OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_FOOTER):
             yield opcode, _read(f, length)
             if opcode == OP_FOOTER:
@@ -230,7 +236,7 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
             ) from None
         # The mcap package raises its own errors, struct and Unicode errors on a cut or
         # garbled record, and zstandard/lz4 errors on a corrupt chunk: all mean the same.
-        except (McapError, struct.error, EOFError, ValueError, OSError) as exc:
+        except (McapError, struct.error, EOFError, ValueError, OSError, OverflowError) as exc:
             raise UserError(f"{path}: not a readable MCAP file ({_reason(exc)})") from None
         except Exception as exc:  # zstandard.ZstdError and lz4 errors share no base class
             if type(exc).__module__.split(".")[0] not in {"zstandard", "lz4", "_lz4"}:

@@ -183,12 +183,23 @@ def test_a_truncated_file_is_one_line_user_error(trace: Path, tmp_path: Path) ->
         with pytest.raises(UserError) as caught:
             read_run(cut)
         assert "\n" not in str(caught.value) and str(cut) in str(caught.value)
+    # Half a record and then a valid summary: what an interrupt inside the writer leaves.
+    for size in (300, len(data) // 3, len(data) // 2):
+        spliced = tmp_path / f"spliced{size}.mcap"
+        spliced.write_bytes(data[:size] + data[-2000:])
+        with pytest.raises(UserError):
+            read_run(spliced)
 
 
 @pytest.mark.parametrize(
     "content",
-    [b"", b"garbage, not MCAP\n" * 10, b"\x89MCAP0\r\n" + bytes(range(256)) * 4],
-    ids=["empty", "text", "magic-then-noise"],
+    [
+        b"",
+        b"garbage, not MCAP\n" * 10,
+        b"\x89MCAP0\r\n" + bytes(range(256)) * 4,
+        b"\x89MCAP0\r\n\x06" + (2**63).to_bytes(8, "little") + bytes(64),
+    ],
+    ids=["empty", "text", "magic-then-noise", "huge-length"],
 )
 def test_garbage_is_one_line_user_error(tmp_path: Path, content: bytes) -> None:
     path = tmp_path / "bad.mcap"
@@ -254,4 +265,4 @@ def test_ctrl_c_mid_run_leaves_a_readable_trace(tmp_path: Path) -> None:
     run = read_run(path)
     assert 0 < run.n_ticks < 60_000
     assert run.tick.tolist() == list(range(run.n_ticks))
-    assert run.incomplete_ticks <= 1  # at most the tick being written when the signal came
+    assert run.incomplete_ticks == 0  # the run stops between ticks, never inside one
