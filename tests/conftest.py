@@ -11,15 +11,6 @@ import pytest
 
 from swarm.scenario import Controller
 
-# A small valid scenario: two robots 15 m apart, the target far away, no obstacles.
-MINIMAL_SCENARIO = """\
-[robots]
-positions = [[0.0, 0.0], [15.0, 0.0]]
-
-[target]
-position = [100.0, 0.0]
-"""
-
 
 @pytest.fixture
 def ctrl() -> Controller:
@@ -42,15 +33,3 @@ def swarm_cli(tmp_path: Path) -> Callable[..., subprocess.CompletedProcess[str]]
         )
 
     return run
-
-
-@pytest.fixture
-def write_scenario(tmp_path: Path) -> Callable[[str, str], Path]:
-    """Write TOML text to ``tmp_path/NAME`` and return the path."""
-
-    def write(text: str, name: str = "scenario.toml") -> Path:
-        path = tmp_path / name
-        path.write_text(text, encoding="utf-8")
-        return path
-
-    return write

@@ -15,7 +15,15 @@ from pathlib import Path
 import pytest
 
 from swarm.cli import main
-from tests.conftest import MINIMAL_SCENARIO
+
+# A small valid scenario: two robots 15 m apart, the target far away, no obstacles.
+MINIMAL_SCENARIO = """\
+[robots]
+positions = [[0.0, 0.0], [15.0, 0.0]]
+
+[target]
+position = [100.0, 0.0]
+"""
 
 
 @dataclass(frozen=True)
