@@ -129,6 +129,11 @@ DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "com
 # Sensing ids become int64; a larger msgpack uint64 would overflow numpy, not fail validation.
 _MAX_ID = 2**63 - 1
 _HEADER_FIELDS = ("ver", "tick", "t", "sender", "stamp_ns")
+# Field names per class, computed once: dataclasses.fields() per message was a third of the
+# encoding cost on the trace-writing path.
+_BODY_FIELDS: dict[type, tuple[str, ...]] = {
+    cls: tuple(f.name for f in fields(cls) if f.name != "header") for cls in KINDS.values()
+}
 
 
 def to_wire(message: Message) -> dict[str, Any]:
@@ -140,11 +145,9 @@ def to_wire(message: Message) -> dict[str, Any]:
         "sender": h.sender,
         "stamp_ns": h.stamp_ns,
     }
-    for f in fields(message):
-        if f.name == "header":
-            continue
-        value = getattr(message, f.name)
-        out[f.name] = value.tolist() if isinstance(value, np.ndarray) else value
+    for name in _BODY_FIELDS[type(message)]:
+        value = getattr(message, name)
+        out[name] = value.tolist() if isinstance(value, np.ndarray) else value
     return out
 
 
