@@ -7,8 +7,12 @@ distances are computed in blocks of ticks so N = 100 robots fit in memory.
 Definitions (r_k = r_k^alpha and r^alpha from the coordinator's rk message of the same tick):
 
 - alpha-link: a robot pair with ||p_i - p_j|| <= r^alpha (the neighbour set of eq. 8).
-- formation time: the first time after which, until the first obstacle is sensed, every
-  alpha-link stays within +-5 % of r_k and the alpha-graph is connected.
+- formation time: the first time after which, until the first obstacle is sensed, there is
+  at least one alpha-link and every alpha-link stays within +-5 % of r_k (the issue's
+  definition: it says nothing of robots that have no link yet).
+- connected formation time (extra): the same, with the alpha-graph also one component, so
+  every robot is linked. In paper-fig5 robot 2 starts 52-60 m from the others, beyond
+  r^alpha = 30, and joins only after the obstacles, so this one is None there.
 - contact episode: a maximal run of ticks in which one robot-robot or robot-obstacle pair is
   closer than the collision radius (config ``world.collision_radius``).
 - shrink interval: a maximal run of ticks with r_1 <= r_k < r_0; split: r_k < r_1. Runs of
@@ -49,6 +53,7 @@ KEYS = (
 )
 # Also returned, for the summary and for scenario checks (docs/trace-format.md).
 EXTRA_KEYS = (
+    "connected_formation_time_s",
     "first_obstacle_sensed_s",
     "robot_collisions",
     "obstacle_collisions",
@@ -236,8 +241,9 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
     first_sensed = None
     if run.sensed_count is not None:
         first_sensed = _first(np.maximum(run.sensed_count, 0).sum(axis=1) > 0)
-    good = (s.components == 1) & s.links_in_band & (s.n_links > 0)
-    start = formation_start(good, first_sensed)
+    linked_in_band = s.links_in_band & (s.n_links > 0)
+    start = formation_start(linked_in_band, first_sensed)
+    connected_start = formation_start(linked_in_band & (s.components == 1), first_sensed)
 
     rmse = None
     if start is not None:
@@ -270,6 +276,9 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
         "time_to_target_s": _opt(t[reached]) if reached is not None else None,
         "final_target_distance": _opt(s.target_distance[-1]),
         # extras
+        "connected_formation_time_s": (
+            _opt(t[connected_start]) if connected_start is not None else None
+        ),
         "first_obstacle_sensed_s": _opt(t[first_sensed]) if first_sensed is not None else None,
         "robot_collisions": s.robot_contacts,
         "obstacle_collisions": s.obstacle_contacts,

@@ -31,7 +31,8 @@ def summary_lines(a: dict[str, Any]) -> list[str]:
         f"run {a['run_id']} ({a['scenario']}): {a['robots']} robots, {a['obstacles']} obstacles,"
         f" {a['ticks']} ticks, {a['duration_s']:.1f} s",
         f"  formation reached     {_s(a['formation_time_s'])}"
-        f" (first obstacle sensed {_s(a['first_obstacle_sensed_s'])})",
+        f" (every robot linked {_s(a['connected_formation_time_s'])};"
+        f" first obstacle sensed {_s(a['first_obstacle_sensed_s'])})",
         f"  formation rmse        {_m(a['formation_rmse'])}",
         f"  r_k^alpha min         {_m(a['rk_min'])} (final {_m(a['final_rk'])})",
         f"  shrunk                {_spans(a['shrink_intervals'])}",

@@ -97,11 +97,19 @@ def test_no_formation_if_the_band_breaks_just_before_the_first_obstacle() -> Non
     assert analyze(formation_run(sides))["formation_time_s"] == 4.0
 
 
-def test_no_formation_if_the_alpha_graph_is_not_connected() -> None:
+def test_a_robot_without_links_delays_only_the_connected_formation_time() -> None:
     p = np.stack([np.vstack([triangle(20.0), [[500.0, 500.0]]]) for _ in range(6)])
     result = analyze(make_run(p))  # links in band, but robot 3 is alone
-    assert result["formation_time_s"] is None
+    assert result["formation_time_s"] == 0.0
+    assert result["connected_formation_time_s"] is None
     assert result["max_components"] == 2
+
+
+def test_no_formation_time_without_any_link() -> None:
+    p = np.stack([np.array([[0.0, 0.0], [100.0, 0.0], [0.0, 100.0]]) for _ in range(6)])
+    result = analyze(make_run(p))  # every robot alone: "all links in band" holds vacuously
+    assert result["formation_time_s"] is None
+    assert result["connected_formation_time_s"] is None
 
 
 def test_formation_rmse_over_links_after_formation_time_and_not_when_split() -> None:
