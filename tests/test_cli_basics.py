@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from swarm.cli import main
 from swarm.scenario import builtin_names, load_scenario
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
@@ -45,27 +46,46 @@ def test_simulate_help_has_examples(swarm_cli: Cli) -> None:
     assert "--robots N" in result.stdout and "--set SECTION.KEY=VALUE" in result.stdout
 
 
-def test_no_command_prints_help_and_exits_2(swarm_cli: Cli) -> None:
-    result = swarm_cli()
-    assert result.returncode == 2
-    assert "usage: swarm" in result.stdout
+def test_no_command_prints_help_and_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([]) == 2
+    assert "usage: swarm" in capsys.readouterr().out
+
+
+def _main_status(argv: list[str]) -> int:
+    """main(argv) in-process; argparse's usage errors leave through SystemExit."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
 
 
 @pytest.mark.parametrize(
     ("args", "expect"),
     [
-        (("bogus",), "invalid choice: 'bogus'"),
-        (("simulate",), "the following arguments are required: scenario"),
-        (("simulate", "paper-fig5", "--duration", "abc"), "--duration: invalid float value"),
-        (("simulate", "paper-fig5", "--robots", "2.5"), "--robots: invalid int value"),
-        (("simulate", "paper-fig5", "--bogus"), "unrecognized arguments: --bogus"),
-        (("simulate", "paper-fig5", "--run-id", "a b", "-o", "x.mcap"), "--run-id 'a b'"),
+        (["bogus"], "invalid choice: 'bogus'"),
+        (["simulate"], "the following arguments are required: scenario"),
+        (["simulate", "paper-fig5", "--duration", "abc"], "--duration: invalid float value"),
+        (["simulate", "paper-fig5", "--robots", "2.5"], "--robots: invalid int value"),
+        (["simulate", "paper-fig5", "--bogus"], "unrecognized arguments: --bogus"),
+        (["simulate", "paper-fig5", "--run-id", "a b", "-o", "x.mcap"], "--run-id 'a b'"),
+        (["simulate", "paper-fig5", "--run-id", "a\n", "-o", "x.mcap"], "--run-id 'a\\n'"),
     ],
 )
-def test_usage_errors_are_one_line(swarm_cli: Cli, args: tuple[str, ...], expect: str) -> None:
-    line = one_error_line(swarm_cli(*args))
-    assert expect in line, line
-    assert line.startswith("swarm")
+def test_usage_errors_are_one_line(
+    args: list[str], expect: str, capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    status = _main_status(args)
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert len(err.splitlines()) == 1, err
+    assert expect in err and err.startswith("swarm")
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_usage_error_through_the_real_cli(swarm_cli: Cli) -> None:
+    line = one_error_line(swarm_cli("simulate", "paper-fig5", "--duration", "abc"))
+    assert line.startswith("swarm simulate: error: argument --duration")
 
 
 def test_scenarios_lists_every_builtin(swarm_cli: Cli) -> None:
