@@ -134,6 +134,9 @@ _HEADER_FIELDS = ("ver", "tick", "t", "sender", "stamp_ns")
 _BODY_FIELDS: dict[type, tuple[str, ...]] = {
     cls: tuple(f.name for f in fields(cls) if f.name != "header") for cls in KINDS.values()
 }
+_EXPECTED_FIELDS: dict[type, frozenset[str]] = {
+    cls: frozenset(_HEADER_FIELDS) | frozenset(names) for cls, names in _BODY_FIELDS.items()
+}
 
 
 def to_wire(message: Message) -> dict[str, Any]:
@@ -222,8 +225,7 @@ def from_wire(kind: str, data: Any) -> Message:
     cls = KINDS.get(kind)
     if cls is None:
         raise ProtocolError(f"unknown message kind {kind!r}")
-    expected = set(_HEADER_FIELDS) | {f.name for f in fields(cls) if f.name != "header"}
-    unknown = set(data) - expected
+    unknown = data.keys() - _EXPECTED_FIELDS[cls]
     if unknown:
         raise ProtocolError(f"unknown fields {sorted(map(str, unknown))}")
     header = _header(data)
