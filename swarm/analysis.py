@@ -60,6 +60,7 @@ EXTRA_KEYS = (
     "collision_radius",
     "final_rk",
     "final_components",
+    "disconnected_intervals",
     "time_shrunk_s",
     "time_split_s",
     "ticks",
@@ -285,6 +286,9 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
         "collision_radius": collision_radius,
         "final_rk": _opt(run.r_k[-1]),
         "final_components": int(s.components[-1]),
+        # When the links are broken (the paper's "robots become free robots"): the split
+        # (r_k < r_1) breaks them, and they stay broken until the groups re-link.
+        "disconnected_intervals": [[_opt(a), _opt(b)] for a, b in intervals(s.components > 1, t)],
         "time_shrunk_s": _opt(np.count_nonzero(shrink) * dt),
         "time_split_s": _opt(np.count_nonzero(split) * dt),
         "ticks": run.n_ticks,

@@ -103,6 +103,16 @@ def test_a_robot_without_links_delays_only_the_connected_formation_time() -> Non
     assert result["formation_time_s"] == 0.0
     assert result["connected_formation_time_s"] is None
     assert result["max_components"] == 2
+    assert result["disconnected_intervals"] == [[0.0, 5.0]]  # ticks 0..5, dt = 1
+
+
+def test_disconnected_intervals_span_the_broken_links_and_end_when_they_relink() -> None:
+    apart = np.vstack([triangle(20.0), [[500.0, 500.0]]])
+    joined = np.vstack([triangle(20.0), [[10.0, -17.32]]])  # 4th robot 20 m from two others
+    p = np.stack([joined, joined, apart, apart, apart, joined, joined])
+    result = analyze(make_run(p))
+    assert result["disconnected_intervals"] == [[2.0, 4.0]]
+    assert result["final_components"] == 1
 
 
 def test_no_formation_time_without_any_link() -> None:
