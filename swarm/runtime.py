@@ -283,6 +283,7 @@ class Runtime:
         self.member = member
         self.clock = clock
         self.counters = Counters()
+        self.express = net.lowlatency
         self._inbox: queue.SimpleQueue[tuple[str, Any, Any, int]] = queue.SimpleQueue()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
@@ -349,7 +350,8 @@ class Runtime:
                 key,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
-                express=True,
+                # express skips batching; on the batched transport it costs ~80 us per put
+                express=self.express,
             )
             self._publishers[key] = publisher
         publisher.put(encode(message))
@@ -606,6 +608,8 @@ def drive(rt: Runtime, logic: Logic) -> None:
         elif isinstance(event, Stop):
             rt.publish_all(logic.on_stop())
             raise Interrupted(event.signal)
+        if logic.finished:
+            break  # no timer after the end: a node's tally must be its last message
         now = time.monotonic()
         due = logic.deadline()
         if due is not None and now >= due:

@@ -120,6 +120,7 @@ class World(Logic):
         self._step_period = scenario.sim.dt / config.speed
         self._next_progress = 0.0
         self.failure: str | None = None
+        self._ended_at = 0.0
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -127,6 +128,9 @@ class World(Logic):
 
     def on_presence(self, presence: Presence) -> list[Out]:
         self.slots.on_presence(presence, self.started)
+        if self.ended is not None and presence.member == RECORDER and not presence.alive:
+            self.finished = True  # it left without confirming: run_world reports the failure
+            return []
         member = presence.member
         needed = member.startswith("agent/") or member in (COORDINATOR, RECORDER)
         if self.started and not presence.alive and self.ended is None and needed:
@@ -190,7 +194,11 @@ class World(Logic):
         return self._observe()
 
     def stalled(self, idle: float) -> str | None:
-        if not self.started or self.ended is not None:
+        if self.ended is not None:
+            if time.monotonic() - self._ended_at > self.config.peer_timeout:
+                return f"the recorder did not confirm the end within {self.config.peer_timeout:g} s"
+            return None
+        if not self.started:
             return None
         timeout = self.config.peer_timeout
         if self.config.mode == "lockstep" and idle > timeout:
@@ -216,6 +224,7 @@ class World(Logic):
         # The tally goes first: the recorder knows how many world messages to expect.
         tally = Tally(header, dict(self.counts))
         self.ended = End(header, self.published, reason, ok)
+        self._ended_at = time.monotonic()
         if not self.config.recorder:
             self.finished = True
         return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
@@ -287,6 +296,9 @@ def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
     print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
+    if config.recorder and world.recorder_tally is None:
+        log(WORLD, "error: the recorder left without confirming the end of the run")
+        return EXIT_FAILED
     if world.recorder_tally is not None:
         missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
         if missing:
