@@ -85,6 +85,11 @@ def test_shrink_then_split_then_reform(metrics: dict[str, dict[str, Any]], name:
     assert m["rk_min"] < R1
     assert m["min_robot_distance"] >= 0.8 * R1
     _reformed_and_reached(m)
+    # The split breaks the links; the robots travel as free groups and re-link later,
+    # the paper's "links broken, robots become free robots" phase.
+    broken = [iv for iv in m["disconnected_intervals"] if iv[0] >= m["shrink_intervals"][0][1]]
+    assert broken and broken[0][0] == pytest.approx(first_split)
+    assert broken[-1][1] - broken[0][0] >= 100.0
 
 
 def test_fig7_timeline(metrics: dict[str, dict[str, Any]]) -> None:
