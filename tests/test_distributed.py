@@ -1,0 +1,272 @@
+"""The distributed runtime with real processes and real Zenoh sessions on loopback.
+
+Every test has its own run id and its own free port; every process started here is stopped
+in a ``finally``. Runs are shortened (a few sim seconds) to keep CI small.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from swarm.scenario import builtin_names
+from swarm.tracereader import read_run
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+RUN_TIMEOUT_S = 120
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def node_env(port: int, run: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(SWARM_CONNECT=f"tcp/127.0.0.1:{port}", SWARM_RUN=run, OPENBLAS_NUM_THREADS="1")
+    return env
+
+
+def start(args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [*SWARM, *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+
+
+def stop_all(procs: list[subprocess.Popen[str]]) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def router(port: int) -> subprocess.Popen[str]:
+    proc = start(["router", f"--listen=tcp/127.0.0.1:{port}"])
+    line = proc.stdout.readline()  # type: ignore[union-attr]
+    assert "router listening" in line, line
+    return proc
+
+
+def swarm_run(args: list[str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*SWARM, "run", *args, "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )
+
+
+def simulate(out: Path, args: list[str]) -> Path:
+    done = subprocess.run(
+        [*SWARM, "simulate", *args, "-o", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+    )
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def max_position_deviation(a: Path, b: Path) -> float:
+    done = subprocess.run([*SWARM, "compare", str(a), str(b), "--json"], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    import json
+
+    body = json.loads(done.stdout)
+    assert body["common_ticks"] == body["ticks_a"] == body["ticks_b"] > 0
+    return body["position"]["max"]
+
+
+def node_pids(output: str) -> dict[str, int]:
+    match = re.search(r"(\d+) node processes \(.*?\): (.*)", output)
+    assert match, output
+    pids = dict(item.split("=") for item in match.group(2).split(", "))
+    assert len(pids) == int(match.group(1))
+    return {name: int(pid) for name, pid in pids.items()}
+
+
+def gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # a zombie of ours would still answer; the launcher reaps its children
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split()[2] == "Z"
+
+
+def fig9_args() -> list[str]:
+    if "paper-fig9" in builtin_names():
+        return ["paper-fig9", "--duration", "1.5"]
+    return ["paper-fig5", "--robots", "7", "--duration", "1.5"]
+
+
+def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(tmp_path: Path) -> None:
+    trace = tmp_path / "run.mcap"
+    done = swarm_run(["paper-fig5", "--duration", "3", "-o", str(trace), "--no-analysis"])
+    assert done.returncode == 0, done.stderr
+    pids = node_pids(done.stderr)
+    assert len(pids) == 4 + 4 and len(set(pids.values())) == 8
+    assert {"router", "world", "coordinator", "recorder"} <= set(pids)
+    assert all(gone(pid) for pid in pids.values())
+    # agents were started without --id and claimed every slot
+    assert sorted(re.findall(r"claimed robot slot (\d+) of 4", done.stderr)) == list("0123")
+    reference = simulate(tmp_path / "ref.mcap", ["paper-fig5", "--duration", "3"])
+    assert max_position_deviation(reference, trace) <= 1e-9
+    # the recorder lost nothing: every channel holds one message per tick
+    run = read_run(trace)
+    counts = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
+    assert len(counts) == 3 + 3 * 4 and set(counts.values()) == {300}
+    assert run.invalid_messages == 0 and run.duplicate_messages == 0
+
+
+def test_two_concurrent_runs_share_a_router_and_both_equal_the_reference(tmp_path: Path) -> None:
+    port = free_port()
+    hub = router(port)
+    args = fig9_args()
+    try:
+        procs = [
+            subprocess.Popen(
+                [
+                    *SWARM,
+                    "run",
+                    *args,
+                    "-o",
+                    str(tmp_path / f"{name}.mcap"),
+                    "--run-id",
+                    name,
+                    f"--connect=tcp/127.0.0.1:{port}",
+                    "--no-progress",
+                    "--no-analysis",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for name in ("first", "second")
+        ]
+        outputs = [p.communicate(timeout=RUN_TIMEOUT_S) for p in procs]
+        for proc, (_, err) in zip(procs, outputs, strict=True):
+            assert proc.returncode == 0, err
+            assert "router" not in node_pids(err)  # both runs use the one router above
+    finally:
+        stop_all([hub])
+    reference = simulate(tmp_path / "ref.mcap", args)
+    first, second = tmp_path / "first.mcap", tmp_path / "second.mcap"
+    assert max_position_deviation(reference, first) <= 1e-9
+    assert max_position_deviation(first, second) == 0.0
+    done = subprocess.run([*SWARM, "compare", str(first), str(second)], capture_output=True,
+                          text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0 and "identical" in done.stdout
+
+
+def test_start_barrier_timeout_names_who_is_missing() -> None:
+    port = free_port()
+    run = f"barrier{port}"
+    env = node_env(port, run)
+    hub = router(port)
+    procs = [hub]
+    try:
+        coordinator = start(["coordinator"], env)
+        procs.append(coordinator)
+        world = start(["world", "paper-fig5", "--start-timeout", "3"], env)
+        procs.append(world)
+        out, _ = world.communicate(timeout=60)
+        assert world.returncode == 1
+        line = next(ln for ln in out.splitlines() if "start barrier" in ln)
+        assert "missing: agent/0 (slot not claimed), agent/1 (slot not claimed)" in line
+        assert "agent/3 (slot not claimed), recorder" in line
+        assert "coordinator" not in line
+    finally:
+        stop_all(procs)
+
+
+def test_slot_claims_refuse_duplicate_and_out_of_range_ids() -> None:
+    port = free_port()
+    env = node_env(port, f"slots{port}")
+    hub = router(port)
+    procs = [hub]
+    try:
+        world = start(["world", "paper-fig5", "--robots", "2", "--start-timeout", "60"], env)
+        procs.append(world)
+        first = start(["agent", "--id", "1"], env)
+        procs.append(first)
+        assert "claimed robot slot 1 of 2" in first.stdout.readline()  # type: ignore[union-attr]
+        duplicate = start(["agent", "--id", "1"], env)
+        out_of_range = start(["agent", "--id", "5"], env)
+        free = start(["agent"], env)  # no --id: gets the one slot left
+        procs += [duplicate, out_of_range, free]
+        out, _ = duplicate.communicate(timeout=60)
+        assert duplicate.returncode == 2 and "robot id 1 is already claimed" in out
+        out, _ = out_of_range.communicate(timeout=60)
+        assert out_of_range.returncode == 2 and "robot id 5 is out of range" in out
+        assert "claimed robot slot 0 of 2" in free.stdout.readline()  # type: ignore[union-attr]
+    finally:
+        stop_all(procs)
+
+
+def test_sigint_stops_every_node_and_leaves_a_readable_trace(tmp_path: Path) -> None:
+    trace = tmp_path / "stopped.mcap"
+    launcher = subprocess.Popen(
+        [*SWARM, "run", "paper-fig5", "-o", str(trace), "--no-analysis"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        for line in launcher.stderr:  # type: ignore[union-attr]
+            lines.append(line)
+            if line.startswith("progress:"):
+                break
+        launcher.send_signal(signal.SIGINT)
+        _, rest = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    output = "".join(lines) + rest
+    assert launcher.returncode == 130, output
+    pids = node_pids(output)
+    assert all(gone(pid) for pid in pids.values()), output
+    run = read_run(trace)
+    assert run.tick.size > 0 and run.invalid_messages == 0
+    assert np.all(np.diff(run.tick) == 1)
+
+
+def test_realtime_run_reaches_the_target(tmp_path: Path) -> None:
+    trace = tmp_path / "rt.mcap"
+    # A sped-up realtime run: 400 s of sim time in about 40 s of wall time. Faster runs make
+    # the data staler relative to the dynamics; at --speed 20 this scenario goes unstable
+    # near the obstacles (measured), which is the realtime mode's point, not a defect.
+    done = swarm_run([
+        "paper-fig5", "--mode", "realtime", "--speed", "10", "--set", "sim.dt=0.05",
+        "--duration", "400", "--agent-rate", "20", "--coordinator-rate", "20",
+        "-o", str(trace), "--no-analysis",
+    ])  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    run = read_run(trace)
+    distance = np.linalg.norm(run.p[-1].mean(axis=0) - run.target_p[-1])
+    assert distance < 10.0
+    # realtime traces carry the measured latency: log time after publish time
+    from mcap.reader import make_reader
+
+    with trace.open("rb") as f:
+        latencies = [
+            m.log_time - m.publish_time
+            for _, ch, m in make_reader(f).iter_messages()
+            if ch.topic.endswith("/command")
+        ]
+    assert len(latencies) > 100 and min(latencies) > 0
