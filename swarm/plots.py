@@ -24,7 +24,8 @@ MAX_POINTS = 4000  # per drawn line; more is invisible at this size and slow for
 SNAPSHOTS = 6  # formation drawn at this many instants
 DPI = 130
 SHRINK_COLOR = "#f4a261"
-SPLIT_COLOR = "#e76f51"
+SPLIT_COLOR = "#c1121f"  # clearly apart from the shrink colour
+BROKEN_COLOR = "#6c757d"
 
 
 def _stride(t: int) -> int:
@@ -74,7 +75,14 @@ def _shade(ax: Axes, analysis: dict[str, Any]) -> None:
         ("split_intervals", SPLIT_COLOR, "split ($r_k < r_1$)"),
     ):
         for n, (a, b) in enumerate(analysis.get(key, [])):
-            ax.axvspan(a, b, color=color, alpha=0.25, lw=0, label=label if n == 0 else None)
+            ax.axvspan(a, b, color=color, alpha=0.3, lw=0, label=label if n == 0 else None)
+    # The links-broken phase outlasts the split itself: the groups travel apart until they
+    # re-link, so it is drawn as a hatch over the other shading.
+    for n, (a, b) in enumerate(analysis.get("disconnected_intervals", [])):
+        ax.axvspan(
+            a, b, fill=False, hatch="///", edgecolor=BROKEN_COLOR, alpha=0.45, lw=0,
+            label="links broken ($\\alpha$-graph split)" if n == 0 else None,
+        )  # fmt: skip
 
 
 def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
