@@ -1,0 +1,104 @@
+"""Node logic without Zenoh, and the runtime's rejection of bad messages with real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from collections import Counter
+
+import msgpack
+import numpy as np
+import zenoh
+
+from agent.node import Agent
+from coordinator.node import Coordinator
+from swarm.keys import Keys
+from swarm.protocol import decode, encode
+from swarm.reference import simulate
+from swarm.runtime import Inbound, Net, RunConfig, Runtime
+from swarm.scenario import load_scenario
+from world.node import World
+
+
+def _through_codec(key: str, message, keys: Keys) -> Inbound:
+    payload = encode(message)
+    return Inbound(key, decode(keys.kind_of(key), payload), payload, time.time_ns())
+
+
+def test_node_logic_equals_the_reference_bit_for_bit() -> None:
+    loaded = load_scenario("paper-fig5", duration=1.0)
+    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("logic")
+    world = World(keys, config, Counter())
+    coordinator = Coordinator(keys, config, Counter())
+    agents = [Agent(i, keys, config, Counter()) for i in range(4)]
+    out = world.start(time.monotonic())
+    for record in simulate(loaded.scenario):
+        to_coordinator, to_world = [], []
+        for key, msg in out:
+            kind = keys.kind_of(key)
+            for agent in agents:
+                if kind == "state" or (kind == "sensing" and msg.robot == agent.robot):
+                    handler = agent.on_state if kind == "state" else agent.on_sensing
+                    to_coordinator += handler(_through_codec(key, msg, keys))
+        rk = []
+        for key, msg in to_coordinator:
+            rk += coordinator.on_repulsion(_through_codec(key, msg, keys))
+        assert len(rk) == 1 and rk[0][1].r_k == record.adaptation.r_k
+        for agent in agents:
+            to_world += agent.on_rk(_through_codec(*rk[0], keys))
+        u = np.array([msg.u for _, msg in to_world])
+        assert np.array_equal(u, record.u)
+        out = []
+        for key, msg in to_world:
+            out += world.on_command(_through_codec(key, msg, keys))
+    assert world.ended is not None and world.ended.ok and world.model.tick == 100
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_bad_messages_are_counted_per_reason_and_never_raise() -> None:
+    port = _port()
+    router = Runtime(Net("router", (), (f"tcp/127.0.0.1:{port}",)), Keys("bad"), "router")
+    keys = Keys("bad")
+    net = Net("client", (f"tcp/127.0.0.1:{port}",))
+    node = Runtime(net, keys, "world")
+    sender = zenoh.open(_client(port))
+    try:
+        node.subscribe(f"{keys.prefix}/agent/*/command")
+        node.announce()  # as in the protocol: a visible token means the subscription is in place
+        deadline = time.monotonic() + 10
+        while not list(sender.liveliness().get(keys.alive("world"), timeout=1.0)):
+            assert time.monotonic() < deadline, "the node's token never appeared"
+        good = msgpack.packb({"ver": 1, "tick": 0, "t": 0.0, "sender": "agent/1",
+                              "stamp_ns": 1, "robot": 1, "u": [0.0, 1.0]})  # fmt: skip
+        impostor = msgpack.packb({"ver": 1, "tick": 0, "t": 0.0, "sender": "agent/2",
+                                  "stamp_ns": 1, "robot": 1, "u": [0.0, 1.0]})  # fmt: skip
+        for payload in (b"\xc1garbage", impostor, msgpack.packb({"ver": 9}), good):
+            sender.put(keys.command(1), payload)
+        event = node.next(10.0)
+        assert isinstance(event, Inbound) and event.message.header.sender == "agent/1"
+        rejected = node.counters.rejected
+        assert sum(rejected.values()) == 3
+        assert any("not msgpack" in r for r in rejected)
+        assert any("may not publish" in r for r in rejected)
+        assert any("schema version" in r for r in rejected)
+    finally:
+        sender.close()
+        node.close()
+        router.close()
+
+
+def _client(port: int) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("transport/unicast/lowlatency", "true")
+    config.insert_json5("transport/unicast/qos/enabled", "false")
+    return config
