@@ -177,6 +177,12 @@ def critical_delay(
     ``state`` and ``command`` close the same single loop, so they share the answer (with
     both delayed, the loop delay is their sum). ``rk`` delays only r_k^alpha, which is
     constant in free space: the linear loop has no critical delay (inf).
+
+    ``positions`` must be an equilibrium of the forces of ``target_zone``: links of length
+    r_k (``rhombus``, ``hexagon``) for ``far``; a formation settled at the target, whose links
+    the target's pull compresses a little (paper-fig5 ends at 19.87 m), only for ``near``.
+    Off its equilibrium a compressed link pushes sideways (the F(d)/d term) and the layout
+    can read as unstable without delay (0).
     """
     if channel not in ("state", "command", "rk"):
         raise ValueError(f"channel must be 'state', 'command' or 'rk', got {channel!r}")
