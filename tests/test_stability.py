@@ -301,3 +301,40 @@ def test_bad_inputs(ctrl: Controller, kwargs: dict, message: str) -> None:
     args = {"positions": PAIR, "r_k": 20.0, **kwargs}
     with pytest.raises(ValueError, match=message):
         critical_delay(ctrl, **args)
+
+
+@pytest.mark.parametrize(
+    ("r_k", "rhombus_s", "rhombus_tick", "hexagon_s", "hexagon_tick"),
+    [
+        (20.0, 0.2526, 25, 0.1811, 18),
+        (16.0, 0.2604, 26, 0.1832, 18),
+        (12.5, 0.2705, 27, 0.1859, 19),
+        (10.0, 0.2801, 28, 0.1884, 19),
+    ],
+)
+def test_documented_r_k_table(
+    ctrl: Controller,
+    r_k: float,
+    rhombus_s: float,
+    rhombus_tick: int,
+    hexagon_s: float,
+    hexagon_tick: int,
+) -> None:
+    for positions, delay_s, tick in (
+        (rhombus(r_k), rhombus_s, rhombus_tick),
+        (hexagon(r_k), hexagon_s, hexagon_tick),
+    ):
+        result = critical_delay(ctrl, positions, r_k)
+        assert result.delay_s == pytest.approx(delay_s, abs=5e-5)
+        assert result.first_unstable_tick == tick
+
+
+@pytest.mark.parametrize(
+    ("k_iv_j", "rhombus_s", "hexagon_s"), [(0.5, 0.270, 0.242), (2.0, 0.166, 0.103)]
+)
+def test_documented_damping_past_the_optimum(
+    k_iv_j: float, rhombus_s: float, hexagon_s: float
+) -> None:
+    ctrl = Controller(k_iv_j=k_iv_j)
+    assert critical_delay(ctrl, rhombus(20.0), 20.0).delay_s == pytest.approx(rhombus_s, abs=5e-4)
+    assert critical_delay(ctrl, hexagon(20.0), 20.0).delay_s == pytest.approx(hexagon_s, abs=5e-4)
