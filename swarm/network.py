@@ -1,0 +1,549 @@
+"""The channel model: per-link delay, jitter and loss, drawn from the seed, applied at the receiver.
+
+Four channel classes carry the closed loop (docs/latency.md, "The channel model"):
+
+- ``state``: world -> agent i, the broadcast state and robot i's sensing (one decision for both,
+  so an agent's state and sensing always come from the same tick);
+- ``repulsion``: agent i -> coordinator;
+- ``rk``: coordinator -> agent i;
+- ``command``: agent i -> world.
+
+A link is one (channel, robot) pair. For every message sent on a link at tick ``s`` the model
+decides, as a pure function of (seed, channel, robot, s), whether it is lost and after how many
+ticks it arrives. The receiver holds the newest message (by send tick) that has arrived; until
+the first one arrives it holds the initial value. Nothing here keeps shared generator state,
+so the single-process reference (all robots in one array) and a robot's own process (its row)
+draw exactly the same bits.
+
+Nothing in this module imports Zenoh, the scenario or the world: it is tick bookkeeping.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+CHANNELS = ("state", "repulsion", "rk", "command")
+CHANNEL_IDS = {name: i for i, name in enumerate(CHANNELS)}
+DISTRIBUTIONS = ("uniform", "normal", "exp")
+NO_MESSAGE = -1  # a held "send tick" meaning: nothing has arrived yet, the initial value holds
+
+# Delays in seconds become whole ticks by rounding to the nearest tick, half up. The slack
+# keeps e.g. 0.07 / 0.01 = 7.000000000000001 or a float 4.4999999999 from a sum on the
+# intended side of the boundary.
+ROUNDING_SLACK = 1e-9
+
+Unit = Literal["s", "ticks"]
+Distribution = Literal["uniform", "normal", "exp"]
+
+
+class SpecError(ValueError):
+    """A channel spec that cannot be used; str() is the reason, one line."""
+
+
+# -- the spec ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Quantity:
+    """A duration in seconds or in ticks of sim time."""
+
+    value: float
+    unit: Unit
+
+    def ticks(self, dt: float) -> float:
+        return self.value if self.unit == "ticks" else self.value / dt
+
+    def seconds(self, dt: float) -> float:
+        return self.value * dt if self.unit == "ticks" else self.value
+
+
+ZERO = Quantity(0.0, "ticks")
+
+
+@dataclass(frozen=True)
+class Bernoulli:
+    """Each message is lost independently with probability ``p``."""
+
+    p: float
+
+    @property
+    def rate(self) -> float:
+        return self.p
+
+
+@dataclass(frozen=True)
+class GilbertElliott:
+    """Bursty loss: a two-state Markov chain per link, stepped once per tick.
+
+    ``p_gb``: P(good -> bad) per tick; ``p_bg``: P(bad -> good). In the good state a message
+    is lost with probability ``loss_good``, in the bad state with ``loss_bad``. Each link
+    starts in the good state before tick 0.
+    """
+
+    p_gb: float
+    p_bg: float
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+    @property
+    def bad_fraction(self) -> float:
+        """The stationary probability of the bad state (0 if the chain never moves)."""
+        total = self.p_gb + self.p_bg
+        return 0.0 if total == 0.0 else self.p_gb / total
+
+    @property
+    def rate(self) -> float:
+        """The stationary loss rate."""
+        bad = self.bad_fraction
+        return (1.0 - bad) * self.loss_good + bad * self.loss_bad
+
+
+Loss = Bernoulli | GilbertElliott
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One link's behaviour: delay + jitter (by distribution) and loss."""
+
+    delay: Quantity = ZERO
+    jitter: Quantity = ZERO
+    distribution: Distribution = "uniform"
+    loss: Loss | None = None
+
+    @property
+    def perfect(self) -> bool:
+        """No delay, no jitter, no loss: the receiver sees every message in its own tick."""
+        return self.delay.value == 0.0 and self.jitter.value == 0.0 and self.loss is None
+
+    @property
+    def has_jitter(self) -> bool:
+        return self.jitter.value > 0.0
+
+
+PERFECT = LinkSpec()
+
+_NUMBER = r"[0-9]+(?:\.[0-9]*)?(?:[eE][-+]?[0-9]+)?|\.[0-9]+(?:[eE][-+]?[0-9]+)?"
+_QUANTITY = re.compile(rf"^({_NUMBER})\s*(ms|s|ticks|tick)?$")
+_UNIT_SCALE = {"ms": (1e-3, "s"), "s": (1.0, "s"), "ticks": (1.0, "ticks"), "tick": (1.0, "ticks")}
+
+
+def _quantity(text: str, what: str) -> Quantity:
+    match = _QUANTITY.match(text.strip())
+    if match is None:
+        raise SpecError(f"bad {what} {text.strip()!r}: expected a number with ms, s or ticks")
+    number, unit = float(match.group(1)), match.group(2)
+    if unit is None:
+        if number != 0.0:
+            raise SpecError(f"{what} {text.strip()!r} needs a unit: ms, s or ticks")
+        return ZERO
+    scale, kind = _UNIT_SCALE[unit]
+    value = number * scale
+    if not math.isfinite(value):
+        raise SpecError(f"{what} {text.strip()!r} is not finite")
+    return Quantity(value, kind)  # type: ignore[arg-type]
+
+
+def _probability(text: str, what: str) -> float:
+    raw = text.strip()
+    percent = raw.endswith("%")
+    number = raw[:-1].strip() if percent else raw
+    if not re.fullmatch(_NUMBER, number):
+        raise SpecError(f"bad {what} {raw!r}: expected a probability like 0.02 or 2%")
+    value = float(number) / (100.0 if percent else 1.0)
+    if not 0.0 <= value <= 1.0:
+        raise SpecError(f"{what} {raw!r} is outside 0..1 (0%..100%)")
+    return value
+
+
+def _loss(text: str) -> Loss:
+    raw = text.strip()
+    if not raw.startswith("ge:"):
+        return Bernoulli(_probability(raw, "loss"))
+    parts = raw[3:].split("/")
+    if len(parts) not in (2, 4):
+        raise SpecError(
+            f"bad loss {raw!r}: Gilbert-Elliott is ge:P_GB/P_BG or ge:P_GB/P_BG/LOSS_G/LOSS_B"
+        )
+    names = ("p_good->bad", "p_bad->good", "loss in good", "loss in bad")
+    values = [_probability(part, name) for part, name in zip(parts, names, strict=False)]
+    return GilbertElliott(*values)
+
+
+def _delay(text: str) -> tuple[Quantity, Quantity, Distribution]:
+    body, _, distribution = text.partition(":")
+    distribution = distribution.strip() or "uniform"
+    if distribution not in DISTRIBUTIONS:
+        raise SpecError(
+            f"unknown jitter distribution {distribution!r} (use {', '.join(DISTRIBUTIONS)})"
+        )
+    base, sep, jitter = body.replace("±", "+-").partition("+-")
+    delay = _quantity(base, "delay")
+    spread = _quantity(jitter, "jitter") if sep else ZERO
+    if ":" in text and not sep:
+        raise SpecError(f"{text.strip()!r}: a jitter distribution needs a jitter (+-J)")
+    return delay, spread, distribution  # type: ignore[return-value]
+
+
+def parse_spec(text: str) -> LinkSpec:
+    """Parse a link spec.
+
+    Grammar (items separated by commas, each at most once)::
+
+        SPEC  := "none" | ITEM ("," ITEM)*
+        ITEM  := DELAY ["+-" JITTER] [":" ("uniform" | "normal" | "exp")] | "loss=" LOSS
+        DELAY, JITTER := NUMBER ("ms" | "s" | "ticks" | "tick")   (or a bare 0)
+        LOSS  := PROB | "ge:" PROB "/" PROB ["/" PROB "/" PROB]
+        PROB  := NUMBER ["%"]
+
+    e.g. ``50ms+-10ms,loss=2%``, ``3ticks``, ``20ms+-5ms:normal``, ``loss=ge:0.05/0.5``.
+    """
+    if not isinstance(text, str):
+        raise SpecError(f"expected a spec string, got {type(text).__name__}")
+    raw = text.strip()
+    if not raw:
+        raise SpecError("empty spec (use 'none' for a perfect link)")
+    if raw == "none":
+        return PERFECT
+    delay: tuple[Quantity, Quantity, Distribution] | None = None
+    loss: Loss | None = None
+    for item in (part.strip() for part in raw.split(",")):
+        if not item:
+            raise SpecError(f"empty item in {raw!r}")
+        if item.startswith("loss"):
+            key, sep, value = item.partition("=")
+            if key.strip() != "loss" or not sep:
+                raise SpecError(f"bad item {item!r}: expected loss=PROB or loss=ge:P/R")
+            if loss is not None:
+                raise SpecError(f"{raw!r}: loss is given twice")
+            loss = _loss(value)
+        else:
+            if delay is not None:
+                raise SpecError(f"{raw!r}: a delay is given twice")
+            delay = _delay(item)
+    base, jitter, distribution = delay or (ZERO, ZERO, "uniform")
+    return LinkSpec(base, jitter, distribution, loss)
+
+
+def parse_link_key(key: str) -> tuple[str, int | None]:
+    """``CHANNEL`` or ``CHANNEL@ROBOT`` -> (channel, robot or None)."""
+    name, sep, robot = key.strip().partition("@")
+    if name not in CHANNELS:
+        raise SpecError(f"unknown channel {name!r} (channels: {', '.join(CHANNELS)})")
+    if not sep:
+        return name, None
+    if not robot.isdigit():
+        raise SpecError(f"bad robot {robot!r} in {key!r}: expected CHANNEL@N with N >= 0")
+    return name, int(robot)
+
+
+def parse_latency(text: str) -> tuple[str, LinkSpec]:
+    """One ``--latency CHANNEL[@ROBOT]=SPEC`` flag -> (link key, spec). Raises SpecError."""
+    key, sep, spec = text.partition("=")
+    if not sep:
+        raise SpecError("expected CHANNEL=SPEC or CHANNEL@ROBOT=SPEC, e.g. state=50ms+-10ms")
+    channel, robot = parse_link_key(key)
+    link = channel if robot is None else f"{channel}@{robot}"
+    return link, parse_spec(spec)
+
+
+# -- counter-based random numbers ------------------------------------------------------------
+
+_MASK = (1 << 64) - 1
+_GAMMA = 0x9E3779B97F4A7C15
+_M1 = 0xBF58476D1CE4E5B9
+_M2 = 0x94D049BB133111EB
+
+
+def _mix(x: int) -> int:
+    """splitmix64 on a Python int (exact, mod 2**64)."""
+    z = (x + _GAMMA) & _MASK
+    z = ((z ^ (z >> 30)) * _M1) & _MASK
+    z = ((z ^ (z >> 27)) * _M2) & _MASK
+    return z ^ (z >> 31)
+
+
+def _mix_array(x: np.ndarray) -> np.ndarray:
+    """splitmix64 on a uint64 array; numpy's uint64 arithmetic wraps mod 2**64, like _mix."""
+    z = x + np.uint64(_GAMMA)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(_M1)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(_M2)
+    return z ^ (z >> np.uint64(31))
+
+
+def uniforms(seed: int, channel: int, robots: np.ndarray, tick: int, draw: int) -> np.ndarray:
+    """U[0, 1) per robot, a pure function of (seed, channel, robot, tick, draw).
+
+    The key is hashed in Python ints; only the last step runs over the robots, elementwise
+    in integers, so any block of robots (all of them, or one) gets the same bits per robot.
+    """
+    key = _mix(_mix(_mix(_mix(seed & _MASK) ^ channel) ^ (tick & _MASK)) ^ draw)
+    bits = _mix_array(np.uint64(key) ^ np.asarray(robots, dtype=np.uint64))
+    return (bits >> np.uint64(11)).astype(np.float64) * (2.0**-53)
+
+
+# Draw indices per (link, tick). The chain step is per tick; the rest per message, so that a
+# realtime sender publishing several messages in one tick gets a fresh draw per message.
+DRAW_CHAIN = 0
+DRAWS_PER_MESSAGE = 3  # loss, jitter 1, jitter 2
+
+
+def _message_draw(sequence: int, which: int) -> int:
+    return 1 + DRAWS_PER_MESSAGE * sequence + which
+
+
+def _standard_jitter(distribution: Distribution, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """The jitter in units of J: uniform on [-1, 1], standard normal, or Exp(1).
+
+    log and cos go through ``math`` element by element: numpy's vector transcendental
+    loops may round differently from its scalar ones, which would break the bit identity
+    between a block of robots and one row. (Only IEEE basic operations go through numpy.)
+    """
+    if distribution == "uniform":
+        return 2.0 * u1 - 1.0
+    if distribution == "exp":
+        return np.array([-math.log(1.0 - a) for a in u1.tolist()], dtype=float)
+    radius = [math.sqrt(-2.0 * math.log(1.0 - a)) for a in u1.tolist()]
+    return np.array(
+        [r * math.cos(2.0 * math.pi * b) for r, b in zip(radius, u2.tolist(), strict=True)],
+        dtype=float,
+    )
+
+
+def ticks_of(delay: np.ndarray) -> np.ndarray:
+    """Delays in (fractional) ticks -> whole ticks: nearest, half up, never negative."""
+    return np.floor(np.maximum(delay, 0.0) + (0.5 + ROUNDING_SLACK)).astype(np.int64)
+
+
+# -- the model of a run ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Decisions:
+    """What happens to the messages sent on a block of links at one tick."""
+
+    lost: np.ndarray  # (n,) bool
+    delay_ticks: np.ndarray  # (n,) int64: lockstep, arrival tick = send tick + this
+    delay_s: np.ndarray  # (n,) float: the same delay in seconds (ticks * dt): realtime
+
+
+@dataclass(frozen=True)
+class NetworkModel:
+    """The channel model of a run: a spec per (channel, robot), the seed and the tick length."""
+
+    seed: int
+    dt: float
+    n_robots: int
+    compensate: bool
+    specs: Mapping[str, tuple[LinkSpec, ...]]  # channel -> one spec per robot
+
+    @staticmethod
+    def build(
+        links: Mapping[str, str], n_robots: int, dt: float, seed: int = 0, compensate: bool = False
+    ) -> NetworkModel:
+        """From ``{"state": "50ms", "state@3": "5ticks", ...}``; a robot's key replaces the
+        channel's spec for that robot."""
+        specs = {c: [PERFECT] * n_robots for c in CHANNELS}
+        ordered = sorted(links.items(), key=lambda item: "@" in item[0])  # channels first
+        for key, text in ordered:
+            channel, robot = parse_link_key(key)
+            spec = parse_spec(text)
+            if robot is None:
+                specs[channel] = [spec] * n_robots
+            elif robot >= n_robots:
+                raise SpecError(f"{key}: robot {robot} is not in this run of {n_robots} robots")
+            else:
+                specs[channel][robot] = spec
+        return NetworkModel(seed, dt, n_robots, compensate, {c: tuple(s) for c, s in specs.items()})
+
+    @property
+    def active(self) -> bool:
+        """False when every link is perfect and nothing is compensated: the fast path."""
+        return self.compensate or any(not s.perfect for c in CHANNELS for s in self.specs[c])
+
+    def link(self, channel: str, robots: Sequence[int] | np.ndarray) -> Link:
+        return Link(self, channel, np.asarray(robots, dtype=np.int64))
+
+    def delay_line(self, channel: str, robots: Sequence[int] | np.ndarray) -> DelayLine:
+        return DelayLine(self.link(channel, robots))
+
+    def inbox(self, channel: str, robot: int, initial: Any) -> Inbox:
+        return Inbox(self.delay_line(channel, [robot]), initial)
+
+
+def _groups(specs: Iterable[LinkSpec]) -> list[tuple[LinkSpec, np.ndarray]]:
+    """Positions of equal specs, so each distinct spec is drawn for once per tick."""
+    positions: dict[LinkSpec, list[int]] = {}
+    for position, spec in enumerate(specs):
+        positions.setdefault(spec, []).append(position)
+    return [(spec, np.array(rows, dtype=np.int64)) for spec, rows in positions.items()]
+
+
+@dataclass
+class Link:
+    """The decisions for one channel and a block of robots (its links), tick by tick.
+
+    The only state is each link's Gilbert-Elliott chain, which is stepped through every tick
+    up to the one asked for; it depends on nothing but the draws, so any block computes it
+    identically.
+    """
+
+    model: NetworkModel
+    channel: str
+    robots: np.ndarray  # (n,) robot ids
+    _bad: np.ndarray = field(init=False)
+    _tick: int = field(init=False, default=-1)  # the last tick the chains were stepped to
+    _groups: list[tuple[LinkSpec, np.ndarray]] = field(init=False)
+    _chained: list[tuple[GilbertElliott, np.ndarray]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self._bad = np.zeros(self.robots.shape[0], dtype=bool)
+        self._groups = _groups(self.model.specs[self.channel][r] for r in self.robots.tolist())
+        self._chained = [
+            (spec.loss, rows)
+            for spec, rows in self._groups
+            if isinstance(spec.loss, GilbertElliott)
+        ]
+
+    @property
+    def perfect(self) -> bool:
+        return all(spec.perfect for spec, _ in self._groups)
+
+    def _uniforms(self, rows: np.ndarray, tick: int, draw: int) -> np.ndarray:
+        channel = CHANNEL_IDS[self.channel]
+        return uniforms(self.model.seed, channel, self.robots[rows], tick, draw)
+
+    def _step_chains(self, tick: int) -> None:
+        if tick < self._tick:
+            raise ValueError(f"{self.channel}: tick {tick} is before tick {self._tick}")
+        for t in range(self._tick + 1, tick + 1) if self._chained else ():
+            for loss, rows in self._chained:
+                u = self._uniforms(rows, t, DRAW_CHAIN)
+                bad = self._bad[rows]
+                self._bad[rows] = np.where(bad, u >= loss.p_bg, u < loss.p_gb)
+        self._tick = max(self._tick, tick)
+
+    def decide(self, tick: int, sequence: int = 0) -> Decisions:
+        """For the messages sent at ``tick`` (the ``sequence``-th on each link in that tick).
+
+        Ticks may repeat but never go back (the loss chains only move forward).
+        """
+        self._step_chains(tick)
+        n = self.robots.shape[0]
+        lost = np.zeros(n, dtype=bool)
+        delay_ticks = np.zeros(n, dtype=np.int64)
+        delay_s = np.zeros(n)
+        dt = self.model.dt
+        for spec, rows in self._groups:
+            if spec.perfect:
+                continue
+            if spec.loss is not None:
+                u = self._uniforms(rows, tick, _message_draw(sequence, 0))
+                if isinstance(spec.loss, Bernoulli):
+                    lost[rows] = u < spec.loss.p
+                else:
+                    bad = self._bad[rows]
+                    lost[rows] = u < np.where(bad, spec.loss.loss_bad, spec.loss.loss_good)
+            base_ticks, base_s = spec.delay.ticks(dt), spec.delay.seconds(dt)
+            if spec.has_jitter:
+                z = _standard_jitter(
+                    spec.distribution,
+                    self._uniforms(rows, tick, _message_draw(sequence, 1)),
+                    self._uniforms(rows, tick, _message_draw(sequence, 2)),
+                )
+                delay_ticks[rows] = ticks_of(base_ticks + spec.jitter.ticks(dt) * z)
+                delay_s[rows] = np.maximum(base_s + spec.jitter.seconds(dt) * z, 0.0)
+            else:
+                delay_ticks[rows] = ticks_of(np.full(rows.shape[0], base_ticks))
+                delay_s[rows] = base_s
+        return Decisions(lost, delay_ticks, delay_s)
+
+
+@dataclass
+class DelayLine:
+    """The receiving end of a block of links in lockstep: which send tick each one holds.
+
+    Call :meth:`step` once per tick, in order: it decides the messages sent at that tick,
+    delivers everything that has arrived by then, and returns, per link, the newest send
+    tick received so far (``NO_MESSAGE`` before the first arrival). A late message older
+    than the held one is ignored, and a lost one never arrives: the receiver keeps the
+    last value it had.
+    """
+
+    link: Link
+    held: np.ndarray = field(init=False)
+    last: Decisions | None = field(init=False, default=None)  # the decisions of the last step
+    _pending: dict[int, np.ndarray] = field(init=False, default_factory=dict)
+    _next: int = field(init=False, default=0)
+    _perfect: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.held = np.full(self.link.robots.shape[0], NO_MESSAGE, dtype=np.int64)
+        self._perfect = self.link.perfect
+
+    def step(self, tick: int) -> np.ndarray:
+        if tick != self._next:
+            raise ValueError(f"{self.link.channel}: step {tick} after step {self._next - 1}")
+        self._next = tick + 1
+        if self._perfect:
+            self.held[:] = tick
+            return self.held
+        decisions = self.last = self.link.decide(tick)
+        arrival = tick + decisions.delay_ticks
+        sent = ~decisions.lost
+        for at in np.unique(arrival[sent]).tolist():
+            slot = self._pending.get(at)
+            if slot is None:
+                slot = self._pending[at] = np.full(self.held.shape[0], NO_MESSAGE, np.int64)
+            # This tick's message is the newest sent so far on every link.
+            slot[sent & (arrival == at)] = tick
+        arrived = self._pending.pop(tick, None)
+        if arrived is not None:
+            np.maximum(self.held, arrived, out=self.held)
+        return self.held
+
+    def oldest_needed(self) -> int:
+        """The oldest send tick still held or in flight and newer than what is held."""
+        candidates = [self._next]
+        if (self.held >= 0).any():
+            candidates.append(int(self.held[self.held >= 0].min()))
+        for slot in self._pending.values():
+            newer = slot > self.held
+            if newer.any():
+                candidates.append(int(slot[newer].min()))
+        return min(candidates)
+
+
+@dataclass
+class Inbox:
+    """One link's receiver for a node: feed it each tick's message, read what it holds.
+
+    ``initial`` is the value held before anything has arrived. Payloads are kept only as
+    long as they can still be delivered.
+    """
+
+    line: DelayLine
+    initial: Any
+    _store: dict[int, Any] = field(init=False, default_factory=dict)
+
+    def receive(self, tick: int, payload: Any) -> tuple[int, Any]:
+        """The message of ``tick`` came in (lockstep): -> (held send tick, held payload)."""
+        self._store[tick] = payload
+        held = int(self.line.step(tick)[0])
+        oldest = self.line.oldest_needed()
+        for old in [t for t in self._store if t < oldest]:
+            del self._store[old]
+        return held, self.initial if held == NO_MESSAGE else self._store[held]
+
+
+def predict_positions(p: np.ndarray, v: np.ndarray, age_s: float) -> np.ndarray:
+    """Compensation: a position known ``age_s`` seconds ago, carried forward at its velocity.
+
+    ``age_s`` is ``(tick - source_tick) * dt``; every holder computes it the same way.
+    """
+    return p + v * age_s
