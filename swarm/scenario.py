@@ -18,6 +18,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
+from swarm.network import NetworkModel, SpecError, parse_latency, parse_link_key, parse_spec
+
 BUILTIN_PACKAGE = "swarm.scenarios"
 
 # Strict: a TOML string or boolean is not a number (lax pydantic would read "12" or true as
@@ -140,6 +142,43 @@ class Trace(_Strict):
     scene_period: Positive = 0.5
 
 
+class Network(BaseModel):
+    """The ``[network]`` table: the channel model (swarm/network.py, docs/latency.md).
+
+    Besides ``seed`` and ``compensate``, every key is a link: ``CHANNEL`` (all robots) or
+    ``"CHANNEL@N"`` (robot N only, replacing the channel's spec for it), with a spec string
+    in the grammar of ``--latency``, e.g. ``state = "50ms+-10ms,loss=2%"``.
+    """
+
+    # Link keys are not fixed names ("state@3"), so they are extras, each checked below.
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**64)] = 0
+    compensate: Annotated[bool, Strict()] = False
+
+    @model_validator(mode="after")
+    def _links_parse(self) -> Network:
+        for key, value in (self.model_extra or {}).items():
+            try:
+                parse_link_key(key)
+            except SpecError:
+                raise ValueError(
+                    f"{key}: unknown key (expected seed, compensate, or a link: "
+                    "state, repulsion, rk, command, or CHANNEL@N)"
+                ) from None
+            if not isinstance(value, str):
+                raise ValueError(f"{key}: expected a spec string, got {type(value).__name__}")
+            try:
+                parse_spec(value)
+            except SpecError as exc:
+                raise ValueError(f"{key} = {value!r}: {exc}") from None
+        return self
+
+    @property
+    def links(self) -> dict[str, str]:
+        return dict(sorted((self.model_extra or {}).items()))
+
+
 class Scenario(_Strict):
     meta: Meta = Meta()
     sim: Sim = Sim()
@@ -149,6 +188,17 @@ class Scenario(_Strict):
     robots: Robots
     obstacles: list[Mover] = []
     target: Mover
+    network: Network = Network()
+
+    @model_validator(mode="after")
+    def _network_robots(self) -> Scenario:
+        for key in self.network.links:
+            robot = parse_link_key(key)[1]
+            if robot is not None and robot >= self.n_robots:
+                raise ValueError(
+                    f"network.{key}: robot {robot} is not in this run of {self.n_robots} robots"
+                )
+        return self
 
     @model_validator(mode="after")
     def _starts_clear(self) -> Scenario:
@@ -177,6 +227,10 @@ class Scenario(_Strict):
     @property
     def n_ticks(self) -> int:
         return round(self.sim.duration / self.sim.dt)
+
+    def network_model(self) -> NetworkModel:
+        net = self.network
+        return NetworkModel.build(net.links, self.n_robots, self.sim.dt, net.seed, net.compensate)
 
 
 @dataclass(frozen=True)
@@ -325,6 +379,33 @@ def load_scenario(
             validate_scenario(data, source)
             raise
     return LoadedScenario(validate_scenario(data, source), source, text)
+
+
+def with_network_flags(
+    loaded: LoadedScenario, latency: list[str] | tuple[str, ...] = (), seed: int | None = None
+) -> LoadedScenario:
+    """Apply ``--latency CHANNEL[@N]=SPEC`` (each replaces that key of ``[network]``) and
+    ``--seed S``. A bad flag is a ScenarioError naming the flag, the spec and the reason."""
+    if not latency and seed is None:
+        return loaded
+    scenario = loaded.scenario
+    data = scenario.network.model_dump(mode="json")
+    for text in latency:
+        try:
+            key, _ = parse_latency(text)
+            robot = parse_link_key(key)[1]
+            if robot is not None and robot >= scenario.n_robots:
+                raise SpecError(f"robot {robot} is not in this run of {scenario.n_robots} robots")
+        except SpecError as exc:
+            raise ScenarioError("--latency", text, str(exc)) from None
+        data[key] = text.partition("=")[2].strip()
+    if seed is not None:
+        if not 0 <= seed < 2**64:
+            raise ScenarioError("--seed", str(seed), "expected an integer in 0..2**64-1")
+        data["seed"] = seed
+    network = Network.model_validate(data)  # every part was checked above
+    return LoadedScenario(scenario.model_copy(update={"network": network}), loaded.source,
+                          loaded.text)  # fmt: skip
 
 
 def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
