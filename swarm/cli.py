@@ -44,6 +44,25 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--latency`` and ``--seed``: the channel model (docs/latency.md), for every command
+    that runs a scenario."""
+    parser.add_argument(
+        "--latency",
+        action="append",
+        default=[],
+        metavar="CHANNEL=SPEC",
+        help=(
+            "delay/jitter/loss on a channel (state, repulsion, rk, command; CHANNEL@N for "
+            "robot N), e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
+            "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
+        ),
+    )
+    parser.add_argument(
+        "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
+    )
+
+
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "scenarios",
@@ -76,11 +95,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  swarm simulate paper-fig5\n"
             "  swarm simulate paper-fig7 -o fig7.mcap --duration 300\n"
-            "  swarm simulate my.toml --robots 16 --set controller.c=0.5"
+            "  swarm simulate my.toml --robots 16 --set controller.c=0.5\n"
+            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3"
         ),
         formatter_class=_formatter,
     )
     add_scenario_arguments(parser)
+    add_network_arguments(parser)
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace file (runs/NAME.mcap)")
     parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import secrets
 import signal
 import sys
@@ -19,7 +20,7 @@ from swarm.analyze_cmd import summary_lines
 from swarm.errors import UserError
 from swarm.keys import Keys, valid_run_id
 from swarm.reference import simulate
-from swarm.scenario import load_scenario
+from swarm.scenario import LoadedScenario, load_scenario, with_network_flags
 from swarm.scene import scene_update
 from swarm.trace import TraceWriter
 from swarm.tracing import tick_messages
@@ -54,8 +55,19 @@ def _stop_between_ticks() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
+def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
+    """The channel model in the trace's ``swarm.run`` record, so analysis can tell runs apart
+    without parsing the whole config."""
+    network = loaded.scenario.network
+    return {
+        "network": json.dumps(network.model_dump(mode="json"), sort_keys=True),
+        "network_seed": str(network.seed),
+    }
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    loaded = with_network_flags(loaded, args.latency, args.seed)
     scenario = loaded.scenario
     run_id = args.run_id or default_run_id(scenario.meta.name)
     if not valid_run_id(run_id):
@@ -69,7 +81,9 @@ def run_simulate(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     ticks = 0
     try:
-        writer = TraceWriter(output, keys, loaded, producer="swarm simulate")
+        writer = TraceWriter(
+            output, keys, loaded, producer="swarm simulate", extra_metadata=network_metadata(loaded)
+        )
     except OSError as exc:
         raise UserError(f"{output}: {exc.strerror or exc}") from None
     with (
