@@ -519,12 +519,23 @@ class DelayLine:
         return min(candidates)
 
 
+class _FirstMessage:
+    def __repr__(self) -> str:
+        return "FIRST_MESSAGE"
+
+
+# As an Inbox's ``initial``: the tick-0 message stands in until one arrives (the state channel:
+# the initial conditions are known to every robot).
+FIRST_MESSAGE: Any = _FirstMessage()
+
+
 @dataclass
 class Inbox:
     """One link's receiver for a node: feed it each tick's message, read what it holds.
 
-    ``initial`` is the value held before anything has arrived. Payloads are kept only as
-    long as they can still be delivered.
+    ``initial`` is the value held before anything has arrived (``FIRST_MESSAGE``: the payload
+    of tick 0, whether or not it arrived). Payloads are kept only while they can still be
+    delivered.
     """
 
     line: DelayLine
@@ -533,6 +544,8 @@ class Inbox:
 
     def receive(self, tick: int, payload: Any) -> tuple[int, Any]:
         """The message of ``tick`` came in (lockstep): -> (held send tick, held payload)."""
+        if tick == 0 and self.initial is FIRST_MESSAGE:
+            self.initial = payload
         self._store[tick] = payload
         held = int(self.line.step(tick)[0])
         oldest = self.line.oldest_needed()
