@@ -119,7 +119,8 @@ def _simulate_network(
         obs = observations[k] = world.observe()
 
         # Agents, step 1: each on its copy of the state (tick 0's until one arrives).
-        state = np.maximum(lines["state"].step(k), 0)
+        held_state = lines["state"].step(k)
+        state = np.maximum(held_state, 0)
         views = {s: delayed_view(observations[s], k, dt, model.compensate)
                  for s in np.unique(state).tolist()}  # fmt: skip
         force, magnitude, count = np.empty((n, 2)), np.empty(n), np.empty(n)
@@ -157,7 +158,7 @@ def _simulate_network(
             rows = np.flatnonzero(held_u == s)
             applied[rows] = commands[s][rows]
 
-        held = Held(state.copy(), held_rep.copy(), held_rk.copy(), held_u.copy(), applied)
+        held = Held(held_state.copy(), held_rep.copy(), held_rk.copy(), held_u.copy(), applied)
         yield TickRecord(obs, repulsion, adaptation, u, held)
         world.advance(applied)
 
