@@ -121,31 +121,41 @@ def _simulate_network(
         # Agents, step 1: each on its copy of the state (tick 0's until one arrives).
         held_state = lines["state"].step(k)
         state = np.maximum(held_state, 0)
+        state_groups = _groups(state, robots)
         views = {s: delayed_view(observations[s], k, dt, model.compensate)
-                 for s in np.unique(state).tolist()}  # fmt: skip
-        force, magnitude, count = np.empty((n, 2)), np.empty(n), np.empty(n)
-        for s, view in views.items():
-            rows = np.flatnonzero(state == s)
-            part = repulsion_step(view.p[rows], view.v[rows], view.obstacle_p, view.obstacle_v,
-                                  view.sensed[rows], ctrl)  # fmt: skip
-            force[rows], magnitude[rows], count[rows] = part.force, part.magnitude_sum, part.count
-        repulsion = repulsions[k] = ObstacleForce(force, magnitude, count)
+                 for s, _ in state_groups}  # fmt: skip
+        if len(state_groups) == 1:
+            view = views[state_groups[0][0]]
+            repulsion = repulsion_step(view.p, view.v, view.obstacle_p, view.obstacle_v,
+                                       view.sensed, ctrl)  # fmt: skip
+        else:
+            force, magnitude, count = np.empty((n, 2)), np.empty(n), np.empty(n)
+            for s, rows in state_groups:
+                view = views[s]
+                part = repulsion_step(view.p[rows], view.v[rows], view.obstacle_p,
+                                      view.obstacle_v, view.sensed[rows], ctrl)  # fmt: skip
+                force[rows], magnitude[rows], count[rows] = (
+                    part.force, part.magnitude_sum, part.count,
+                )  # fmt: skip
+            repulsion = ObstacleForce(force, magnitude, count)
+        repulsions[k] = repulsion
 
         # The coordinator: eq. 19 on each robot's repulsion as it holds it (none yet: zero).
         held_rep = lines["repulsion"].step(k)
         sums, sensed = np.zeros(n), np.zeros(n)
-        for s in np.unique(held_rep[held_rep != NO_MESSAGE]).tolist():
-            rows = np.flatnonzero(held_rep == s)
-            sums[rows] = repulsions[s].magnitude_sum[rows]
-            sensed[rows] = repulsions[s].count[rows]
+        for s, rows in _groups(held_rep, robots):
+            if s != NO_MESSAGE:
+                sums[rows] = repulsions[s].magnitude_sum[rows]
+                sensed[rows] = repulsions[s].count[rows]
         adaptation = adaptations[k] = adapt(sums, sensed, ctrl)
 
         # Agents, step 2: on the same state copy and their copy of r_k.
         held_rk = lines["rk"].step(k)
         u = np.empty((n, 2))
-        for s, r in sorted(set(zip(state.tolist(), held_rk.tolist(), strict=True))):
-            rows = np.flatnonzero((state == s) & (held_rk == r))
-            view = views[s]
+        pairs = state * (k + 2) + (held_rk + 1)  # one number per (state tick, r_k tick)
+        for pair, rows in _groups(pairs, robots):
+            s, r = divmod(pair, k + 2)
+            view, r = views[s], r - 1
             ad = no_adaptation if r == NO_MESSAGE else adaptations[r]
             u[rows] = command_step(rows, view.p, view.v, view.target_p, view.target_v,
                                    _rows_of(repulsion, rows), ad, ctrl)  # fmt: skip
@@ -154,9 +164,9 @@ def _simulate_network(
         # The world: each robot's command as it holds it (none yet: u = 0).
         held_u = lines["command"].step(k)
         applied = np.zeros((n, 2))
-        for s in np.unique(held_u[held_u != NO_MESSAGE]).tolist():
-            rows = np.flatnonzero(held_u == s)
-            applied[rows] = commands[s][rows]
+        for s, rows in _groups(held_u, robots):
+            if s != NO_MESSAGE:
+                applied[rows] = commands[s][rows]
 
         held = Held(held_state.copy(), held_rep.copy(), held_rk.copy(), held_u.copy(), applied)
         yield TickRecord(obs, repulsion, adaptation, u, held)
@@ -166,6 +176,14 @@ def _simulate_network(
             _prune(observations, lines["state"].oldest_needed(), keep=0)
             for history, channel in zip(histories, CHANNELS[1:], strict=True):
                 _prune(history, lines[channel].oldest_needed())
+
+
+def _groups(held: np.ndarray, robots: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(value, rows holding it) for each distinct value, in increasing order of value."""
+    first = held[0]
+    if (held == first).all():  # the common case: every robot holds the same tick
+        return [(int(first), robots)]
+    return [(s, np.flatnonzero(held == s)) for s in sorted(set(held.tolist()))]
 
 
 def _prune(history: dict[int, object], oldest: int, keep: int | None = None) -> None:
