@@ -165,7 +165,8 @@ class Agent(Logic):
         return [(self.keys.tally(agent_name(self.robot)), Tally(header, dict(self.counts)))]
 
     def on_presence(self, presence: Presence) -> list[Out]:
-        if presence.member == WORLD and not presence.alive and self.started:
+        # the world's token goes only when the world exits: the run is over, started or not
+        if presence.member == WORLD and not presence.alive:
             raise NodeFailure("the world left the run without ending it")
         return []
 

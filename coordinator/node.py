@@ -113,7 +113,8 @@ class Coordinator(Logic):
         return self._tally(self.tick, self.t)
 
     def on_presence(self, presence: Presence) -> list[Out]:
-        if presence.member == WORLD and not presence.alive and self.started:
+        # the world's token goes only when the world exits: the run is over, started or not
+        if presence.member == WORLD and not presence.alive:
             raise NodeFailure("the world left the run without ending it")
         return []
 

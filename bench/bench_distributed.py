@@ -1,0 +1,170 @@
+"""Distributed lockstep benchmark: prints figures, asserts nothing.
+
+    python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 500]
+
+For each N it starts a router, the world (no recorder), the coordinator and N agent
+processes, and reports: lockstep ticks/s, start-up time (first process spawned -> first
+tick), and peak RSS (VmHWM) and USS-like private memory per agent. The baseline, measured in
+the same run, is the Zenoh round trip through the router between two client processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+ECHO = r"""
+import json, sys, zenoh
+c = zenoh.Config()
+c.insert_json5("mode", '"client"')
+c.insert_json5("scouting/multicast/enabled", "false")
+c.insert_json5("connect/endpoints", json.dumps([sys.argv[1]]))
+c.insert_json5("transport/unicast/lowlatency", "true")
+c.insert_json5("transport/unicast/qos/enabled", "false")
+s = zenoh.open(c)
+pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK)
+sub = s.declare_subscriber("bench/ping", zenoh.handlers.FifoChannel(64))
+print("ready", flush=True)
+for sample in sub:
+    if sample.payload.to_bytes() == b"stop":
+        break
+    pub.put(sample.payload.to_bytes())
+s.close()
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_router(port: int) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([*SWARM, "router", f"--listen=tcp/127.0.0.1:{port}"],
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    proc.stderr.readline()  # type: ignore[union-attr]
+    return proc
+
+
+def round_trip_us(port: int, n: int = 2000) -> float:
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, endpoint], stdout=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    echo.stdout.readline()  # type: ignore[union-attr]
+    c = zenoh.Config()
+    c.insert_json5("mode", '"client"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    c.insert_json5("transport/unicast/lowlatency", "true")
+    c.insert_json5("transport/unicast/qos/enabled", "false")
+    s = zenoh.open(c)
+    pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
+    sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(64))
+    times = []
+    for i in range(n + 200):
+        t0 = time.perf_counter()
+        pub.put(b"x" * 64)
+        sub.recv()
+        if i >= 200:
+            times.append(time.perf_counter() - t0)
+    pub.put(b"stop")
+    echo.wait(10)
+    s.close()
+    times.sort()
+    return times[len(times) // 2] * 1e6
+
+
+def memory_kib(pid: int) -> tuple[int, int]:
+    """(VmHWM, private RSS) in KiB; private = RssAnon, the memory this process alone holds."""
+    fields = {}
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            key, _, value = line.partition(":")
+            fields[key] = value.strip()
+    return int(fields["VmHWM"].split()[0]), int(fields["RssAnon"].split()[0])
+
+
+def bench(n: int, ticks: int) -> dict[str, float]:
+    port = free_port()
+    router = start_router(port)
+    env = dict(os.environ, SWARM_CONNECT=f"tcp/127.0.0.1:{port}", SWARM_RUN=f"bench{n}",
+               OPENBLAS_NUM_THREADS="1")  # fmt: skip
+    duration = ticks * 0.01
+    t0 = time.monotonic()
+    world = subprocess.Popen(
+        [*SWARM, "world", "paper-fig5", "--robots", str(n), f"--duration={duration}",
+         "--no-recorder", "--start-timeout=120"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    others = [subprocess.Popen([*SWARM, "coordinator"], env=env, stderr=subprocess.DEVNULL)]
+    agents = [
+        subprocess.Popen([*SWARM, "agent"], env=env, stderr=subprocess.DEVNULL) for _ in range(n)
+    ]
+    first_tick = None
+    peak, private = 0, 0
+    for line in world.stdout:  # type: ignore[union-attr]
+        if first_tick is None and line.startswith("@progress"):
+            first_tick = time.monotonic() - t0
+            for a in agents:  # sample the agents' memory while they run
+                try:
+                    hwm, anon = memory_kib(a.pid)
+                    peak, private = max(peak, hwm), max(private, anon)
+                except (OSError, KeyError):
+                    pass
+    err = world.stderr.read()  # type: ignore[union-attr]
+    world.wait()
+    for a in agents:
+        try:
+            hwm, anon = memory_kib(a.pid)
+            peak, private = max(peak, hwm), max(private, anon)
+        except (OSError, KeyError):
+            pass
+    for proc in [*agents, *others]:
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    if world.returncode != 0:
+        print(f"  N={n}: world failed: {err.strip().splitlines()[-1:]}", flush=True)
+    router.terminate()
+    router.wait(10)
+    match = re.search(r"(\d+) ticks in ([\d.]+) s \(([\d,]+) ticks/s\)", err)
+    rate = float(match.group(3).replace(",", "")) if match else float("nan")
+    return {"n": n, "ticks_per_s": rate, "startup_s": first_tick or float("nan"),
+            "peak_rss_mib": peak / 1024, "private_mib": private / 1024}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 16, 64, 100])
+    parser.add_argument("--ticks", type=int, default=500)
+    args = parser.parse_args()
+    port = free_port()
+    router = start_router(port)
+    try:
+        rtt = round_trip_us(port)
+    finally:
+        router.terminate()
+        router.wait(10)
+    print(f"baseline: Zenoh round trip through the router (2 client processes): {rtt:.0f} us "
+          f"median; a lockstep tick is 4 hops = 2 round trips = {2 * rtt:.0f} us "
+          f"-> at most {1e6 / (2 * rtt):,.0f} ticks/s with zero compute")  # fmt: skip
+    print(f"{'N':>4} {'ticks/s':>9} {'start-up s':>11} {'peak RSS MiB':>13} {'private MiB':>12}")
+    for n in args.robots:
+        r = bench(n, args.ticks if n <= 16 else max(100, args.ticks // 5))
+        print(f"{r['n']:>4} {r['ticks_per_s']:>9,.0f} {r['startup_s']:>11.1f} "
+              f"{r['peak_rss_mib']:>13.1f} {r['private_mib']:>12.1f}", flush=True)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
