@@ -11,9 +11,9 @@ owner sent it, and hands a typed message to the node. A bad message is counted p
 dropped, never raised. Query requests and liveliness changes arrive through the same queue,
 so node logic never runs concurrently with itself.
 
-Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message) and
-``express`` (no batching delay). The transport runs Zenoh's low-latency mode, which all
-sessions of a run must share (``--no-lowlatency`` on every node turns it off).
+Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message).
+The transport is Zenoh's default batched one; ``--lowlatency`` (on every node of a run, router
+included) selects the low-latency transport, see docs/protocol.md for the measurements.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ class Net:
     mode: str = "client"  # "client" for nodes, "router" for `swarm router`
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
-    lowlatency: bool = True
+    lowlatency: bool = False
 
 
 def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> None:
@@ -75,10 +75,10 @@ def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> N
         help=f"endpoint to listen on (env {ENV_LISTEN}); repeatable",
     )
     parser.add_argument(
-        "--no-lowlatency",
+        "--lowlatency",
         action="store_true",
-        help="use Zenoh's batched transport; every node of a run must agree "
-        f"(env {ENV_LOWLATENCY}=0)",
+        help="Zenoh's low-latency transport; every node of a run must agree "
+        f"(env {ENV_LOWLATENCY}=1)",
     )
     if run:
         parser.add_argument("--run", metavar="RUN_ID", help=f"run id (env {ENV_RUN})")
@@ -93,7 +93,9 @@ def net_from_args(args: argparse.Namespace, env: Mapping[str, str], mode: str = 
     listen = tuple(args.listen or ()) or _split(env.get(ENV_LISTEN))
     if mode == "client" and not connect:
         connect = (DEFAULT_ROUTER,)
-    lowlatency = not args.no_lowlatency and env.get(ENV_LOWLATENCY, "1") not in ("0", "false")
+    # Off by default: measured here, the low-latency transport halves the loopback round trip
+    # but stalls membership at 64 clients (start barrier never completes); batched works.
+    lowlatency = args.lowlatency or env.get(ENV_LOWLATENCY, "0") in ("1", "true")
     for endpoint in connect + listen:
         if "/" not in endpoint:
             raise UserError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/HOST:7447")

@@ -99,6 +99,4 @@ def _client(port: int) -> zenoh.Config:
     config.insert_json5("mode", '"client"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    config.insert_json5("transport/unicast/lowlatency", "true")
-    config.insert_json5("transport/unicast/qos/enabled", "false")
     return config
