@@ -159,6 +159,67 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
 COMMANDS.append(_add_analyze)
 
 
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "sweep",
+        help="a grid of delays/losses, each run judged, against the predicted critical delay",
+        description=(
+            "Run a scenario over a grid of channel models (delays x losses x seeds), in\n"
+            "parallel, judge every run from its trace (analyze metrics, an oscillation\n"
+            "measure, a verdict) and report the measured critical delay next to the one the\n"
+            "linearised controller predicts (docs/latency.md, 'Sweep results').\n\n"
+            "LIST: comma-separated values; delays take one unit at the end (ms, s, ticks),\n"
+            "losses an optional % at the end. --loss applies Bernoulli loss to the channel of\n"
+            "the first --latency flag (state if there is none) unless it names one.\n\n"
+            "examples:\n"
+            "  swarm sweep paper-fig5 --latency state=0,10,20,24,25,30ticks --plots sweep/\n"
+            "  swarm sweep paper-fig5 --latency rk=0,50,100,200ticks --json\n"
+            "  swarm sweep paper-fig5 --loss state=0,10,20,40% --seeds 3\n"
+            "  swarm sweep paper-fig5 --latency state=0,25,30ticks --set network.compensate=true"
+        ),
+        formatter_class=_formatter,
+    )
+    add_scenario_arguments(parser)
+    parser.add_argument(
+        "--latency",
+        action="append",
+        default=[],
+        metavar="CHANNEL=LIST",
+        help="delays to sweep on a channel, e.g. state=0,5,10,25ticks or rk=0,50,100ms; "
+        "the first flag is the delay axis, more flags add grid dimensions",
+    )
+    parser.add_argument(
+        "--loss", metavar="[CHANNEL=]LIST", help="Bernoulli losses to sweep, e.g. 0,5,10%%"
+    )
+    parser.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds per point (1)")
+    parser.add_argument(
+        "--seed", type=int, metavar="S", help="the first seed (network.seed); then S+1, ..."
+    )
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=float, help="realtime: sim s per wall s (swarm run's)")
+    parser.add_argument(
+        "--window",
+        type=float,
+        metavar="S",
+        help="judge the free-space ticks of the last S seconds (100, at most half the run)",
+    )
+    parser.add_argument("--jobs", type=int, metavar="J", help="parallel runs (CPU count)")
+    parser.add_argument("--out", metavar="DIR", help="keep each point's trace in DIR")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--plots", metavar="DIR", help="write DIR/sweep.png")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    def handler(args: argparse.Namespace) -> int:
+        from swarm.sweep_cmd import run_sweep
+
+        return run_sweep(args)
+
+    parser.set_defaults(handler=handler)
+
+
+COMMANDS.append(_add_sweep)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="swarm",

@@ -1,0 +1,98 @@
+"""The figure of a sweep: the metrics against the swept delay (or loss), theory marked.
+
+Built on a bare :class:`matplotlib.figure.Figure` (Agg), as swarm/plots.py does.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+DPI = 130
+PANELS = (
+    ("oscillation_m", "oscillation (m): std of linked pair distances, final window"),
+    ("min_robot_distance", "min robot-robot distance (m)"),
+    ("formation_rmse", "formation RMSE (m)"),
+    ("time_to_target_s", "time to target (s)"),
+)
+FAIL_MARKERS = {"oscillates": "s", "split": "D", "collides": "X"}
+
+
+def _x(result: dict[str, Any]) -> tuple[str, str]:
+    """The x-axis: the delay if more than one is swept, else the loss."""
+    delays = {p["delay_s"] for p in result["points"]}
+    if len(delays) > 1 or result["loss_channel"] is None:
+        unit = "ticks" if result["mode"] == "lockstep" else "s"
+        return ("delay_ticks" if unit == "ticks" else "delay_s",
+                f"{result['delay_channel']} delay ({unit})")  # fmt: skip
+    return "loss", f"Bernoulli loss on {result['loss_channel']} (%)"
+
+
+def _marks(ax: Axes, result: dict[str, Any], key: str) -> None:
+    if key == "loss":
+        return
+    to_x = 1.0 / result["dt"] if key == "delay_ticks" else 1.0
+    pred, meas = result["predicted_critical_delay"], result["measured_critical_delay"]
+    if pred["seconds"] is not None:
+        ax.axvline(pred["seconds"] * to_x, color="k", ls="--", lw=1,
+                   label=f"predicted {pred['seconds']:.4f} s")  # fmt: skip
+    if meas["seconds"] is not None:
+        ax.axvline(meas["seconds"] * to_x, color="#c1121f", ls=":", lw=1.5,
+                   label=f"measured {meas['seconds']:.4f} s")  # fmt: skip
+
+
+def write_sweep_plots(result: dict[str, Any], directory: str | Path) -> list[Path]:
+    """Write ``sweep.png`` (four panels against the swept quantity) into ``directory``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    key, label = _x(result)
+    points = result["points"]
+    series = sorted({p["loss"] for p in points}) if key != "loss" else [None]
+    colors = colormaps["viridis"](np.linspace(0.0, 0.85, max(len(series), 1)))
+    fig = Figure(figsize=(10, 7))
+    axes = fig.subplots(2, 2, sharex=True).ravel()
+    for ax, (metric, title) in zip(axes, PANELS, strict=True):
+        for color, loss in zip(colors, series, strict=True):
+            mine = [p for p in points if loss is None or p["loss"] == loss]
+            xs = sorted({p[key] for p in mine})
+            scale = 100.0 if key == "loss" else 1.0
+            means = []
+            for x in xs:
+                values = [p[metric] for p in mine if p[key] == x and p[metric] is not None]
+                means.append(float(np.mean(values)) if values else np.nan)
+            name = "" if loss is None else f"loss {loss * 100:g}%"
+            ax.plot(np.array(xs) * scale, means, "-", color=color, lw=1, label=name or None)
+            for p in mine:
+                if p[metric] is None:
+                    continue
+                fill = "none" if p["verdict"] == "ok" else color
+                marker = FAIL_MARKERS.get(p["verdict"], "o")
+                ax.plot(p[key] * scale, p[metric], marker, color=color, ms=5, mfc=fill)
+        if metric == "oscillation_m" and points:
+            ax.axhline(points[0]["oscillation_limit_m"], color="grey", lw=0.8,
+                       label="oscillation limit")  # fmt: skip
+            ax.set_yscale("symlog", linthresh=1e-2)
+        if metric == "min_robot_distance" and points:
+            ax.axhline(points[0]["collision_radius"], color="grey", lw=0.8,
+                       label="collision radius")  # fmt: skip
+        _marks(ax, result, key)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in axes[2:]:
+        ax.set_xlabel(label)
+    axes[0].legend(fontsize=7, loc="upper left")
+    fig.suptitle(
+        f"{result['scenario']} sweep ({result['mode']}, {result['duration_s']:g} s"
+        f"{', compensated' if result['compensate'] else ''}); "
+        "filled: failed (square oscillates, diamond split, X collides)",
+        fontsize=10,
+    )
+    fig.tight_layout()
+    path = directory / "sweep.png"
+    fig.savefig(path, dpi=DPI)
+    return [path]
