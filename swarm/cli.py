@@ -206,7 +206,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--jobs", type=int, metavar="J", help="parallel runs (CPU count)")
     parser.add_argument("--out", metavar="DIR", help="keep each point's trace in DIR")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    parser.add_argument("--plots", metavar="DIR", help="write DIR/sweep.png")
+    parser.add_argument("--plots", metavar="DIR|FILE.png", help="write DIR/sweep.png (or FILE.png)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def handler(args: argparse.Namespace) -> int:

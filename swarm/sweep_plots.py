@@ -40,16 +40,22 @@ def _marks(ax: Axes, result: dict[str, Any], key: str) -> None:
     pred, meas = result["predicted_critical_delay"], result["measured_critical_delay"]
     if pred["seconds"] is not None:
         ax.axvline(pred["seconds"] * to_x, color="k", ls="--", lw=1,
-                   label=f"predicted {pred['seconds']:.4f} s")  # fmt: skip
+                   label=f"predicted {pred['seconds']:.4f} s (continuous)")  # fmt: skip
+        if result["mode"] == "lockstep":
+            ax.axvline(pred["sampled_ticks"] * result["dt"] * to_x, color="k", ls="-.", lw=1,
+                       label=f"predicted {pred['sampled_ticks']:.2f} ticks (lockstep, "
+                       f"unstable from {pred['first_unstable_tick']})")  # fmt: skip
     if meas["seconds"] is not None:
         ax.axvline(meas["seconds"] * to_x, color="#c1121f", ls=":", lw=1.5,
                    label=f"measured {meas['seconds']:.4f} s")  # fmt: skip
 
 
-def write_sweep_plots(result: dict[str, Any], directory: str | Path) -> list[Path]:
-    """Write ``sweep.png`` (four panels against the swept quantity) into ``directory``."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+def write_sweep_plots(result: dict[str, Any], where: str | Path) -> list[Path]:
+    """Write the four panels against the swept quantity: to ``where`` if it names a .png
+    file, else to ``where/sweep.png``."""
+    where = Path(where)
+    path = where if where.suffix == ".png" else where / "sweep.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
     key, label = _x(result)
     points = result["points"]
     series = sorted({p["loss"] for p in points}) if key != "loss" else [None]
@@ -65,7 +71,7 @@ def write_sweep_plots(result: dict[str, Any], directory: str | Path) -> list[Pat
             for x in xs:
                 values = [p[metric] for p in mine if p[key] == x and p[metric] is not None]
                 means.append(float(np.mean(values)) if values else np.nan)
-            name = "" if loss is None else f"loss {loss * 100:g}%"
+            name = "" if loss is None or len(series) == 1 else f"loss {loss * 100:g}%"
             ax.plot(np.array(xs) * scale, means, "-", color=color, lw=1, label=name or None)
             for p in mine:
                 if p[metric] is None:
@@ -77,6 +83,7 @@ def write_sweep_plots(result: dict[str, Any], directory: str | Path) -> list[Pat
             ax.axhline(points[0]["oscillation_limit_m"], color="grey", lw=0.8,
                        label="oscillation limit")  # fmt: skip
             ax.set_yscale("symlog", linthresh=1e-2)
+            ax.set_ylim(bottom=0.0)
         if metric == "min_robot_distance" and points:
             ax.axhline(points[0]["collision_radius"], color="grey", lw=0.8,
                        label="collision radius")  # fmt: skip
@@ -85,14 +92,18 @@ def write_sweep_plots(result: dict[str, Any], directory: str | Path) -> list[Pat
         ax.grid(alpha=0.3)
     for ax in axes[2:]:
         ax.set_xlabel(label)
-    axes[0].legend(fontsize=7, loc="upper left")
+    handles, labels = axes[0].get_legend_handles_labels()
+    for handle, text in zip(*axes[1].get_legend_handles_labels(), strict=True):
+        if text == "collision radius":
+            handles.append(handle)
+            labels.append(text)
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(
         f"{result['scenario']} sweep ({result['mode']}, {result['duration_s']:g} s"
         f"{', compensated' if result['compensate'] else ''}); "
         "filled: failed (square oscillates, diamond split, X collides)",
         fontsize=10,
     )
-    fig.tight_layout()
-    path = directory / "sweep.png"
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     fig.savefig(path, dpi=DPI)
     return [path]
