@@ -295,12 +295,11 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
 
 def _analysis(trace: Path) -> None:
     try:
-        from swarm import analysis  # written by another helper; used once it exists
+        from swarm.analysis import analyze  # written by another helper; used if present
+        from swarm.analyze_cmd import summary_lines
     except ImportError:
         return
     try:
-        result = analysis.analyze(trace)
-        text = getattr(analysis, "format_summary", None)
-        print(text(result) if callable(text) else result)
+        print("\n".join(summary_lines(analyze(trace))))
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
