@@ -22,9 +22,18 @@ from pathlib import Path
 import numpy as np
 
 from swarm.reference import simulate
-from swarm.scenario import load_scenario
+from swarm.scenario import load_scenario, with_network_flags
 
 CASES = ((4, None), (16, 3000), (100, 3000))  # (robots, ticks; None = the whole scenario)
+NETWORKS = (  # channel-model cases of docs/latency.md, "Cost"
+    (),
+    ("state=5ticks",),
+    ("rk=3ticks",),
+    ("state=50ms+-10ms,loss=2%",),
+    ("state=50ms+-10ms,loss=2%", "repulsion=20ms+-5ms,loss=1%", "rk=30ms+-10ms,loss=1%",
+     "command=20ms+-5ms,loss=1%"),
+)  # fmt: skip
+NETWORK_TICKS = 20_000  # 200 s of paper-fig5: formation and the first obstacles
 
 
 def ufunc_call_us() -> float:
@@ -43,6 +52,14 @@ def loop_rate(robots: int, ticks: int | None) -> tuple[int, float]:
             pass
         best = max(best, n / (time.perf_counter() - started))
     return n, best
+
+
+def network_cost_us(latency: tuple[str, ...]) -> float:
+    loaded = with_network_flags(load_scenario("paper-fig5"), list(latency), seed=1)
+    started = time.perf_counter()
+    for _record in simulate(loaded.scenario, n_ticks=NETWORK_TICKS):
+        pass
+    return (time.perf_counter() - started) / NETWORK_TICKS * 1e6
 
 
 def traced_rate(robots: int, ticks: int | None, directory: Path) -> float:
@@ -72,6 +89,10 @@ def main() -> None:
         n, rate = loop_rate(robots, ticks)
         per_tick = 1e6 / rate
         print(f"{robots:>6} {n:>7} {rate:>13,.0f} {per_tick:>8.1f} {per_tick / call:>17.0f}")
+    print(f"\nchannel model, paper-fig5, {NETWORK_TICKS} ticks (us per tick):")
+    for latency in NETWORKS:
+        label = " ".join(latency) or "none (fast path)"
+        print(f"{network_cost_us(latency):>8.0f}  {label}")
     if args.no_trace:
         return
     print("\nend to end (`swarm simulate`, trace + analysis + interpreter start-up included):")
