@@ -167,6 +167,14 @@ def _float(data: dict[str, Any], name: str) -> float:
     return float(value)
 
 
+def _nonnegative(data: dict[str, Any], name: str) -> float:
+    """Sim time, force magnitudes and counts: a negative one can only be forged or broken."""
+    value = _float(data, name)
+    if value < 0.0:
+        raise ProtocolError(f"{name}: {value} < 0")
+    return value
+
+
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool)
 
@@ -216,7 +224,7 @@ def _header(data: dict[str, Any]) -> Header:
     sender = data.get("sender")
     if not isinstance(sender, str) or not sender or len(sender) > 64:
         raise ProtocolError("sender: expected a non-empty string of at most 64 characters")
-    return Header(_int(data, "tick"), _float(data, "t"), sender, _int(data, "stamp_ns"))
+    return Header(_int(data, "tick"), _nonnegative(data, "t"), sender, _int(data, "stamp_ns"))
 
 
 def from_wire(kind: str, data: Any) -> Message:
@@ -251,10 +259,16 @@ def from_wire(kind: str, data: Any) -> Message:
         )  # fmt: skip
     if cls is Repulsion:
         return Repulsion(
-            header, _int(data, "robot"), _float(data, "magnitude_sum"), _float(data, "count")
+            header,
+            _int(data, "robot"),
+            _nonnegative(data, "magnitude_sum"),
+            _nonnegative(data, "count"),
         )
     if cls is Rk:
-        return Rk(header, _float(data, "r_k"), _float(data, "r_alpha"), _float(data, "k_d"))
+        r_alpha = _float(data, "r_alpha")
+        if not r_alpha > 0.0:  # eq. 20 never gives a non-positive range
+            raise ProtocolError(f"r_alpha: {r_alpha} is not positive")
+        return Rk(header, _float(data, "r_k"), r_alpha, _float(data, "k_d"))
     if cls is End:
         reason = data.get("reason")
         ok = data.get("ok")

@@ -427,3 +427,20 @@ def test_invalid_run_ids(run: str) -> None:
 def test_valid_run_ids(run: str) -> None:
     assert valid_run_id(run)
     assert Keys(run).all() == f"swarm/{run}/**"
+
+
+@pytest.mark.parametrize(
+    ("kind", "field", "value"),
+    [
+        ("repulsion", "count", -1.0),
+        ("repulsion", "magnitude_sum", -0.5),
+        ("rk", "r_alpha", 0.0),
+        ("rk", "r_alpha", -15.0),
+        ("command", "t", -0.01),
+    ],
+)
+def test_values_no_honest_node_can_send_are_rejected(kind: str, field: str, value: float) -> None:
+    data = to_wire(SAMPLES[kind])
+    data[field] = value
+    with pytest.raises(ProtocolError, match=field):
+        decode(kind, msgpack.packb(data))
