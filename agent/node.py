@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
@@ -39,6 +40,8 @@ from swarm.runtime import (
     wait_for,
 )
 from swarm.tracing import WORLD, agent_name, command_message, repulsion_message
+
+CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
 
 class Agent(Logic):
@@ -181,8 +184,10 @@ class Agent(Logic):
 
 
 def claim_slot(rt: Runtime, wanted: int | None, timeout: float) -> int:
+    # The session id makes a repeated claim (after a late answer) return the same slot.
+    body = {"robot": wanted, "claimant": str(rt.session.info.zid())}
     answer = wait_for(
-        rt, lambda: rt.query(rt.keys.slots(), {"robot": wanted}, 1.0), timeout, "the slot claim"
+        rt, lambda: rt.query(rt.keys.slots(), body, CLAIM_QUERY_S), timeout, "the slot claim"
     )
     robot = answer.get("robot")
     if isinstance(robot, bool) or not isinstance(robot, int) or robot < 0:
@@ -216,7 +221,7 @@ def main(args: argparse.Namespace) -> int:
     env = environment()
     if args.id is not None and args.id < 0:
         raise UserError(f"--id {args.id}: robot ids start at 0")
-    net = net_from_args(args, env)
+    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     member = "agent" if args.id is None else agent_name(args.id)
     with Runtime(net, keys, member) as rt:

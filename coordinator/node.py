@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 
@@ -138,7 +139,7 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = net_from_args(args, env)
+    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     with Runtime(net, keys, COORDINATOR) as rt:
         return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

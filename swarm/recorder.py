@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 from swarm.errors import UserError
@@ -197,7 +198,7 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = net_from_args(args, env)
+    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
     with Runtime(net, keys, RECORDER) as rt:

@@ -45,6 +45,7 @@ ENV_LOWLATENCY = "SWARM_LOWLATENCY"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 CONTROL_VERSION = 1  # version of the config/slot query payloads (docs/protocol.md)
 POLL_S = 0.5  # longest a node blocks before it re-checks its deadlines
+ZENOH_TIMEOUT = "Timeout"  # the error payload zenoh-python 1.x yields for a query that timed out
 
 
 # -- configuration ------------------------------------------------------------------------
@@ -58,6 +59,9 @@ class Net:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     lowlatency: bool = False
+    # how long a client tries to reach its router; the nodes started by `swarm run` use their
+    # --start-timeout, since 100 interpreters starting on 2 cores can take longer than 5 s
+    connect_timeout: float = 5.0
 
 
 def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> None:
@@ -125,7 +129,7 @@ def zenoh_config(net: Net) -> zenoh.Config:
         config.insert_json5("transport/unicast/qos/enabled", "false")
     if net.mode == "client":
         # A client that cannot reach its router fails fast with a clear message.
-        config.insert_json5("connect/timeout_ms", "5000")
+        config.insert_json5("connect/timeout_ms", str(int(net.connect_timeout * 1000)))
     return config
 
 
@@ -379,7 +383,12 @@ class Runtime:
                 except ProtocolError as exc:
                     self.reject("reply", str(exc))
                     continue
-            return reply.err.payload.to_string()
+            text = reply.err.payload.to_string()
+            if text == ZENOH_TIMEOUT:
+                # Zenoh's own error reply when the answer is late (a loaded world), not a
+                # refusal (the world never refuses with that text): the caller asks again.
+                continue
+            return text
         return None
 
     # -- receiving

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -56,8 +56,15 @@ class Slots:
     n: int
     claimed: set[int] = field(default_factory=set)
     alive: set[str] = field(default_factory=set)
+    # claimant id -> slot: an agent whose claim timed out under load asks again with the same
+    # id and gets the same slot back, instead of a second slot and an orphaned first one
+    claimants: dict[str, int] = field(default_factory=dict)
 
-    def claim(self, wanted: Any, started: bool) -> dict[str, Any] | str:
+    def claim(self, wanted: Any, started: bool, claimant: Any = None) -> dict[str, Any] | str:
+        if isinstance(claimant, str) and claimant in self.claimants:
+            robot = self.claimants[claimant]
+            if robot in self.claimed and (wanted is None or wanted == robot):
+                return {"robot": robot}
         if started:
             return "the run has started; no robot slot is free"
         if wanted is None:
@@ -74,6 +81,8 @@ class Slots:
         else:
             robot = wanted
         self.claimed.add(robot)
+        if isinstance(claimant, str):
+            self.claimants[claimant] = robot
         return {"robot": robot}
 
     def missing(self, recorder: bool) -> list[str]:
@@ -95,7 +104,9 @@ class Slots:
         self.alive.discard(presence.member)
         if not started and presence.member.startswith("agent/"):
             # an agent that left before the start frees its slot for a replacement
-            self.claimed.discard(int(presence.member.split("/")[1]))
+            robot = int(presence.member.split("/")[1])
+            self.claimed.discard(robot)
+            self.claimants = {c: r for c, r in self.claimants.items() if r != robot}
 
 
 class World(Logic):
@@ -141,7 +152,8 @@ class World(Logic):
         if request.key == self.keys.config():
             return self.config.to_body()
         if request.key == self.keys.slots():
-            return self.slots.claim(request.body.get("robot"), self.started)
+            body = request.body
+            return self.slots.claim(body.get("robot"), self.started, body.get("claimant"))
         return super().on_request(request)
 
     def start(self, now: float) -> list[Out]:
@@ -399,7 +411,7 @@ def main(args: argparse.Namespace) -> int:
         args.peer_timeout,
         not args.no_recorder,
     )
-    net = net_from_args(args, env)
+    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     with Runtime(net, keys, WORLD) as rt:
         return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))
