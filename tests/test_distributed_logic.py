@@ -100,3 +100,16 @@ def _client(port: int) -> zenoh.Config:
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     return config
+
+
+def test_a_repeated_slot_claim_gets_the_same_slot_back() -> None:
+    # An agent whose claim answer came too late asks again with the same claimant id.
+    from world.node import Slots
+
+    slots = Slots(3)
+    assert slots.claim(None, False, "zid-a") == {"robot": 0}
+    assert slots.claim(None, False, "zid-a") == {"robot": 0}
+    assert slots.claim(None, False, "zid-b") == {"robot": 1}
+    assert slots.claim(1, False, "zid-b") == {"robot": 1}
+    assert slots.claim(1, False, "zid-c") == "robot id 1 is already claimed by another agent"
+    assert slots.claimed == {0, 1}
