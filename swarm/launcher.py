@@ -30,7 +30,14 @@ from tqdm import tqdm
 
 from swarm.errors import UserError
 from swarm.keys import valid_run_id
-from swarm.runtime import ENV_CONNECT, ENV_RUN, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from swarm.runtime import (
+    ENV_CONNECT,
+    ENV_RUN,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+)
 from swarm.scenario import load_scenario
 from swarm.simulate_cmd import default_run_id
 from world.node import PROGRESS_TAG
@@ -60,10 +67,12 @@ class Node:
     proc: subprocess.Popen[bytes] | None = None
     buffer: bytes = b""
     status: int | None = None
+    forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
 
     @property
     def pid(self) -> int:
-        assert self.proc is not None
+        if self.proc is None:
+            return self.forked_pid
         return self.proc.pid
 
 
@@ -80,6 +89,7 @@ class Launch:
     dt: float = 0.01
     router_ready: bool = False
     first_tick: int = 0
+    zygote: Zygote | None = None
 
     def start(self, node: Node, env: dict[str, str]) -> None:
         node.proc = subprocess.Popen(
@@ -94,6 +104,26 @@ class Launch:
         os.set_blocking(node.proc.stdout.fileno(), False)  # type: ignore[union-attr]
         self.selector.register(node.proc.stdout, selectors.EVENT_READ, node)  # type: ignore[arg-type]
         self.nodes.append(node)
+
+    def start_agents(self, n: int, agent_args: list[str], env: dict[str, str]) -> None:
+        """N agent processes forked by one zygote; each agent's output has its own pipe."""
+        pipes = [os.pipe() for _ in range(n)]
+        self.zygote = start_zygote([w for _, w in pipes], agent_args, env)
+        for i, ((r, w), pid) in enumerate(zip(pipes, self.zygote.pids, strict=True)):
+            os.close(w)
+            os.set_blocking(r, False)
+            node = Node(f"agent#{i}", ["swarm", "agent", *agent_args], forked_pid=pid)
+            reader = os.fdopen(r, "rb", buffering=0)
+            self.selector.register(reader, selectors.EVENT_READ, node)
+            self.nodes.append(node)
+        self.selector.register(self.zygote.proc.stdout, selectors.EVENT_READ, ZYGOTE)  # type: ignore[arg-type]
+
+    def _zygote_line(self, line: str) -> None:
+        match line.split():
+            case ["exit", pid, status]:
+                for node in self.nodes:
+                    if node.proc is None and node.forked_pid == int(pid):
+                        node.status = int(status)
 
     def say(self, text: str) -> None:
         if self.bar is not None:
@@ -130,6 +160,13 @@ class Launch:
     def pump(self, timeout: float) -> None:
         """Forward whatever output is ready; reap nodes that exited."""
         for key, _ in self.selector.select(timeout):
+            if key.data is ZYGOTE:
+                line = key.fileobj.readline()  # type: ignore[union-attr]
+                if not line:
+                    self.selector.unregister(key.fileobj)
+                else:
+                    self._zygote_line(line.decode())
+                continue
             node: Node = key.data
             try:
                 chunk = os.read(key.fd, 65536)
@@ -162,6 +199,106 @@ class Launch:
         while nodes_left() and time.monotonic() < deadline:
             self.pump(0.1)
         return not nodes_left()
+
+
+# -- the agent zygote -------------------------------------------------------------------------
+#
+# Starting 100 interpreters that each import numpy, pydantic and zenoh costs 0.3-0.5 CPU-s
+# apiece, i.e. most of a minute on 2 cores. The zygote imports them once and forks the agents;
+# each child is still its own OS process (own session, own process group, own Zenoh session)
+# and shares the imported pages copy-on-write. Importing zenoh before fork is safe (measured:
+# children open sessions and publish); only a session opened before fork would hang a child,
+# and the zygote never opens one.
+
+ZYGOTE = object()  # selector tag of the zygote's control pipe
+ZYGOTE_READY_S = 60.0  # wall seconds for the zygote to import and fork every agent
+
+
+@dataclass
+class Zygote:
+    proc: subprocess.Popen[bytes]
+    pids: list[int]
+
+
+def start_zygote(outputs: list[int], agent_args: list[str], env: dict[str, str]) -> Zygote:
+    """Fork ``len(outputs)`` ``swarm agent`` processes; child i writes to fd ``outputs[i]``.
+
+    The zygote prints ``pid I PID`` per child, then ``exit PID STATUS`` as each one ends.
+    """
+    fds = sorted(set(outputs))
+    argv = [sys.executable, "-m", "swarm.launcher", "zygote", ",".join(map(str, outputs)),
+            *agent_args]  # fmt: skip
+    proc = subprocess.Popen(
+        argv,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        env=env,
+        pass_fds=fds,
+        start_new_session=True,
+        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+    )
+    pids = []
+    deadline = time.monotonic() + ZYGOTE_READY_S
+    while len(pids) < len(outputs) and time.monotonic() < deadline:
+        line = proc.stdout.readline().decode()  # type: ignore[union-attr]
+        if not line:
+            break
+        if line.startswith("pid "):
+            pids.append(int(line.split()[2]))
+    if len(pids) < len(outputs):
+        proc.kill()
+        proc.wait()
+        raise UserError(f"the agent zygote forked {len(pids)} of {len(outputs)} agents")
+    return Zygote(proc, pids)
+
+
+def stop_zygote(zygote: Zygote) -> None:
+    """The zygote exits once its children have; kill it if it is still there."""
+    try:
+        zygote.proc.wait(KILL_GRACE_S)
+    except subprocess.TimeoutExpired:
+        zygote.proc.kill()
+        zygote.proc.wait()
+
+
+def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
+    # The imports a child needs, done once, before any fork and before any Zenoh session.
+    import numpy  # noqa: F401
+    import zenoh  # noqa: F401
+
+    import agent.node  # noqa: F401
+    from swarm.cli import main as cli_main
+
+    children: dict[int, int] = {}
+    for i, fd in enumerate(outputs):
+        pid = os.fork()
+        if pid == 0:  # the agent: its own session, output on its own pipe
+            status = EXIT_FAILED
+            try:
+                os.setsid()
+                _die_with_parent()
+                os.dup2(fd, 1)
+                os.dup2(fd, 2)
+                for other in set(outputs):
+                    os.close(other)
+                status = cli_main(["agent", *agent_args])
+            finally:
+                with contextlib.suppress(Exception):
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                os._exit(status)
+        children[pid] = i
+        print(f"pid {i} {pid}", flush=True)
+    for fd in set(outputs):
+        os.close(fd)
+    while children:
+        try:
+            pid, wstatus = os.wait()
+        except ChildProcessError:
+            break
+        children.pop(pid, None)
+        print(f"exit {pid} {os.waitstatus_to_exitcode(wstatus)}", flush=True)
+    return EXIT_OK
 
 
 def _node_argv(*args: str) -> list[str]:
@@ -224,8 +361,7 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("world", _node_argv(*world_args)), env)
         launch.start(Node("coordinator", _node_argv("coordinator", *timeout)), env)
         launch.start(Node("recorder", _node_argv("record", f"--output={output}", *timeout)), env)
-        for i in range(n):
-            launch.start(Node(f"agent#{i}", _node_argv("agent", *timeout)), env)
+        launch.start_agents(n, timeout, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.say(
             f"swarm run: run {run_id} on {endpoint}: {len(launch.nodes)} node processes "
@@ -239,6 +375,8 @@ def main(args: argparse.Namespace) -> int:
     finally:
         for node in launch.alive():
             launch.signal_all(signal.SIGKILL, [node])
+        if launch.zygote is not None:
+            stop_zygote(launch.zygote)
         if launch.bar is not None:
             launch.bar.close()
         for signum, handler in previous.items():
@@ -303,3 +441,9 @@ def _analysis(trace: Path) -> None:
         print("\n".join(summary_lines(analyze(trace))))
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
+
+
+if __name__ == "__main__":  # python -m swarm.launcher zygote FD,FD,... [AGENT ARGS]
+    if len(sys.argv) < 3 or sys.argv[1] != "zygote":
+        sys.exit(EXIT_USAGE)
+    sys.exit(zygote_main([int(fd) for fd in sys.argv[2].split(",")], sys.argv[3:]))
