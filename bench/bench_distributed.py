@@ -4,13 +4,16 @@
 
 For each N it starts a router, the world (no recorder), the coordinator and N agent
 processes, and reports: lockstep ticks/s, start-up time (first process spawned -> first
-tick), and peak RSS (VmHWM) and USS-like private memory per agent. The baseline, measured in
-the same run, is the Zenoh round trip through the router between two client processes.
+tick), peak RSS (VmHWM) and private memory (USS) per agent, and CPU ms per tick per role
+(/proc utime+stime deltas while the run ticks). Agents are forked by the launcher's zygote.
+The baseline, measured in the same run, is the Zenoh round trip through the router between
+two client processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -18,6 +21,8 @@ import socket
 import subprocess
 import sys
 import time
+
+from swarm.launcher import start_zygote, stop_zygote
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 ECHO = r"""
@@ -80,13 +85,37 @@ def round_trip_us(port: int, n: int = 2000) -> float:
 
 
 def memory_kib(pid: int) -> tuple[int, int]:
-    """(VmHWM, private RSS) in KiB; private = RssAnon, the memory this process alone holds."""
+    """(VmHWM, private) in KiB; private = Private_Clean + Private_Dirty (smaps_rollup), the
+    pages this process alone maps (copy-on-write pages still shared with the zygote excluded)."""
     fields = {}
     with open(f"/proc/{pid}/status") as f:
         for line in f:
             key, _, value = line.partition(":")
             fields[key] = value.strip()
-    return int(fields["VmHWM"].split()[0]), int(fields["RssAnon"].split()[0])
+    private = 0
+    with open(f"/proc/{pid}/smaps_rollup") as f:
+        for line in f:
+            if line.startswith(("Private_Clean:", "Private_Dirty:")):
+                private += int(line.split()[1])
+    return int(fields["VmHWM"].split()[0]), private
+
+
+def cpu_s(pid: int) -> float:
+    """utime + stime of a process, in seconds."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_sample(procs: dict[str, list[int]]) -> dict[str, float]:
+    out = {}
+    for role, pids in procs.items():
+        total = 0.0
+        for pid in pids:
+            with contextlib.suppress(OSError, IndexError):
+                total += cpu_s(pid)
+        out[role] = total
+    return out
 
 
 def bench(n: int, ticks: int) -> dict[str, float]:
@@ -102,29 +131,43 @@ def bench(n: int, ticks: int) -> dict[str, float]:
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     others = [subprocess.Popen([*SWARM, "coordinator"], env=env, stderr=subprocess.DEVNULL)]
-    agents = [
-        subprocess.Popen([*SWARM, "agent"], env=env, stderr=subprocess.DEVNULL) for _ in range(n)
-    ]
+    # the agents as `swarm run` starts them: forked by the launcher's zygote
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    zygote = start_zygote([devnull] * n, [], env)
+    os.close(devnull)
+    agents = zygote.pids
+    roles = {"router": [router.pid], "world": [world.pid], "coordinator": [others[0].pid],
+             "agents": agents}  # fmt: skip
     first_tick = None
+    first_cpu: dict[str, float] = {}
+    last_cpu: dict[str, float] = {}
+    tick0 = tick1 = 0
     peak, private = 0, 0
     for line in world.stdout:  # type: ignore[union-attr]
-        if first_tick is None and line.startswith("@progress"):
+        if not line.startswith("@progress"):
+            continue
+        tick = int(line.split()[1])
+        if first_tick is None:
             first_tick = time.monotonic() - t0
-            for a in agents:  # sample the agents' memory while they run
+            first_cpu, tick0 = cpu_sample(roles), tick
+            for pid in agents:  # sample the agents' memory while they run
                 try:
-                    hwm, anon = memory_kib(a.pid)
-                    peak, private = max(peak, hwm), max(private, anon)
+                    hwm, own = memory_kib(pid)
+                    peak, private = max(peak, hwm), max(private, own)
                 except (OSError, KeyError):
                     pass
+        elif tick < ticks:  # the final line comes after the end; the agents may be gone
+            last_cpu, tick1 = cpu_sample(roles), tick
     err = world.stderr.read()  # type: ignore[union-attr]
     world.wait()
-    for a in agents:
+    for pid in agents:
         try:
-            hwm, anon = memory_kib(a.pid)
-            peak, private = max(peak, hwm), max(private, anon)
+            hwm, own = memory_kib(pid)
+            peak, private = max(peak, hwm), max(private, own)
         except (OSError, KeyError):
             pass
-    for proc in [*agents, *others]:
+    stop_zygote(zygote)
+    for proc in others:
         try:
             proc.wait(30)
         except subprocess.TimeoutExpired:
@@ -136,8 +179,11 @@ def bench(n: int, ticks: int) -> dict[str, float]:
     router.wait(10)
     match = re.search(r"(\d+) ticks in ([\d.]+) s \(([\d,]+) ticks/s\)", err)
     rate = float(match.group(3).replace(",", "")) if match else float("nan")
+    per_tick = {role: (last_cpu[role] - first_cpu[role]) / (tick1 - tick0) * 1e3
+                for role in roles if tick1 > tick0 and role in last_cpu}  # fmt: skip
     return {"n": n, "ticks_per_s": rate, "startup_s": first_tick or float("nan"),
-            "peak_rss_mib": peak / 1024, "private_mib": private / 1024}  # fmt: skip
+            "peak_rss_mib": peak / 1024, "private_mib": private / 1024,
+            "cpu_ms_per_tick": per_tick}  # fmt: skip
 
 
 def main() -> None:
@@ -158,8 +204,10 @@ def main() -> None:
     print(f"{'N':>4} {'ticks/s':>9} {'start-up s':>11} {'peak RSS MiB':>13} {'private MiB':>12}")
     for n in args.robots:
         r = bench(n, args.ticks if n <= 16 else max(100, args.ticks // 5))
+        cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())
         print(f"{r['n']:>4} {r['ticks_per_s']:>9,.0f} {r['startup_s']:>11.1f} "
-              f"{r['peak_rss_mib']:>13.1f} {r['private_mib']:>12.1f}", flush=True)  # fmt: skip
+              f"{r['peak_rss_mib']:>13.1f} {r['private_mib']:>12.1f}   CPU ms/tick: {cpu}",
+              flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":
