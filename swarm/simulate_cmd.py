@@ -21,9 +21,8 @@ from swarm.errors import UserError
 from swarm.keys import Keys, valid_run_id
 from swarm.reference import simulate
 from swarm.scenario import LoadedScenario, load_scenario, with_network_flags
-from swarm.scene import scene_update
 from swarm.trace import TraceWriter
-from swarm.tracing import tick_messages
+from swarm.tracing import scene_every, write_reference_tick
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
 
@@ -74,8 +73,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
     keys = Keys(run_id)
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
-    ctrl = scenario.controller
-    scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
+    every = scene_every(scenario)
     total = scenario.n_ticks
     show = not args.no_progress and sys.stderr.isatty()
     started = time.perf_counter()
@@ -92,18 +90,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
     ):
         for record in simulate(scenario, should_stop=stop.is_set):
-            stamp = time.time_ns()
-            for key, message in tick_messages(keys, record, stamp):
-                writer.write(key, message, log_ns=stamp)
-            if record.obs.tick % scene_every == 0:
-                obs = record.obs
-                writer.write_scene(
-                    scene_update(
-                        obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
-                        obs.target_p, ctrl.r_tau,
-                    ),
-                    stamp,
-                )  # fmt: skip
+            write_reference_tick(writer, record, scenario, every)
             ticks += 1
             if ticks % PROGRESS_EVERY == 0:
                 bar.update(PROGRESS_EVERY)

@@ -269,35 +269,21 @@ def judge(run: RunData, analysis: dict[str, Any], window_s: float) -> dict[str, 
 
 def _write_lockstep_trace(config: SweepConfig, point: GridPoint, path: Path, run_id: str) -> None:
     """The reference run of one point, written as ``swarm simulate`` writes it."""
-    import time
-
     from swarm.keys import Keys
     from swarm.reference import simulate
-    from swarm.scene import scene_update
     from swarm.simulate_cmd import network_metadata
     from swarm.trace import TraceWriter
-    from swarm.tracing import tick_messages
+    from swarm.tracing import scene_every, write_reference_tick
 
     loaded = load_point(config, point)
     scenario = loaded.scenario
-    keys = Keys(run_id)
-    ctrl = scenario.controller
-    scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
     extra = network_metadata(loaded)
-    with TraceWriter(path, keys, loaded, producer="swarm sweep", extra_metadata=extra) as writer:
+    every = scene_every(scenario)
+    with TraceWriter(
+        path, Keys(run_id), loaded, producer="swarm sweep", extra_metadata=extra
+    ) as writer:
         for record in simulate(scenario):
-            stamp = time.time_ns()
-            for key, message in tick_messages(keys, record, stamp):
-                writer.write(key, message, log_ns=stamp)
-            if record.obs.tick % scene_every == 0:
-                obs = record.obs
-                writer.write_scene(
-                    scene_update(
-                        obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
-                        obs.target_p, ctrl.r_tau,
-                    ),
-                    stamp,
-                )  # fmt: skip
+            write_reference_tick(writer, record, scenario, every)
 
 
 def load_point(config: SweepConfig, point: GridPoint):  # -> LoadedScenario

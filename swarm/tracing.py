@@ -7,6 +7,9 @@ one sender naming ("world", "coordinator", "agent/<i>").
 
 from __future__ import annotations
 
+import time
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from agent.forces import ObstacleForce
@@ -14,7 +17,12 @@ from coordinator.adaptation import Adaptation
 from swarm.keys import Keys
 from swarm.protocol import Command, Header, Message, Obstacles, Repulsion, Rk, Sensing, State
 from swarm.reference import TickRecord
+from swarm.scenario import Scenario
+from swarm.scene import scene_update
 from world.model import Observation, sensed_by
+
+if TYPE_CHECKING:
+    from swarm.trace import TraceWriter
 
 WORLD = "world"
 COORDINATOR = "coordinator"
@@ -72,3 +80,25 @@ def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int) -> list[Out]:
     out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
     out.extend(command_message(keys, tick, t, i, record.u[i], stamp_ns) for i in range(n))
     return out
+
+
+def scene_every(scenario: Scenario) -> int:
+    """Ticks between foxglove scene updates (``trace.scene_period`` of sim time)."""
+    return max(1, round(scenario.trace.scene_period / scenario.sim.dt))
+
+
+def write_reference_tick(
+    writer: TraceWriter, record: TickRecord, scenario: Scenario, every: int
+) -> None:
+    """One reference tick into a trace: its messages as the nodes send them, and the scene
+    every ``every`` ticks (``scene_every``), all stamped with one wall-clock time."""
+    stamp = time.time_ns()
+    for key, message in tick_messages(writer.keys, record, stamp):
+        writer.write(key, message, log_ns=stamp)
+    if record.obs.tick % every == 0:
+        obs, ctrl = record.obs, scenario.controller
+        scene = scene_update(
+            obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
+            obs.target_p, ctrl.r_tau,
+        )  # fmt: skip
+        writer.write_scene(scene, stamp)
