@@ -168,7 +168,7 @@ def _float(data: dict[str, Any], name: str) -> float:
 
 
 def _nonnegative(data: dict[str, Any], name: str) -> float:
-    """Sim time, force magnitudes and counts: a negative one can only be forged or broken."""
+    """Sim time and counts: a negative one can only be forged or broken."""
     value = _float(data, name)
     if value < 0.0:
         raise ProtocolError(f"{name}: {value} < 0")
@@ -261,7 +261,9 @@ def from_wire(kind: str, data: Any) -> Message:
         return Repulsion(
             header,
             _int(data, "robot"),
-            _nonnegative(data, "magnitude_sum"),
+            # Not clamped at 0: in realtime an agent pairs the latest sensing with a newer or
+            # older state, so a sensed obstacle can lie just past r^beta, where eq. 12 is < 0.
+            _float(data, "magnitude_sum"),
             _nonnegative(data, "count"),
         )
     if cls is Rk:

@@ -433,7 +433,6 @@ def test_valid_run_ids(run: str) -> None:
     ("kind", "field", "value"),
     [
         ("repulsion", "count", -1.0),
-        ("repulsion", "magnitude_sum", -0.5),
         ("rk", "r_alpha", 0.0),
         ("rk", "r_alpha", -15.0),
         ("command", "t", -0.01),
