@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections import Counter
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
 from swarm.keys import Keys
+from swarm.network import FIRST_MESSAGE, Inbox, predict_positions
 from swarm.protocol import End, Header, Rk, Sensing, State, Tally
 from swarm.runtime import (
     EXIT_OK,
@@ -44,6 +45,30 @@ from swarm.tracing import WORLD, agent_name, command_message, repulsion_message
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
 
+@dataclass(frozen=True)
+class View:
+    """What the robot works from in a tick: the (state, sensing) pair it holds, positions
+    carried forward by the data's age when the channel model compensates."""
+
+    p: np.ndarray  # (N, 2) robot positions
+    v: np.ndarray  # (N, 2)
+    sensed_p: np.ndarray  # (M_i, 2) the obstacles it senses
+    sensed_v: np.ndarray  # (M_i, 2)
+    target_p: np.ndarray  # (2,)
+    target_v: np.ndarray  # (2,)
+
+
+def view_of(state: State, sensing: Sensing, tick: int, dt: float, compensate: bool) -> View:
+    """As ``delayed_view`` in swarm/reference.py does for all robots, on this robot's data."""
+    p, sensed_p, target_p = state.p, sensing.p, state.target_p
+    if compensate:
+        age = (tick - state.header.tick) * dt
+        p = predict_positions(state.p, state.v, age)
+        sensed_p = predict_positions(sensing.p, sensing.v, age)
+        target_p = predict_positions(state.target_p, state.target_v, age)
+    return View(p, state.v, sensed_p, sensing.v, target_p, state.target_v)
+
+
 class Agent(Logic):
     """Robot ``robot``'s controller. Lockstep: repulsion on (state, sensing) of tick k, then
     the command on r_k of tick k. Realtime: both on a timer, from the latest data."""
@@ -67,6 +92,17 @@ class Agent(Logic):
         self._period = 1.0 / (config.agent_rate * config.speed)
         self._next = 0.0
         self.started = False
+        # The channel model (docs/latency.md), lockstep only: this robot's receiving ends of
+        # the state (with its sensing) and r_k links. None: the fast path, no model at all.
+        network = config.scenario.network_model()
+        self.state_in: Inbox | None = None
+        self.rk_in: Inbox | None = None
+        self.compensate = network.compensate
+        self.view: View | None = None  # the view of self.repulsion_tick
+        if network.active and not self.realtime:
+            self.state_in = network.inbox("state", robot, FIRST_MESSAGE)
+            no_adaptation = adapt(np.zeros(1), np.zeros(1), self.ctrl)
+            self.rk_in = network.inbox("rk", robot, no_adaptation)
 
     def handlers(self) -> dict[str, Handler]:
         return {
@@ -93,6 +129,23 @@ class Agent(Logic):
         )  # fmt: skip
         return u[0]
 
+    # -- the same two steps on a held (and possibly compensated) view: the channel model
+    def _repulse_view(self, view: View) -> ObstacleForce:
+        i = self.robot
+        ones = np.ones((1, view.sensed_p.shape[0]))
+        return repulsion_step(
+            view.p[i : i + 1], view.v[i : i + 1], view.sensed_p, view.sensed_v, ones, self.ctrl
+        )
+
+    def _command_view(
+        self, view: View, repulsion: ObstacleForce, adaptation: Adaptation
+    ) -> np.ndarray:
+        u = command_step(
+            self.rows, view.p, view.v, view.target_p, view.target_v, repulsion, adaptation,
+            self.ctrl,
+        )  # fmt: skip
+        return u[0]
+
     # -- handlers
     def on_state(self, event: Inbound) -> list[Out]:
         self.state = event.message
@@ -110,7 +163,15 @@ class Agent(Logic):
         tick = state.header.tick
         if tick <= self.repulsion_tick:
             return []
-        self.repulsion = self._repulse(state, sensing)
+        if self.state_in is None:
+            self.repulsion = self._repulse(state, sensing)
+        else:
+            # The pair of tick k goes in; the pair this robot holds comes out. The outgoing
+            # repulsion still carries tick k and its t.
+            _, (held_state, held_sensing) = self.state_in.receive(tick, (state, sensing))
+            dt = self.config.scenario.sim.dt
+            self.view = view_of(held_state, held_sensing, tick, dt, self.compensate)
+            self.repulsion = self._repulse_view(self.view)
         self.repulsion_tick = tick
         out = [repulsion_message(self.keys, tick, state.header.t, self.robot, self.repulsion, 0,
                                  self.clock())]  # fmt: skip
@@ -129,7 +190,12 @@ class Agent(Logic):
         tick = rk.header.tick
         if tick != self.repulsion_tick or tick <= self.commanded_tick:
             return []
-        u = self._command(state, self.repulsion, Adaptation(rk.r_k, rk.r_alpha, rk.k_d))
+        adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
+        if self.rk_in is None or self.view is None:
+            u = self._command(state, self.repulsion, adaptation)
+        else:
+            _, held = self.rk_in.receive(tick, adaptation)
+            u = self._command_view(self.view, self.repulsion, held)
         self.commanded_tick = tick
         return [command_message(self.keys, tick, state.header.t, self.robot, u, self.clock())]
 

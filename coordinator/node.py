@@ -17,6 +17,7 @@ import numpy as np
 
 from coordinator.adaptation import adapt
 from swarm.keys import Keys
+from swarm.network import Inbox
 from swarm.protocol import End, Header, Repulsion, Tally
 from swarm.runtime import (
     EXIT_OK,
@@ -57,6 +58,12 @@ class Coordinator(Logic):
         self._period = 1.0 / (config.coordinator_rate * config.speed)
         self._next = 0.0
         self.started = False
+        # The channel model (docs/latency.md), lockstep only: each robot's (magnitude sum,
+        # count) as the coordinator holds it, (0, 0) until the first arrives. None: fast path.
+        network = config.scenario.network_model()
+        self.repulsion_in: list[Inbox] | None = None
+        if network.active and not self.realtime:
+            self.repulsion_in = [network.inbox("repulsion", i, (0.0, 0.0)) for i in range(self.n)]
 
     def handlers(self) -> dict[str, Handler]:
         return {"repulsion": self.on_repulsion, "end": self.on_end}
@@ -77,8 +84,14 @@ class Coordinator(Logic):
             raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
         if self.have[robot]:
             raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
-        self.magnitudes[robot] = message.magnitude_sum
-        self.counts_sensed[robot] = message.count
+        if self.repulsion_in is None:
+            self.magnitudes[robot] = message.magnitude_sum
+            self.counts_sensed[robot] = message.count
+        else:
+            sent = (message.magnitude_sum, message.count)
+            _, (self.magnitudes[robot], self.counts_sensed[robot]) = self.repulsion_in[
+                robot
+            ].receive(tick, sent)
         self.have[robot] = True
         self.t = message.header.t
         if not self.have.all():

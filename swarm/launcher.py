@@ -38,9 +38,9 @@ from swarm.runtime import (
     EXIT_OK,
     EXIT_USAGE,
 )
-from swarm.scenario import load_scenario
+from swarm.scenario import load_scenario, with_network_flags
 from swarm.simulate_cmd import default_run_id
-from world.node import PROGRESS_TAG
+from world.node import PROGRESS_TAG, REALTIME_NETWORK
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
 STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
@@ -307,7 +307,12 @@ def _node_argv(*args: str) -> list[str]:
 
 def main(args: argparse.Namespace) -> int:
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    # Checked here so a bad flag fails before any process starts; the world applies the same
+    # flags and serves the result to every node inside world/config.
+    loaded = with_network_flags(loaded, args.latency, args.seed)
     scenario = loaded.scenario
+    if args.mode == "realtime" and scenario.network_model().active:
+        raise UserError(REALTIME_NETWORK)
     run_id = args.run_id or default_run_id(scenario.meta.name)
     if not valid_run_id(run_id):
         raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
@@ -335,6 +340,9 @@ def main(args: argparse.Namespace) -> int:
         world_args.append(f"--agent-rate={args.agent_rate!r}")
     if args.coordinator_rate:
         world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
+    world_args.extend(f"--latency={spec}" for spec in args.latency)
+    if args.seed is not None:
+        world_args.append(f"--seed={args.seed}")
     timeout = [f"--start-timeout={args.start_timeout!r}"]
 
     launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)

@@ -47,7 +47,7 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_world(sub: argparse._SubParsersAction) -> None:
-    from swarm.cli import add_scenario_arguments
+    from swarm.cli import add_network_arguments, add_scenario_arguments
 
     parser = sub.add_parser(
         "world",
@@ -63,6 +63,7 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
         formatter_class=_formatter,
     )
     add_scenario_arguments(parser)
+    add_network_arguments(parser)
     add_net_arguments(parser)
     from world.node import add_world_arguments
 
@@ -140,7 +141,7 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from swarm.cli import add_scenario_arguments
+    from swarm.cli import add_network_arguments, add_scenario_arguments
 
     parser = sub.add_parser(
         "run",
@@ -152,11 +153,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  swarm run paper-fig5\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
-            "  swarm run paper-fig5 --robots 16 --duration 60"
+            "  swarm run paper-fig5 --robots 16 --duration 60\n"
+            "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7"
         ),
         formatter_class=_formatter,
     )
     add_scenario_arguments(parser)
+    add_network_arguments(parser)
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--speed", type=float, default=1.0, help="realtime: sim s per wall s")

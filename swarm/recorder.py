@@ -42,6 +42,7 @@ from swarm.runtime import (
     run_from_args,
 )
 from swarm.scene import scene_update
+from swarm.simulate_cmd import network_metadata
 from swarm.trace import TraceWriter
 from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name
 
@@ -178,7 +179,7 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
     path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
-    extra = {"mode": config.mode, "speed": repr(config.speed)}
+    extra = {"mode": config.mode, "speed": repr(config.speed), **network_metadata(config.loaded)}
     try:
         writer = TraceWriter(path, rt.keys, config.loaded, "swarm record", extra)
     except OSError as exc:

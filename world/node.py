@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from swarm.keys import Keys
+from swarm.network import Inbox
 from swarm.protocol import DATA_KINDS, End, Header, Tally
 from swarm.runtime import (
     EXIT_FAILED,
@@ -47,6 +48,10 @@ from world.model import WorldModel
 
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
+REALTIME_NETWORK = (
+    "--mode realtime with a channel model (--latency, [network]) is not built yet; "
+    "use lockstep, or swarm simulate"
+)
 
 
 @dataclass
@@ -125,6 +130,12 @@ class World(Logic):
         self.recorder_tally: Tally | None = None
         self.u = np.zeros((self.n, 2))
         self.have = np.zeros(self.n, dtype=bool)
+        # The channel model (docs/latency.md): lockstep, each robot's command as the world
+        # holds it (u = 0 until the first arrives). None: the fast path, no model at all.
+        network = scenario.network_model()
+        self.command_in: list[Inbox] | None = None
+        if network.active and config.mode == "lockstep":
+            self.command_in = [network.inbox("command", i, np.zeros(2)) for i in range(self.n)]
         self.published = 0  # ticks whose observation went out
         self.last_command = np.zeros(self.n)  # realtime: monotonic time of each robot's last u
         self._t0 = 0.0
@@ -183,7 +194,10 @@ class World(Logic):
             raise Rejected(f"command for tick {message.header.tick} during tick {self.model.tick}")
         if self.have[robot]:
             raise Rejected(f"a second command from {agent_name(robot)} for tick {self.model.tick}")
-        self.u[robot] = message.u
+        if self.command_in is None:
+            self.u[robot] = message.u
+        else:
+            _, self.u[robot] = self.command_in[robot].receive(self.model.tick, message.u)
         self.have[robot] = True
         if not self.have.all():
             return []
@@ -391,10 +405,13 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from swarm.errors import UserError
-    from swarm.scenario import load_scenario
+    from swarm.scenario import load_scenario, with_network_flags
 
     env = environment()
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    loaded = with_network_flags(loaded, args.latency, args.seed)
+    if args.mode == "realtime" and loaded.scenario.network_model().active:
+        raise UserError(REALTIME_NETWORK)
     if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
         raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
     rate = 1.0 / loaded.scenario.sim.dt
