@@ -14,11 +14,11 @@ import zenoh
 from agent.node import Agent
 from coordinator.node import Coordinator
 from swarm.keys import Keys
-from swarm.protocol import decode, encode
+from swarm.protocol import Header, Tally, decode, encode
 from swarm.reference import simulate
-from swarm.runtime import Inbound, Net, RunConfig, Runtime
+from swarm.runtime import Inbound, Net, Presence, RunConfig, Runtime
 from swarm.scenario import load_scenario
-from world.node import World
+from world.node import RECORDER_GRACE_S, World
 
 
 def _through_codec(key: str, message, keys: Keys) -> Inbound:
@@ -113,3 +113,31 @@ def test_a_repeated_slot_claim_gets_the_same_slot_back() -> None:
     assert slots.claim(1, False, "zid-b") == {"robot": 1}
     assert slots.claim(1, False, "zid-c") == "robot id 1 is already claimed by another agent"
     assert slots.claimed == {0, 1}
+
+
+def test_the_recorder_tally_may_arrive_after_its_token_is_gone() -> None:
+    """Its tally and its leaving travel separately; the world must not call the tally missing."""
+    loaded = load_scenario("paper-fig5", duration=0.05)
+    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, True)
+    keys = Keys("race")
+    world = World(keys, config, Counter())
+    world.start(time.monotonic())
+    world.end(True, "complete")
+    world.on_presence(Presence("recorder", False))
+    assert not world.finished  # the tally may still be on its way
+    assert world.stalled(0.0) is None and not world.finished  # within the grace
+    tally = Tally(Header(0, 0.0, "recorder", time.time_ns()), {})
+    world.on_tally(_through_codec(keys.tally("recorder"), tally, keys))
+    assert world.finished and world.recorder_tally is not None
+
+
+def test_a_recorder_that_leaves_without_its_tally_ends_the_world_after_the_grace() -> None:
+    loaded = load_scenario("paper-fig5", duration=0.05)
+    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, True)
+    world = World(Keys("gone"), config, Counter())
+    world.start(time.monotonic())
+    world.end(True, "complete")
+    world.on_presence(Presence("recorder", False))
+    world._recorder_gone_at = time.monotonic() - RECORDER_GRACE_S - 0.1  # the grace is over
+    assert world.stalled(0.0) is None
+    assert world.finished and world.recorder_tally is None

@@ -46,6 +46,7 @@ from swarm.runtime import (
 from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name, world_messages
 from world.model import WorldModel
 
+RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
 REALTIME_NETWORK = (
@@ -143,6 +144,7 @@ class World(Logic):
         self._next_progress = 0.0
         self.failure: str | None = None
         self._ended_at = 0.0
+        self._recorder_gone_at: float | None = None
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -151,7 +153,9 @@ class World(Logic):
     def on_presence(self, presence: Presence) -> list[Out]:
         self.slots.on_presence(presence, self.started)
         if self.ended is not None and presence.member == RECORDER and not presence.alive:
-            self.finished = True  # it left without confirming: run_world reports the failure
+            # Its tally and the loss of its token reach us on different subscriptions, so the
+            # token may vanish first: the tally gets RECORDER_GRACE_S before it counts as missing.
+            self._recorder_gone_at = time.monotonic()
             return []
         member = presence.member
         needed = member.startswith("agent/") or member in (COORDINATOR, RECORDER)
@@ -221,6 +225,10 @@ class World(Logic):
 
     def stalled(self, idle: float) -> str | None:
         if self.ended is not None:
+            gone = self._recorder_gone_at
+            if gone is not None and time.monotonic() - gone > RECORDER_GRACE_S:
+                self.finished = True  # it left without confirming: run_world reports the failure
+                return None
             if time.monotonic() - self._ended_at > self.config.peer_timeout:
                 return f"the recorder did not confirm the end within {self.config.peer_timeout:g} s"
             return None
