@@ -63,6 +63,11 @@ class Keys:
     def scene(self) -> str:
         return f"{self.prefix}/viz/scene"
 
+    # receiver -> recorder: the channel model's decisions (realtime; docs/latency.md)
+    def net(self, member: str) -> str:
+        """``member`` is ``world``, ``coordinator`` or ``agent/<i>``."""
+        return f"{self.prefix}/{member}/net"
+
     # control: the end-of-run handshake (docs/protocol.md)
     def end(self) -> str:
         return f"{self.prefix}/world/end"
@@ -114,6 +119,10 @@ class Keys:
                 return "tally"
             case ["agent", robot, "tally"] if _robot_index(robot):
                 return "tally"
+            case ["world" | "coordinator", "net"]:
+                return "net"
+            case ["agent", robot, "net"] if _robot_index(robot):
+                return "net"
             case ["viz", "scene"]:
                 return "scene"
         return None

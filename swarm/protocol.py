@@ -120,11 +120,31 @@ class Tally:
     counts: dict[str, int]
 
 
-Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally
+@dataclass(frozen=True)
+class Net:
+    """receiver -> recorder: what the channel model decided for each message it received
+    (realtime only; docs/latency.md). Parallel lists, one entry per message."""
+
+    kind: ClassVar[str] = "net"
+    header: Header
+    channels: list[str]  # the link's channel: state, rk, repulsion, command
+    robots: list[int]  # the link's robot
+    send_ticks: list[int]  # the message's header tick
+    lost: list[int]  # 1 if the model dropped it, else 0
+    injected_s: list[float]  # wall seconds the receiver held it (delay_s / speed); 0 if lost
+    # wall seconds from the sender's stamp to the release to the node logic; -1 if lost or
+    # not released before the end of the run (no measurement)
+    measured_s: list[float]
+
+
+NET_CHANNELS = ("state", "rk", "repulsion", "command")
+MAX_NET_BATCH = 4096
+
+Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally | Net
 KINDS: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally)
+    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally, Net)
 }
-DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "command"))
+DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "command", "net"))
 # The version key is ``ver``, not ``v``: ``v`` is the velocity field of State, Obstacles, Sensing.
 # Sensing ids become int64; a larger msgpack uint64 would overflow numpy, not fail validation.
 _MAX_ID = 2**63 - 1
@@ -287,7 +307,35 @@ def from_wire(kind: str, data: Any) -> Message:
         ):
             raise ProtocolError("counts: expected a map of key -> non-negative integer")
         return Tally(header, dict(counts))
+    if cls is Net:
+        return _net(header, data)
     return Command(header, _int(data, "robot"), _vector(data, "u"))
+
+
+def _net(header: Header, data: dict[str, Any]) -> Net:
+    names = ("channels", "robots", "send_ticks", "lost", "injected_s", "measured_s")
+    columns = [data.get(name) for name in names]
+    if not all(isinstance(c, list) for c in columns):
+        raise ProtocolError(f"{', '.join(names)}: expected lists")
+    n = len(columns[0])
+    if n > MAX_NET_BATCH or any(len(c) != n for c in columns):
+        raise ProtocolError(f"expected lists of one length <= {MAX_NET_BATCH}")
+    channel, robot, send_tick, lost, injected, measured = columns
+    if not all(c in NET_CHANNELS for c in channel):
+        raise ProtocolError(f"channels: expected one of {', '.join(NET_CHANNELS)}")
+    for name, values in (("robots", robot), ("send_ticks", send_tick)):
+        if not all(type(x) is int and 0 <= x <= _MAX_ID for x in values):
+            raise ProtocolError(f"{name}: expected non-negative integers")
+    if not all(type(x) is int and x in (0, 1) for x in lost):
+        raise ProtocolError("lost: expected 0 or 1")
+    if not all(_is_number(x) and math.isfinite(x) and x >= 0 for x in injected):
+        raise ProtocolError("injected_s: expected non-negative numbers")
+    if not all(_is_number(x) and math.isfinite(x) for x in measured):
+        raise ProtocolError("measured_s: expected finite numbers")
+    return Net(
+        header, list(channel), list(robot), list(send_tick), list(lost),
+        [float(x) for x in injected], [float(x) for x in measured],
+    )  # fmt: skip
 
 
 def decode(kind: str, payload: bytes) -> Message:

@@ -23,6 +23,7 @@ from swarm.protocol import (
     End,
     Header,
     Message,
+    Net,
     Obstacles,
     ProtocolError,
     Repulsion,
@@ -49,12 +50,22 @@ SAMPLES: dict[str, Message] = {
     "command": Command(Header(42, 0.42, "agent/3", 7), 3, np.array([-0.96, 1e-17])),
     "end": End(H, 43, "complete", True),
     "tally": Tally(Header(42, 0.42, "agent/3", 8), {"swarm/r/agent/3/command": 43}),
+    "net": Net(
+        Header(42, 0.42, "agent/3", 9),
+        ["state", "rk"],
+        [3, 3],
+        [41, 42],
+        [0, 1],
+        [0.0015, 0.0],
+        [0.0021, -1.0],
+    ),
 }
 EMPTY = {
     "state": State(H, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(2), np.zeros(2)),
     "obstacles": Obstacles(H, np.zeros((0, 2)), np.zeros((0, 2))),
     "sensing": Sensing(H, 0, np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2))),
     "tally": Tally(H, {}),
+    "net": Net(H, [], [], [], [], [], []),
 }
 
 
@@ -194,6 +205,12 @@ WRONG: dict[str, list[Any]] = {
     "ticks": NOT_AN_INT,
     "reason": [None, 1, b"complete", "x" * 1001, ["complete"]],
     "ok": [1, 0, "true", None, 1.0],
+    "channels": [None, "state", ["state", "x"], ["state"]],
+    "robots": [None, 3, [3, -1], [3, True], [3]],
+    "send_ticks": [None, [41, 1.0], [41, "42"], [41]],
+    "lost": [None, [0, True], [0, 2], [0, 1.0], [0]],
+    "injected_s": [None, [0.1, -1.0], [0.1, float("nan")], [0.1, True], [0.1]],
+    "measured_s": [None, [0.1, float("inf")], [0.1, None], [0.1]],
     "counts": [None, [], {"k": -1}, {"k": True}, {"k": 1.0}, {"k": "1"}, {"k": None}],
 }
 
@@ -380,6 +397,9 @@ def test_kind_of_every_key() -> None:
         keys.tally("coordinator"): "tally",
         keys.tally("recorder"): "tally",
         keys.tally("agent/3"): "tally",
+        keys.net("world"): "net",
+        keys.net("coordinator"): "net",
+        keys.net("agent/3"): "net",
     }
     for key, kind in expected.items():
         assert key.startswith("swarm/run-1/"), key
