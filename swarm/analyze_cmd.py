@@ -55,6 +55,9 @@ def run_analyze(args: argparse.Namespace) -> int:
         raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     run = read_run(path, commands=False)
     result = analyze(run)
+    from swarm.netstats import latency_stats
+
+    result["latency"] = latency_stats(path)
     if args.json:
         print(json.dumps(result, indent=2))
     else:

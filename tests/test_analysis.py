@@ -261,8 +261,10 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     capsys.readouterr()
     assert main(["analyze", str(trace), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert list(out) == [*KEYS, *EXTRA_KEYS]
+    # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py)
+    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency"]
     assert sorted(out) == sorted(_documented_keys())
+    assert out["latency"] is None  # no channel model in realtime: no decisions
     assert out["ticks"] == 100 and out["robots"] == 4 and out["scenario"] == "paper-fig5"
     assert out["collisions"] == 0 and out["time_to_target_s"] is None
 
