@@ -18,6 +18,7 @@ import numpy as np
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
+from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import FIRST_MESSAGE, Inbox, predict_positions
 from swarm.protocol import End, Header, Rk, Sensing, State, Tally
@@ -67,6 +68,10 @@ def view_of(state: State, sensing: Sensing, tick: int, dt: float, compensate: bo
         sensed_p = predict_positions(sensing.p, sensing.v, age)
         target_p = predict_positions(state.target_p, state.target_v, age)
     return View(p, state.v, sensed_p, sensing.v, target_p, state.target_v)
+
+
+def _older(message: State | Sensing | Rk, held: State | Sensing | Rk | None) -> bool:
+    return held is not None and message.header.tick < held.header.tick
 
 
 class Agent(Logic):
@@ -148,11 +153,15 @@ class Agent(Logic):
 
     # -- handlers
     def on_state(self, event: Inbound) -> list[Out]:
+        if self.realtime and _older(event.message, self.state):
+            return []  # jitter released an older state after a newer one: keep the newer
         self.state = event.message
         self.started = True
         return [] if self.realtime else self._lockstep_repulsion()
 
     def on_sensing(self, event: Inbound) -> list[Out]:
+        if self.realtime and _older(event.message, self.sensing):
+            return []
         self.sensing = event.message
         return [] if self.realtime else self._lockstep_repulsion()
 
@@ -180,6 +189,8 @@ class Agent(Logic):
         return out
 
     def on_rk(self, event: Inbound) -> list[Out]:
+        if self.realtime and _older(event.message, self.rk):
+            return []
         self.rk = event.message
         return [] if self.realtime else self._lockstep_command()
 
@@ -273,6 +284,10 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
         raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
     rt.member = agent_name(robot)
     rt.subscribe(rt.keys.sensing(robot))
+    network = config.scenario.network_model()
+    if config.mode == "realtime" and network.active:
+        channels = frozenset({"state", "rk"})
+        rt.injector = Injector(rt.keys, rt.member, network, config.speed, channels, robot)
     rt.announce()
     log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}")
     agent = Agent(robot, rt.keys, config, rt.counters.sent)

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from coordinator.adaptation import adapt
+from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import Inbox
 from swarm.protocol import End, Header, Repulsion, Tally
@@ -55,6 +56,7 @@ class Coordinator(Logic):
         self.counts_sensed = np.zeros(self.n)
         self.have = np.zeros(self.n, dtype=bool)
         self.latest_tick = -1
+        self.repulsion_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held one
         self._period = 1.0 / (config.coordinator_rate * config.speed)
         self._next = 0.0
         self.started = False
@@ -75,6 +77,9 @@ class Coordinator(Logic):
         if robot >= self.n:
             raise Rejected(f"robot {robot} is not in this run of {self.n}")
         if self.realtime:
+            if tick < self.repulsion_tick[robot]:
+                return []  # a jittered older repulsion released after a newer one
+            self.repulsion_tick[robot] = tick
             self.magnitudes[robot] = message.magnitude_sum
             self.counts_sensed[robot] = message.count
             if tick >= self.latest_tick:
@@ -143,6 +148,10 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
     rt.subscribe(rt.keys.end())
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
+    network = config.scenario.network_model()
+    if config.mode == "realtime" and network.active:
+        channels = frozenset({"repulsion"})
+        rt.injector = Injector(rt.keys, COORDINATOR, network, config.speed, channels)
     rt.announce()
     log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode})")
     drive(rt, Coordinator(rt.keys, config, rt.counters.sent))

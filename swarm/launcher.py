@@ -40,7 +40,7 @@ from swarm.runtime import (
 )
 from swarm.scenario import load_scenario, with_network_flags
 from swarm.simulate_cmd import default_run_id
-from world.node import PROGRESS_TAG, REALTIME_NETWORK
+from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
 STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
@@ -311,8 +311,6 @@ def main(args: argparse.Namespace) -> int:
     # flags and serves the result to every node inside world/config.
     loaded = with_network_flags(loaded, args.latency, args.seed)
     scenario = loaded.scenario
-    if args.mode == "realtime" and scenario.network_model().active:
-        raise UserError(REALTIME_NETWORK)
     run_id = args.run_id or default_run_id(scenario.meta.name)
     if not valid_run_id(run_id):
         raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")

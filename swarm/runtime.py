@@ -19,6 +19,7 @@ included) selects the low-latency transport, see docs/protocol.md for the measur
 from __future__ import annotations
 
 import argparse
+import heapq
 import json
 import os
 import queue
@@ -35,7 +36,7 @@ import zenoh
 
 from swarm.errors import UserError
 from swarm.keys import Keys, valid_run_id
-from swarm.protocol import Message, ProtocolError, decode, encode
+from swarm.protocol import Message, ProtocolError, Tally, decode, encode
 from swarm.scenario import LoadedScenario, Scenario, ScenarioError, validate_scenario
 
 ENV_CONNECT = "SWARM_CONNECT"
@@ -296,6 +297,11 @@ class Runtime:
         self._token: zenoh.LivelinessToken | None = None
         self._logged_reasons: set[str] = set()
         self._previous_handlers: dict[int, Any] = {}
+        # Realtime channel model (swarm/inject.py): messages held until their due wall time,
+        # as (due_ns, order, Inbound, Decision) on one heap served by next(): no extra thread.
+        self.injector: Any = None
+        self._held: list[tuple[int, int, Inbound, Any]] = []
+        self._held_order = 0
         self._install_signals()
         self.session = open_session(net)
 
@@ -350,6 +356,19 @@ class Runtime:
 
     # -- sending
     def publish(self, key: str, message: Message) -> None:
+        injector = self.injector
+        if (
+            injector is not None
+            and isinstance(message, Tally)
+            and key == self.keys.tally(self.member)
+        ):
+            # Every decision goes out before this node's tally, which then counts them.
+            for _, _, _, decision in self._held:
+                injector.record(decision, -1.0)  # held past the end: never released
+            self._held.clear()
+            self._report()
+            injector.closed = True
+            message = Tally(message.header, dict(self.counters.sent))
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
@@ -362,6 +381,10 @@ class Runtime:
             self._publishers[key] = publisher
         publisher.put(encode(message))
         self.counters.sent[key] += 1
+
+    def _report(self) -> None:
+        for key, net in self.injector.report(self.clock()):
+            self.publish(key, net)
 
     def publish_all(self, outputs: list[tuple[str, Message]]) -> None:
         for key, message in outputs:
@@ -404,12 +427,28 @@ class Runtime:
         deadline = time.monotonic() + max(timeout, 0.0)
         while True:
             remaining = deadline - time.monotonic()
+            wait = remaining
+            if self._held:
+                now_ns = self.clock()
+                due_ns, _, held, decision = self._held[0]
+                if due_ns <= now_ns:
+                    heapq.heappop(self._held)
+                    measured = (self.clock() - held.message.header.stamp_ns) / 1e9
+                    self.injector.record(decision, measured)
+                    if self.injector.full():
+                        self._report()
+                    return held
+                wait = min(remaining, (due_ns - now_ns) / 1e9)
             try:
-                tag, a, b, recv_ns = self._inbox.get(timeout=max(remaining, 0.0))
+                tag, a, b, recv_ns = self._inbox.get(timeout=max(wait, 0.0))
             except queue.Empty:
-                return None
+                if wait >= remaining:
+                    return None
+                continue  # a held message is due
             if tag == "data":
                 event = self._decode(a, b, recv_ns)
+                if event is not None and self.injector is not None:
+                    event = self._inject(event)
                 if event is not None:
                     return event
             elif tag == "presence":
@@ -425,6 +464,22 @@ class Runtime:
                 return Stop(a)
             if remaining <= 0:
                 return None
+
+    def _inject(self, event: Inbound) -> Inbound | None:
+        """Apply the channel model to a received message: drop it, or hold it."""
+        injector = self.injector
+        decision = injector.decide(event.message.kind, event.key, event.message.header.tick)
+        if decision is None:
+            return event  # not on a modelled link (end, tally, or a perfect fast path)
+        if decision.lost:
+            injector.record(decision, -1.0)
+            if injector.full():
+                self._report()
+            return None
+        self._held_order += 1
+        entry = (event.recv_ns + decision.delay_ns, self._held_order, event, decision)
+        heapq.heappush(self._held, entry)
+        return None
 
     def _decode(self, key: str, payload: bytes, recv_ns: int) -> Inbound | None:
         kind = self.keys.kind_of(key)
@@ -461,8 +516,9 @@ class Runtime:
                 self._token.undeclare()
             for entity in self._declared:
                 entity.undeclare()
-            for publisher in self._publishers.values():
-                publisher.undeclare()
+            # No publisher.undeclare() here: measured, undeclaring a publisher right after its
+            # last put sometimes lost that message (a node's last net report before its tally);
+            # session.close() undeclares them after the pending data has gone out.
         except zenoh.ZError:
             pass  # the session is going away anyway
         finally:

@@ -50,11 +50,3 @@ def test_lockstep_run_with_a_channel_model_equals_simulate(
     # The model changed the run: without it the trajectories differ.
     plain = read_run(simulate(tmp_path / "plain.mcap", FIG5))
     assert compare_runs(plain, run).position.max > 1e-6
-
-
-def test_realtime_with_a_channel_model_is_refused_in_one_line(tmp_path: Path) -> None:
-    done = swarm_run([*FIG5, "--mode", "realtime", "--latency", "state=2ticks",
-                      "-o", str(tmp_path / "rt.mcap")])  # fmt: skip
-    assert done.returncode == 2
-    assert done.stderr.count("\n") == 1 and "not built yet" in done.stderr
-    assert not (tmp_path / "rt.mcap").exists()

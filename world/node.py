@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import Inbox
 from swarm.protocol import DATA_KINDS, End, Header, Tally
@@ -49,10 +50,6 @@ from world.model import WorldModel
 RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
-REALTIME_NETWORK = (
-    "--mode realtime with a channel model (--latency, [network]) is not built yet; "
-    "use lockstep, or swarm simulate"
-)
 
 
 @dataclass
@@ -139,6 +136,7 @@ class World(Logic):
             self.command_in = [network.inbox("command", i, np.zeros(2)) for i in range(self.n)]
         self.published = 0  # ticks whose observation went out
         self.last_command = np.zeros(self.n)  # realtime: monotonic time of each robot's last u
+        self.command_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held u
         self._t0 = 0.0
         self._step_period = scenario.sim.dt / config.speed
         self._next_progress = 0.0
@@ -191,6 +189,9 @@ class World(Logic):
             return []
         robot = message.robot
         if self.config.mode == "realtime":
+            if message.header.tick < self.command_tick[robot]:
+                return []  # a jittered older command released after a newer one
+            self.command_tick[robot] = message.header.tick
             self.u[robot] = message.u
             self.last_command[robot] = time.monotonic()
             return []
@@ -303,6 +304,9 @@ def barrier(rt: Runtime, world: World, timeout: float) -> None:
 
 def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
     world = World(rt.keys, config, rt.counters.sent)
+    network = config.scenario.network_model()
+    if config.mode == "realtime" and network.active:
+        rt.injector = Injector(rt.keys, WORLD, network, config.speed, frozenset({"command"}))
     rt.subscribe(f"{rt.keys.prefix}/agent/*/command")
     rt.subscribe(rt.keys.tally(RECORDER))
     rt.serve(rt.keys.config())
@@ -418,8 +422,6 @@ def main(args: argparse.Namespace) -> int:
     env = environment()
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
     loaded = with_network_flags(loaded, args.latency, args.seed)
-    if args.mode == "realtime" and loaded.scenario.network_model().active:
-        raise UserError(REALTIME_NETWORK)
     if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
         raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
     rate = 1.0 / loaded.scenario.sim.dt
