@@ -55,18 +55,6 @@ JSON_KEYS = (
 )
 
 
-def run_accepts_latency() -> bool:
-    """Whether ``swarm run`` takes ``--latency`` (the realtime wiring of the channel model)."""
-    from swarm.cli import build_parser
-
-    parser = build_parser()
-    for action in parser._subparsers._group_actions:  # type: ignore[union-attr]
-        run = getattr(action, "choices", {}).get("run")
-        if run is not None:
-            return "--latency" in run._option_string_actions
-    return False
-
-
 def _axes(args: argparse.Namespace) -> tuple[list[DelayAxis], LossAxis | None]:
     try:
         delays = [parse_delay_list(text) for text in args.latency]
@@ -129,11 +117,6 @@ def sweep(args: argparse.Namespace) -> dict[str, Any]:
         raise UserError(f"--window {args.window}: expected a positive number of seconds")
     if args.jobs is not None and args.jobs < 1:
         raise UserError(f"--jobs {args.jobs}: expected at least 1")
-    if args.mode == "realtime" and not run_accepts_latency():
-        raise UserError(
-            "--mode realtime: swarm run does not accept --latency yet (the channel model is not "
-            "wired into the distributed nodes); use --mode lockstep"
-        )
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
     scenario = loaded.scenario
     base = scenario.network.seed if args.seed is None else args.seed

@@ -12,6 +12,7 @@ import pytest
 
 from swarm.analysis import EXTRA_KEYS, KEYS
 from swarm.cli import main
+from swarm.netstats import latency_stats
 from swarm.sweep import (
     DelayAxis,
     LossAxis,
@@ -20,7 +21,7 @@ from swarm.sweep import (
     parse_delay_list,
     parse_loss_list,
 )
-from swarm.sweep_cmd import JSON_KEYS, run_accepts_latency
+from swarm.sweep_cmd import JSON_KEYS
 
 # Two robots 22 m apart (the equilibrium is 20 m), no obstacles, a far target. The theory's
 # critical state delay for the pair is 0.3371 s, first unstable at 34 ticks (dt = 0.01).
@@ -186,11 +187,19 @@ def test_the_measured_critical_delay_of_a_pair_is_between_known_bounds(
     ]
 
 
-def test_realtime_without_the_runtime_wiring_is_a_clear_error(
-    pair: str, capsys: pytest.CaptureFixture[str]
+def test_a_realtime_sweep_runs_each_point_distributed_with_its_injected_delay(
+    pair: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    if run_accepts_latency():
-        pytest.skip("swarm run accepts --latency: realtime sweeps run")
-    assert main(["sweep", pair, "--latency", "state=0,5ticks", "--mode", "realtime"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "swarm run does not accept --latency" in err
+    result = sweep_json(
+        capsys, pair, "--latency", "state=0,40ms", "--mode", "realtime", "--speed", "4",
+        "--duration", "3", "--window", "1", "--out", str(tmp_path),
+    )  # fmt: skip
+    assert result["mode"] == "realtime"
+    assert [p["delay_s"] for p in result["points"]] == pytest.approx([0.0, 0.04])
+    traces = sorted(tmp_path.glob("*.mcap"))
+    assert len(traces) == 2
+    # 40 ms of sim time at --speed 4 is held 10 ms of wall time by each receiving agent.
+    assert latency_stats(traces[0]) is None  # a perfect link is neither decided nor reported
+    state = latency_stats(traces[1])["state"]
+    assert state["decided"] > 0 and state["injected_s"]["p50"] == pytest.approx(0.01)
+    assert state["measured_s"]["p50"] >= state["injected_s"]["p50"]
