@@ -117,34 +117,15 @@ class Agent(Logic):
             "end": self.on_end,
         }
 
-    # -- the two steps, on this robot's row only
-    def _repulse(self, state: State, sensing: Sensing) -> ObstacleForce:
-        i = self.robot
-        ones = np.ones((1, sensing.ids.shape[0]))
-        return repulsion_step(
-            state.p[i : i + 1], state.v[i : i + 1], sensing.p, sensing.v, ones, self.ctrl
-        )
-
-    def _command(
-        self, state: State, repulsion: ObstacleForce, adaptation: Adaptation
-    ) -> np.ndarray:
-        u = command_step(
-            self.rows, state.p, state.v, state.target_p, state.target_v, repulsion, adaptation,
-            self.ctrl,
-        )  # fmt: skip
-        return u[0]
-
-    # -- the same two steps on a held (and possibly compensated) view: the channel model
-    def _repulse_view(self, view: View) -> ObstacleForce:
+    # -- the two steps, on this robot's row of what it holds (a View)
+    def _repulse(self, view: View) -> ObstacleForce:
         i = self.robot
         ones = np.ones((1, view.sensed_p.shape[0]))
         return repulsion_step(
             view.p[i : i + 1], view.v[i : i + 1], view.sensed_p, view.sensed_v, ones, self.ctrl
         )
 
-    def _command_view(
-        self, view: View, repulsion: ObstacleForce, adaptation: Adaptation
-    ) -> np.ndarray:
+    def _command(self, view: View, repulsion: ObstacleForce, adaptation: Adaptation) -> np.ndarray:
         u = command_step(
             self.rows, view.p, view.v, view.target_p, view.target_v, repulsion, adaptation,
             self.ctrl,
@@ -173,14 +154,14 @@ class Agent(Logic):
         if tick <= self.repulsion_tick:
             return []
         if self.state_in is None:
-            self.repulsion = self._repulse(state, sensing)
+            self.view = view_of(state, sensing, tick, 0.0, compensate=False)
         else:
             # The pair of tick k goes in; the pair this robot holds comes out. The outgoing
             # repulsion still carries tick k and its t.
             _, (held_state, held_sensing) = self.state_in.receive(tick, (state, sensing))
             dt = self.config.scenario.sim.dt
             self.view = view_of(held_state, held_sensing, tick, dt, self.compensate)
-            self.repulsion = self._repulse_view(self.view)
+        self.repulsion = self._repulse(self.view)
         self.repulsion_tick = tick
         out = [repulsion_message(self.keys, tick, state.header.t, self.robot, self.repulsion, 0,
                                  self.clock())]  # fmt: skip
@@ -202,11 +183,10 @@ class Agent(Logic):
         if tick != self.repulsion_tick or tick <= self.commanded_tick:
             return []
         adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
-        if self.rk_in is None or self.view is None:
-            u = self._command(state, self.repulsion, adaptation)
-        else:
-            _, held = self.rk_in.receive(tick, adaptation)
-            u = self._command_view(self.view, self.repulsion, held)
+        if self.rk_in is not None:
+            _, adaptation = self.rk_in.receive(tick, adaptation)
+        assert self.view is not None  # set with self.repulsion in _lockstep_repulsion
+        u = self._command(self.view, self.repulsion, adaptation)
         self.commanded_tick = tick
         return [command_message(self.keys, tick, state.header.t, self.robot, u, self.clock())]
 
@@ -223,14 +203,15 @@ class Agent(Logic):
         state, sensing = self.state, self.sensing
         if state is None or sensing is None:
             return []
-        repulsion = self._repulse(state, sensing)
         tick, t = state.header.tick, state.header.t
+        view = view_of(state, sensing, tick, 0.0, compensate=False)
+        repulsion = self._repulse(view)
         rk = self.rk
         if rk is None:  # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
             adaptation = adapt(np.zeros(1), np.zeros(1), self.ctrl)
         else:
             adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
-        u = self._command(state, repulsion, adaptation)
+        u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [
             repulsion_message(self.keys, tick, t, self.robot, repulsion, 0, stamp),
