@@ -114,17 +114,11 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=handler)
 
 
-COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scenarios, _add_simulate]
-
-
 def _add_distributed(sub: argparse._SubParsersAction) -> None:
     from swarm.nodes_cli import NODE_COMMANDS
 
     for add in NODE_COMMANDS:
         add(sub)
-
-
-COMMANDS.append(_add_distributed)
 
 
 def _add_analyze(sub: argparse._SubParsersAction) -> None:
@@ -154,9 +148,6 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
         return run_analyze(args)
 
     parser.set_defaults(handler=handler)
-
-
-COMMANDS.append(_add_analyze)
 
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
@@ -217,7 +208,14 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(handler=handler)
 
 
-COMMANDS.append(_add_sweep)
+# The subcommands, in the order `swarm --help` lists them.
+COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_scenarios,
+    _add_simulate,
+    _add_analyze,
+    _add_sweep,
+    _add_distributed,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
