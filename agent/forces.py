@@ -71,6 +71,8 @@ def obstacle_force(
     """
     n = p.shape[0]
     row, col = np.nonzero(sensed)
+    if not row.size:  # nothing sensed, the usual case: eqs. 9, 11 and 12 are empty sums
+        return ObstacleForce(np.zeros((n, 2)), np.zeros(n), np.zeros(n))
     diff = p[row] - obstacle_p[col]
     distance = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
     d = np.maximum(distance, MIN_DISTANCE)
