@@ -1,7 +1,9 @@
 """``swarm agent``: one robot's controller (eqs. 8-24) as its own process.
 
 It knows what the paper's robot knows: the shared state and target, the obstacles it senses
-(from the world, on its own key) and the coordinator's r_k^alpha. Its two steps call
+(from the world, on its own key, sent only in ticks where it senses one: the state's
+``sensed`` list says which) and the coordinator's r_k^alpha (implied by that list when nobody
+senses anything, see ``swarm.tracing.rk_omitted``). Its two steps call
 :func:`agent.controller.repulsion_step` and :func:`agent.controller.command_step` on its own
 row, the same functions the reference calls on all rows, so lockstep is bit-identical.
 """
@@ -17,7 +19,7 @@ import numpy as np
 
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
-from coordinator.adaptation import Adaptation, adapt
+from coordinator.adaptation import Adaptation, unsensed
 from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import FIRST_MESSAGE, Inbox, predict_positions
@@ -41,7 +43,7 @@ from swarm.runtime import (
     run_from_args,
     wait_for,
 )
-from swarm.tracing import WORLD, agent_name, command_message, repulsion_message
+from swarm.tracing import WORLD, agent_name, command_message, repulsion_message, rk_omitted
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
@@ -70,6 +72,12 @@ def view_of(state: State, sensing: Sensing, tick: int, dt: float, compensate: bo
     return View(p, state.v, sensed_p, sensing.v, target_p, state.target_v)
 
 
+def nothing_sensed(state: State, robot: int) -> Sensing:
+    """The sensing ``state`` implies for a robot it does not list in ``sensed``."""
+    empty = np.zeros((0, 2))
+    return Sensing(state.header, robot, np.zeros(0, dtype=np.int64), empty, empty)
+
+
 def _older(message: State | Sensing | Rk, held: State | Sensing | Rk | None) -> bool:
     return held is not None and message.header.tick < held.header.tick
 
@@ -94,6 +102,9 @@ class Agent(Logic):
         self.repulsion_tick = -1  # the tick self.repulsion belongs to
         self.commanded_tick = -1
         self.realtime = config.mode == "realtime"
+        self.omit_rk = rk_omitted(config.mode, config.scenario)
+        self.unsensed = unsensed(self.ctrl)  # r_k of a tick in which nothing is sensed
+        self.senses = False  # whether this robot senses something in the state it holds
         self._period = 1.0 / (config.agent_rate * config.speed)
         self._next = 0.0
         self.started = False
@@ -106,8 +117,7 @@ class Agent(Logic):
         self.view: View | None = None  # the view of self.repulsion_tick
         if network.active and not self.realtime:
             self.state_in = network.inbox("state", robot, FIRST_MESSAGE)
-            no_adaptation = adapt(np.zeros(1), np.zeros(1), self.ctrl)
-            self.rk_in = network.inbox("rk", robot, no_adaptation)
+            self.rk_in = network.inbox("rk", robot, self.unsensed)
 
     def handlers(self) -> dict[str, Handler]:
         return {
@@ -134,10 +144,16 @@ class Agent(Logic):
 
     # -- handlers
     def on_state(self, event: Inbound) -> list[Out]:
-        if self.realtime and _older(event.message, self.state):
+        state: State = event.message
+        if self.realtime and _older(state, self.state):
             return []  # jitter released an older state after a newer one: keep the newer
-        self.state = event.message
+        self.state = state
         self.started = True
+        sensed = state.sensed
+        # sensed is ascending; a bisection would not pay for the few robots that sense
+        self.senses = bool(np.any(sensed == self.robot))
+        if not self.senses and not _older(state, self.sensing):
+            self.sensing = nothing_sensed(state, self.robot)  # no message comes for it
         return [] if self.realtime else self._lockstep_repulsion()
 
     def on_sensing(self, event: Inbound) -> list[Out]:
@@ -163,26 +179,35 @@ class Agent(Logic):
             self.view = view_of(held_state, held_sensing, tick, dt, self.compensate)
         self.repulsion = self._repulse(self.view)
         self.repulsion_tick = tick
-        out = [repulsion_message(self.keys, tick, state.header.t, self.robot, self.repulsion, 0,
-                                 self.clock())]  # fmt: skip
-        if self.rk is not None and self.rk.header.tick == tick:
-            out.extend(self._lockstep_command())
+        out: list[Out] = []
+        if self.senses:  # a robot that senses nothing has (0, 0), as the coordinator knows
+            out.append(repulsion_message(self.keys, tick, state.header.t, self.robot,
+                                         self.repulsion, 0, self.clock()))  # fmt: skip
+        if self.omit_rk and not state.sensed.size:
+            out.extend(self._lockstep_command(self.unsensed, tick))
+        elif self.rk is not None and self.rk.header.tick == tick:
+            out.extend(self._lockstep_command(self._adaptation(self.rk), tick))
         return out
+
+    @staticmethod
+    def _adaptation(rk: Rk) -> Adaptation:
+        return Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
 
     def on_rk(self, event: Inbound) -> list[Out]:
         if self.realtime and _older(event.message, self.rk):
             return []
-        self.rk = event.message
-        return [] if self.realtime else self._lockstep_command()
+        rk: Rk = event.message
+        self.rk = rk
+        if self.realtime:
+            return []
+        return self._lockstep_command(self._adaptation(rk), rk.header.tick)
 
-    def _lockstep_command(self) -> list[Out]:
-        rk, state = self.rk, self.state
-        if rk is None or state is None or self.repulsion is None:
+    def _lockstep_command(self, adaptation: Adaptation, tick: int) -> list[Out]:
+        state = self.state
+        if state is None or self.repulsion is None:
             return []
-        tick = rk.header.tick
         if tick != self.repulsion_tick or tick <= self.commanded_tick:
-            return []
-        adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
+            return []  # the repulsion of this tick is still to come, or it was commanded
         if self.rk_in is not None:
             _, adaptation = self.rk_in.receive(tick, adaptation)
         assert self.view is not None  # set with self.repulsion in _lockstep_repulsion
@@ -207,10 +232,8 @@ class Agent(Logic):
         view = view_of(state, sensing, tick, 0.0, compensate=False)
         repulsion = self._repulse(view)
         rk = self.rk
-        if rk is None:  # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
-            adaptation = adapt(np.zeros(1), np.zeros(1), self.ctrl)
-        else:
-            adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
+        # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
+        adaptation = self.unsensed if rk is None else self._adaptation(rk)
         u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [

@@ -50,3 +50,8 @@ def balance_gain(r_k: float, ctrl: Controller) -> float:
 def adapt(magnitude_sums: np.ndarray, counts: np.ndarray, ctrl: Controller) -> Adaptation:
     r_k = desired_distance(magnitude_sums, counts, ctrl)
     return Adaptation(r_k, interaction_range(r_k, ctrl), balance_gain(r_k, ctrl))
+
+
+def unsensed(ctrl: Controller) -> Adaptation:
+    """Eqs. 19-21 in a tick in which no robot senses an obstacle: eq. 19's sum is empty."""
+    return adapt(np.zeros(1), np.zeros(1), ctrl)

@@ -1,7 +1,10 @@
 """``swarm coordinator``: eqs. 19-21 from every robot's repulsion, published as r_k^alpha.
 
-Lockstep: r_k of tick k is computed once all N repulsions of tick k are in, by
-:func:`coordinator.adaptation.adapt` on the sums in robot order, as the reference does.
+Lockstep: r_k of tick k is computed once the world's state of tick k (whose ``sensed`` list
+names the robots that sense something) and the repulsion of each of those robots are in, by
+:func:`coordinator.adaptation.adapt` on the sums of all N robots in robot order (zero for a
+robot that senses nothing), as the reference does. When no robot senses anything and no
+channel model runs, eq. 19 has an empty sum and r_k is not sent (``rk_omitted``).
 Realtime: on its own timer, from the latest repulsion of each robot (zero for a robot not
 heard from yet).
 """
@@ -19,7 +22,7 @@ from coordinator.adaptation import adapt
 from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import Inbox
-from swarm.protocol import End, Header, Repulsion, Tally
+from swarm.protocol import End, Header, Repulsion, State, Tally
 from swarm.runtime import (
     EXIT_OK,
     Handler,
@@ -39,7 +42,7 @@ from swarm.runtime import (
     node_main,
     run_from_args,
 )
-from swarm.tracing import COORDINATOR, WORLD, rk_message
+from swarm.tracing import COORDINATOR, WORLD, rk_message, rk_omitted
 
 
 class Coordinator(Logic):
@@ -49,14 +52,20 @@ class Coordinator(Logic):
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         self.realtime = config.mode == "realtime"
-        # lockstep: the tick being gathered and what has arrived for it
+        # lockstep: the tick being gathered, which robots send a repulsion for it (from the
+        # world's state; None until that arrives) and what they sent
         self.tick = 0
         self.t = 0.0
+        self.expected: np.ndarray | None = None
+        self.have = np.zeros(self.n, dtype=bool)
+        self.sent_magnitudes = np.zeros(self.n)
+        self.sent_counts = np.zeros(self.n)
+        self.omit_rk = rk_omitted(config.mode, config.scenario)
+        # realtime: the latest repulsion of each robot, and its tick
         self.magnitudes = np.zeros(self.n)
         self.counts_sensed = np.zeros(self.n)
-        self.have = np.zeros(self.n, dtype=bool)
         self.latest_tick = -1
-        self.repulsion_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held one
+        self.repulsion_tick = np.zeros(self.n, dtype=np.int64)
         self._period = 1.0 / (config.coordinator_rate * config.speed)
         self._next = 0.0
         self.started = False
@@ -68,7 +77,25 @@ class Coordinator(Logic):
             self.repulsion_in = [network.inbox("repulsion", i, (0.0, 0.0)) for i in range(self.n)]
 
     def handlers(self) -> dict[str, Handler]:
-        return {"repulsion": self.on_repulsion, "end": self.on_end}
+        return {"state": self.on_state, "repulsion": self.on_repulsion, "end": self.on_end}
+
+    def on_state(self, event: Inbound) -> list[Out]:
+        state: State = event.message
+        self.started = True
+        tick = state.header.tick
+        if self.realtime:
+            return []
+        if tick != self.tick or self.expected is not None:
+            raise Rejected(f"state for tick {tick} while gathering tick {self.tick}")
+        expected = np.zeros(self.n, dtype=bool)
+        expected[state.sensed[state.sensed < self.n]] = True
+        stray = np.flatnonzero(self.have & ~expected)
+        if stray.size:  # sent before this state said that robot senses nothing
+            self.have[stray] = False
+            self.expected, self.t = expected, state.header.t
+            raise Rejected(f"repulsion from robots {stray.tolist()}, which sense nothing at {tick}")
+        self.expected, self.t = expected, state.header.t
+        return self._lockstep_rk()
 
     def on_repulsion(self, event: Inbound) -> list[Out]:
         message: Repulsion = event.message
@@ -89,21 +116,36 @@ class Coordinator(Logic):
             raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
         if self.have[robot]:
             raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
-        if self.repulsion_in is None:
-            self.magnitudes[robot] = message.magnitude_sum
-            self.counts_sensed[robot] = message.count
-        else:
-            sent = (message.magnitude_sum, message.count)
-            _, (self.magnitudes[robot], self.counts_sensed[robot]) = self.repulsion_in[
-                robot
-            ].receive(tick, sent)
+        if self.expected is not None and not self.expected[robot]:
+            raise Rejected(f"repulsion from robot {robot}, which senses nothing at tick {tick}")
+        self.sent_magnitudes[robot] = message.magnitude_sum
+        self.sent_counts[robot] = message.count
         self.have[robot] = True
-        self.t = message.header.t
-        if not self.have.all():
-            return []
-        adaptation = adapt(self.magnitudes, self.counts_sensed, self.ctrl)
-        out = [rk_message(self.keys, tick, self.t, adaptation, self.clock())]
+        return self._lockstep_rk()
+
+    def _lockstep_rk(self) -> list[Out]:
+        expected = self.expected
+        if expected is None or not self.have[expected].all():
+            return []  # the state or a repulsion of this tick is on its way
+        tick = self.tick
+        magnitudes, counts = self.sent_magnitudes, self.sent_counts
+        if self.repulsion_in is not None:
+            # Every robot's link carries a message each tick: one that senses nothing sends
+            # (0, 0) without a message (the zeros here), as the reference's robots do.
+            held = [
+                inbox.receive(tick, (float(m), float(c)))[1]
+                for inbox, m, c in zip(self.repulsion_in, magnitudes, counts, strict=True)
+            ]
+            magnitudes = np.array([m for m, _ in held])
+            counts = np.array([c for _, c in held])
+        out: list[Out] = []
+        if expected.any() or not self.omit_rk:
+            adaptation = adapt(magnitudes, counts, self.ctrl)
+            out.append(rk_message(self.keys, tick, self.t, adaptation, self.clock()))
+        self.sent_magnitudes[:] = 0.0
+        self.sent_counts[:] = 0.0
         self.have[:] = False
+        self.expected = None
         self.tick += 1
         return out
 
@@ -148,6 +190,8 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
     rt.subscribe(rt.keys.end())
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
+    if config.mode == "lockstep":
+        rt.subscribe(rt.keys.state())  # its `sensed` says whose repulsion tick k waits for
     network = config.scenario.network_model()
     if config.mode == "realtime" and network.active:
         channels = frozenset({"repulsion"})

@@ -2,8 +2,10 @@
 
 Every payload, on Zenoh or in a trace, is a msgpack map with the header fields
 ``ver`` (schema version), ``tick``, ``t`` (sim time, s), ``sender`` and ``stamp_ns`` (sender's
-wall clock at send, ns since the Unix epoch), plus the fields of its kind. Vectors are lists
-of float64 ``[x, y]`` pairs in metres, m/s or N, so the numbers survive bit for bit.
+wall clock at send, ns since the Unix epoch), plus the fields of its kind. A vector, or an
+array of them, is a msgpack ``bin`` of little-endian float64 ``x0 y0 x1 y1 ...`` in metres, m/s
+or N: bit for bit, and ~25x cheaper to encode and decode than lists of floats (measured for a
+100-robot state; docs/performance.md).
 
 :func:`decode` checks everything a hostile or broken peer could get wrong (type, shape,
 finiteness, version) and raises :class:`ProtocolError`; nodes count those and go on.
@@ -19,7 +21,9 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
+# 2: vectors as float64 bin; State.sensed, and the messages it lets the lockstep protocol omit
+SCHEMA_VERSION = 2
+FLOAT64 = np.dtype("<f8")
 
 
 class ProtocolError(ValueError):
@@ -44,6 +48,10 @@ class State:
     v: np.ndarray  # (N, 2) m/s
     target_p: np.ndarray  # (2,) m
     target_v: np.ndarray  # (2,) m/s
+    # (S,) int64, ascending: the robots that sense at least one obstacle this tick. Only they
+    # get a sensing message (and, in lockstep, send a repulsion); every other robot senses
+    # nothing, which this list says once instead of N messages saying it (docs/protocol.md).
+    sensed: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -170,7 +178,9 @@ def to_wire(message: Message) -> dict[str, Any]:
     }
     for name in _BODY_FIELDS[type(message)]:
         value = getattr(message, name)
-        out[name] = value.tolist() if isinstance(value, np.ndarray) else value
+        if isinstance(value, np.ndarray):
+            value = value.astype(FLOAT64).tobytes() if value.dtype.kind == "f" else value.tolist()
+        out[name] = value
     return out
 
 
@@ -208,32 +218,37 @@ def _int(data: dict[str, Any], name: str, minimum: int = 0) -> int:
     return value
 
 
-def _vectors(data: dict[str, Any], name: str, rows: int | None = None) -> np.ndarray:
-    value = data.get(name)
-    if not isinstance(value, list):
-        raise ProtocolError(f"{name}: expected a list, got {type(value).__name__}")
-    # numpy would read "1", b"1" and True as numbers; on the wire they are wrong types.
-    if not all(isinstance(row, list) and all(map(_is_number, row)) for row in value):
-        raise ProtocolError(f"{name}: expected [x, y] pairs of numbers")
-    try:
-        array = np.array(value, dtype=float).reshape(-1, 2) if value else np.zeros((0, 2))
-    except (TypeError, ValueError):
-        raise ProtocolError(f"{name}: expected [x, y] pairs of numbers") from None
-    if len(value) and (array.shape[0] != len(value)):
-        raise ProtocolError(f"{name}: expected [x, y] pairs")
-    if rows is not None and array.shape[0] != rows:
-        raise ProtocolError(f"{name}: expected {rows} rows, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
+def _floats(value: Any, name: str, what: str) -> np.ndarray:
+    if not isinstance(value, bytes) or len(value) % 16:
+        raise ProtocolError(f"{name}: expected {what} as float64 bytes (16 per [x, y])")
+    array = np.frombuffer(value, dtype=FLOAT64).reshape(-1, 2)  # read-only, like the message
+    if not np.isfinite(array).all():
         raise ProtocolError(f"{name}: not finite")
     return array
 
 
+def _vectors(data: dict[str, Any], name: str, rows: int | None = None) -> np.ndarray:
+    array = _floats(data.get(name), name, "[x, y] pairs")
+    if rows is not None and array.shape[0] != rows:
+        raise ProtocolError(f"{name}: expected {rows} rows, got {array.shape[0]}")
+    return array
+
+
 def _vector(data: dict[str, Any], name: str) -> np.ndarray:
+    array = _floats(data.get(name), name, "one [x, y]")
+    if array.shape[0] != 1:
+        raise ProtocolError(f"{name}: expected one [x, y], got {array.shape[0]}")
+    return array[0]
+
+
+def _robot_set(data: dict[str, Any], name: str, n: int) -> np.ndarray:
+    """Distinct robot indices below ``n``, ascending."""
     value = data.get(name)
-    if not isinstance(value, list) or len(value) != 2:
-        raise ProtocolError(f"{name}: expected [x, y]")
-    x, y = _float({"x": value[0]}, "x"), _float({"y": value[1]}, "y")
-    return np.array([x, y])
+    if not isinstance(value, list) or (value and not set(map(type, value)) <= {int}):
+        raise ProtocolError(f"{name}: expected a list of robot indices")
+    if value and not (value[0] >= 0 and value[-1] < n and all(map(int.__lt__, value, value[1:]))):
+        raise ProtocolError(f"{name}: expected distinct robot indices in 0..{n - 1}, ascending")
+    return np.array(value, dtype=np.int64)
 
 
 def _header(data: dict[str, Any]) -> Header:
@@ -261,7 +276,7 @@ def from_wire(kind: str, data: Any) -> Message:
         p = _vectors(data, "p")
         return State(
             header, p, _vectors(data, "v", p.shape[0]), _vector(data, "target_p"),
-            _vector(data, "target_v"),
+            _vector(data, "target_v"), _robot_set(data, "sensed", p.shape[0]),
         )  # fmt: skip
     if cls is Obstacles:
         p = _vectors(data, "p")

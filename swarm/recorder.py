@@ -19,6 +19,7 @@ from collections import Counter
 from dataclasses import replace
 from pathlib import Path
 
+from coordinator.adaptation import unsensed
 from swarm.errors import UserError
 from swarm.keys import Keys
 from swarm.protocol import DATA_KINDS, End, Header, Obstacles, Rk, State, Tally
@@ -44,7 +45,7 @@ from swarm.runtime import (
 from swarm.scene import scene_update
 from swarm.simulate_cmd import network_metadata
 from swarm.trace import TraceWriter
-from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name
+from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name, rk_omitted
 
 
 class Recorder(Logic):
@@ -61,6 +62,9 @@ class Recorder(Logic):
         self.obstacles: Obstacles | None = None
         self.rk: Rk | None = None
         self.lockstep = config.mode == "lockstep"
+        self.omit_rk = rk_omitted(config.mode, scenario)
+        self.unsensed_r_alpha = unsensed(scenario.controller).r_alpha
+        self.scene_tick = -1  # lockstep: the last tick drawn
         self.scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
         self.next_scene_t = 0.0
         self.scenes = 0
@@ -79,33 +83,44 @@ class Recorder(Logic):
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:
-                self._scene(message)
+                rk = self.rk
+                self._scene(message, self.unsensed_r_alpha if rk is None else rk.r_alpha)
         elif isinstance(message, Obstacles):
             self.obstacles = message
         elif isinstance(message, Rk):
             self.rk = message
-            state = self.state
-            # lockstep: the scene of tick k needs r_k of tick k, which comes last
-            if (
-                self.lockstep
-                and state is not None
-                and state.header.tick == message.header.tick
-                and message.header.tick % self.scene_every == 0
-            ):
-                self._scene(state)
+        if self.lockstep and isinstance(message, State | Obstacles | Rk):
+            self._lockstep_scene()
         return self._check()
 
-    def _scene(self, state: State) -> None:
-        obstacles, rk, ctrl = self.obstacles, self.rk, self.config.scenario.controller
-        if obstacles is None or (self.lockstep and obstacles.header.tick != state.header.tick):
+    def _lockstep_scene(self) -> None:
+        """The scene of tick k needs its state, obstacles and r_k, in whatever order."""
+        state, rk = self.state, self.rk
+        if state is None:
             return
-        r_alpha = rk.r_alpha if rk is not None else 1.5 * ctrl.r0_alpha
+        tick = state.header.tick
+        if tick % self.scene_every or tick == self.scene_tick:
+            return
+        if rk is not None and rk.header.tick == tick:
+            r_alpha = rk.r_alpha
+        elif self.omit_rk and not state.sensed.size:
+            r_alpha = self.unsensed_r_alpha  # no rk is sent for this tick
+        else:
+            return  # r_k of this tick is on its way
+        if self._scene(state, r_alpha):
+            self.scene_tick = tick
+
+    def _scene(self, state: State, r_alpha: float) -> bool:
+        obstacles, ctrl = self.obstacles, self.config.scenario.controller
+        if obstacles is None or (self.lockstep and obstacles.header.tick != state.header.tick):
+            return False
         scene = scene_update(
             state.header.t, state.p, r_alpha, obstacles.p, ctrl.r_beta, state.target_p, ctrl.r_tau
         )
         self.writer.write_scene(scene, state.header.stamp_ns)
         self.scenes += 1
         self.next_scene_t = state.header.t + self.config.scenario.trace.scene_period - 1e-9
+        return True
 
     # -- the end-of-run handshake
     def on_end(self, event: Inbound) -> list[Out]:

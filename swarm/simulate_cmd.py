@@ -22,7 +22,7 @@ from swarm.keys import Keys, valid_run_id
 from swarm.reference import simulate
 from swarm.scenario import LoadedScenario, load_scenario, with_network_flags
 from swarm.trace import TraceWriter
-from swarm.tracing import scene_every, write_reference_tick
+from swarm.tracing import rk_omitted, scene_every, write_reference_tick
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
 
@@ -74,6 +74,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     keys = Keys(run_id)
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
     every = scene_every(scenario)
+    omit_rk = rk_omitted("lockstep", scenario)
     total = scenario.n_ticks
     show = not args.no_progress and sys.stderr.isatty()
     started = time.perf_counter()
@@ -90,7 +91,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
     ):
         for record in simulate(scenario, should_stop=stop.is_set):
-            write_reference_tick(writer, record, scenario, every)
+            write_reference_tick(writer, record, scenario, every, omit_rk)
             ticks += 1
             if ticks % PROGRESS_EVERY == 0:
                 bar.update(PROGRESS_EVERY)

@@ -273,17 +273,18 @@ def _write_lockstep_trace(config: SweepConfig, point: GridPoint, path: Path, run
     from swarm.reference import simulate
     from swarm.simulate_cmd import network_metadata
     from swarm.trace import TraceWriter
-    from swarm.tracing import scene_every, write_reference_tick
+    from swarm.tracing import rk_omitted, scene_every, write_reference_tick
 
     loaded = load_point(config, point)
     scenario = loaded.scenario
     extra = network_metadata(loaded)
     every = scene_every(scenario)
+    omit_rk = rk_omitted("lockstep", scenario)
     with TraceWriter(
         path, Keys(run_id), loaded, producer="swarm sweep", extra_metadata=extra
     ) as writer:
         for record in simulate(scenario):
-            write_reference_tick(writer, record, scenario, every)
+            write_reference_tick(writer, record, scenario, every, omit_rk)
 
 
 def load_point(config: SweepConfig, point: GridPoint):  # -> LoadedScenario

@@ -25,17 +25,19 @@ from swarm import __version__
 from swarm.keys import Keys
 from swarm.protocol import SCHEMA_VERSION, Message, encode
 from swarm.scenario import LoadedScenario
+from swarm.tracing import rk_omitted
 
 METADATA_NAME = "swarm.run"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
-TRACE_FORMAT_VERSION = 1
+TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
 
 
 def run_metadata(
     keys: Keys, loaded: LoadedScenario, producer: str, extra: dict[str, str] | None = None
 ) -> dict[str, str]:
     scenario = loaded.scenario
+    mode = (extra or {}).get("mode", "lockstep")  # the reference run is a lockstep run
     data = {
         "run_id": keys.run,
         "producer": producer,
@@ -48,6 +50,9 @@ def run_metadata(
         "obstacles": str(len(scenario.obstacles)),
         "dt": repr(scenario.sim.dt),
         "config": json.dumps(scenario.model_dump(mode="json"), sort_keys=True),
+        # "true": a tick with no rk message and an empty State.sensed has the r_k of eq. 19
+        # with an empty sum (swarm.tracing.rk_omitted); readers fill it in
+        "implied_rk": json.dumps(rk_omitted(mode, scenario)),
     }
     data.update(extra or {})
     return data

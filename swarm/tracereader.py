@@ -31,9 +31,11 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Metadata
 from mcap.stream_reader import get_chunk_data_stream
 
+from coordinator.adaptation import unsensed
 from swarm.errors import UserError
 from swarm.keys import Keys
 from swarm.protocol import ProtocolError, decode
+from swarm.scenario import Controller
 from swarm.trace import METADATA_NAME
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -46,7 +48,11 @@ DECODED_KINDS = ("state", "obstacles", "sensing", "rk", "command")
 
 @dataclass(frozen=True)
 class RunData:
-    """One run over its complete ticks (those with both a state and an rk message).
+    """One run over its complete ticks (those with a state and their r_k).
+
+    A tick's r_k is its rk message, or, in a trace whose metadata says ``implied_rk``, eq. 19
+    with an empty sum when the state lists no robot that senses anything (the protocol sends
+    no rk then). A robot the state does not list in ``sensed`` sensed 0 obstacles.
 
     Arrays are indexed by position in ``tick`` (sorted, unique). A kept tick that lacks an
     obstacles, sensing or command message has NaN there (-1 in ``sensed_count``) and is
@@ -181,7 +187,7 @@ class _Columns:
             self.duplicates += 1
             return
         if kind == "state":
-            column[tick] = (msg.header.t, msg.p, msg.v, msg.target_p, msg.target_v)
+            column[tick] = (msg.header.t, msg.p, msg.v, msg.target_p, msg.target_v, msg.sensed)
         elif kind == "rk":
             column[tick] = (msg.r_k, msg.r_alpha, msg.k_d)
         elif kind == "obstacles":
@@ -272,8 +278,9 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         keys = Keys(metadata["run_id"])
         n = int(metadata["robots"])
         config["sim"]["dt"]
-        config["controller"]["r1_alpha"]
-    except (KeyError, ValueError, TypeError) as exc:
+        ctrl = Controller.model_validate(config["controller"])
+        implied_rk = json.loads(metadata.get("implied_rk", "false")) is True
+    except (KeyError, ValueError, TypeError) as exc:  # pydantic's error is a ValueError
         raise UserError(f"{path}: bad {METADATA_NAME!r} metadata ({_reason(exc)})") from None
 
     by_kind: dict[str, list[dict[int, Any]]] = {kind: [] for kind in DECODED_KINDS}
@@ -282,6 +289,12 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
             by_kind[kind].append(cols.values[cid])
     states = _merge(by_kind["state"])
     rks = _merge(by_kind["rk"])
+    if implied_rk:
+        nothing = unsensed(ctrl)
+        implied = (nothing.r_k, nothing.r_alpha, nothing.k_d)
+        for tick, state in states.items():
+            if not state[5].size:
+                rks.setdefault(tick, implied)
     seen = set(states) | set(rks)
     for kind in ("obstacles", "sensing", "command"):
         for column in by_kind[kind]:
@@ -313,7 +326,9 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         k_d=rk_rows[:, 2].copy(),
         u=_per_robot(by_kind["command"], index, n, "command", missing) if commands else None,
         sensed_count=(
-            _per_robot(by_kind["sensing"], index, n, "sensing", missing) if sensing else None
+            _per_robot(by_kind["sensing"], index, n, "sensing", missing, [s[5] for s in state_rows])
+            if sensing
+            else None
         ),
         metadata=metadata,
         config=config,
@@ -351,9 +366,17 @@ def _obstacles(found: dict[int, np.ndarray], index: dict[int, int], missing: dic
 
 
 def _per_robot(
-    columns: list[dict[int, Any]], index: dict[int, int], n: int, kind: str, missing: dict
+    columns: list[dict[int, Any]],
+    index: dict[int, int],
+    n: int,
+    kind: str,
+    missing: dict,
+    sensed: list[np.ndarray] | None = None,
 ) -> np.ndarray:
-    """sensing: (T, N) counts, -1 where missing; command: (T, N, 2) u, NaN where missing."""
+    """sensing: (T, N) counts, -1 where missing; command: (T, N, 2) u, NaN where missing.
+
+    ``sensed``: each kept tick's State.sensed; a robot not in it sensed 0, without a message.
+    """
     sensing = kind == "sensing"
     out = (
         np.full((len(index), n), -1, dtype=np.int64)
@@ -361,6 +384,11 @@ def _per_robot(
         else np.full((len(index), n, 2), np.nan)
     )
     filled = np.zeros((len(index), n), dtype=bool)
+    if sensed is not None:
+        filled[:] = True
+        for row, robots in enumerate(sensed):
+            filled[row, robots[robots < n]] = False
+        out[filled] = 0
     for column in columns:
         for tick, (robot, value) in column.items():
             row = index.get(tick)

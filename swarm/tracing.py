@@ -35,14 +35,30 @@ def agent_name(robot: int) -> str:
     return f"agent/{robot}"
 
 
+def sensing_robots(obs: Observation) -> np.ndarray:
+    """The robots that sense at least one obstacle: ``State.sensed``, ascending."""
+    return np.flatnonzero(obs.sensed.any(axis=1))
+
+
+def rk_omitted(mode: str, scenario: Scenario) -> bool:
+    """Whether the coordinator leaves out r_k for a tick in which no robot senses anything.
+
+    Lockstep without a channel model: r_k is then eq. 19 with an empty sum
+    (:func:`coordinator.adaptation.unsensed`), and the state message already says so. With a
+    channel model the coordinator's held repulsion can be older than the tick, so r_k goes
+    every tick; in realtime it goes on the coordinator's timer."""
+    return mode == "lockstep" and not scenario.network_model().active
+
+
 def world_messages(keys: Keys, obs: Observation, stamp_ns: int) -> list[Out]:
-    """State, obstacles and every robot's sensing for one observation, in send order."""
+    """State, obstacles and the sensing of each robot that senses something, in send order."""
     header = Header(obs.tick, obs.t, WORLD, stamp_ns)
+    sensed = sensing_robots(obs)
     out: list[Out] = [
-        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v)),
+        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed)),
         (keys.obstacles(), Obstacles(header, obs.obstacle_p, obs.obstacle_v)),
     ]
-    for i in range(obs.p.shape[0]):
+    for i in sensed.tolist():
         ids, p, v = sensed_by(obs, i)
         out.append((keys.sensing(i), Sensing(header, i, ids, p, v)))
     return out
@@ -71,13 +87,17 @@ def command_message(
     return keys.command(robot), Command(Header(tick, t, agent_name(robot), stamp_ns), robot, u)
 
 
-def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int) -> list[Out]:
-    """(key, message) pairs in the order the lockstep protocol sends them within a tick."""
+def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int, omit_rk: bool) -> list[Out]:
+    """(key, message) pairs in the order the lockstep protocol sends them within a tick:
+    repulsion only from the robots that sense something, r_k unless ``omit_rk``
+    (:func:`rk_omitted`) allows leaving it out of a tick in which nothing is sensed."""
     obs, tick, t = record.obs, record.obs.tick, record.obs.t
     out = world_messages(keys, obs, stamp_ns)
+    sensed = sensing_robots(obs).tolist()
+    out.extend(repulsion_message(keys, tick, t, i, record.repulsion, i, stamp_ns) for i in sensed)
+    if sensed or not omit_rk:
+        out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
     n = obs.p.shape[0]
-    out.extend(repulsion_message(keys, tick, t, i, record.repulsion, i, stamp_ns) for i in range(n))
-    out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
     out.extend(command_message(keys, tick, t, i, record.u[i], stamp_ns) for i in range(n))
     return out
 
@@ -88,12 +108,13 @@ def scene_every(scenario: Scenario) -> int:
 
 
 def write_reference_tick(
-    writer: TraceWriter, record: TickRecord, scenario: Scenario, every: int
+    writer: TraceWriter, record: TickRecord, scenario: Scenario, every: int, omit_rk: bool
 ) -> None:
-    """One reference tick into a trace: its messages as the nodes send them, and the scene
-    every ``every`` ticks (``scene_every``), all stamped with one wall-clock time."""
+    """One reference tick into a trace: its messages as the lockstep nodes send them
+    (``omit_rk`` from :func:`rk_omitted`), and the scene every ``every`` ticks
+    (``scene_every``), all stamped with one wall-clock time."""
     stamp = time.time_ns()
-    for key, message in tick_messages(writer.keys, record, stamp):
+    for key, message in tick_messages(writer.keys, record, stamp, omit_rk):
         writer.write(key, message, log_ns=stamp)
     if record.obs.tick % every == 0:
         obs, ctrl = record.obs, scenario.controller

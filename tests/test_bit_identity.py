@@ -18,6 +18,7 @@ from coordinator.adaptation import Adaptation, adapt
 from swarm.protocol import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
 from swarm.reference import TickRecord, close_loop, simulate
 from swarm.scenario import Scenario, validate_scenario
+from swarm.tracing import sensing_robots
 from world.model import Observation, sensed_by
 from world.sensing import sense_obstacles
 
@@ -61,7 +62,7 @@ def per_robot_path(
     ctrl = scenario.controller
     n = obs.p.shape[0]
     world = Header(obs.tick, obs.t, "world", 1)
-    state = State(world, obs.p, obs.v, obs.target_p, obs.target_v)
+    state = State(world, obs.p, obs.v, obs.target_p, obs.target_v, sensing_robots(obs))
     if wire:
         state = _roundtrip(state)
     repulsions: list[ObstacleForce] = []

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from swarm.analysis import analyze
 from swarm.scenario import builtin_names
@@ -116,9 +117,26 @@ def fig9_args() -> list[str]:
     return ["paper-fig5", "--robots", "7", "--duration", "1.5"]
 
 
-def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(tmp_path: Path) -> None:
+def channel_layout(trace: Path) -> dict[str, int]:
+    """Messages per channel, keyed without the run id."""
+    counts = read_run(trace).channel_counts
+    return {k.split("/", 2)[2]: n for k, n in counts.items() if not k.endswith("/viz/scene")}
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["paper-fig5", "--duration", "3"],  # nothing sensed: no sensing, repulsion or rk
+        # robots 0-2 sense obstacles from the start, robot 3 does not
+        ["paper-fig5", "--duration", "1", "--set", "controller.r_beta=250.0"],
+    ],
+    ids=["nothing-sensed", "three-of-four-sense"],
+)
+def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(
+    tmp_path: Path, args: list[str]
+) -> None:
     trace = tmp_path / "run.mcap"
-    done = swarm_run(["paper-fig5", "--duration", "3", "-o", str(trace), "--no-analysis"])
+    done = swarm_run([*args, "-o", str(trace), "--no-analysis"])
     assert done.returncode == 0, done.stderr
     pids = node_pids(done.stderr)
     assert len(pids) == 4 + 4 and len(set(pids.values())) == 8
@@ -126,12 +144,20 @@ def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(tmp_path: Pat
     assert all(gone(pid) for pid in pids.values())
     # agents were started without --id and claimed every slot
     assert sorted(re.findall(r"claimed robot slot (\d+) of 4", done.stderr)) == list("0123")
-    reference = simulate(tmp_path / "ref.mcap", ["paper-fig5", "--duration", "3"])
+    reference = simulate(tmp_path / "ref.mcap", args)
     assert max_position_deviation(reference, trace) <= 1e-9
-    # the recorder lost nothing: every channel holds one message per tick
+    # the recorder lost nothing: every channel holds what the reference trace holds
+    layout, ticks = channel_layout(trace), read_run(trace).n_ticks
+    assert layout == channel_layout(reference)
+    sensing = {k for k in layout if "/sensing/" in k or k.endswith(("/repulsion", "/rk"))}
+    if "--set" in args:
+        assert sensing == {"world/sensing/0", "world/sensing/1", "world/sensing/2",
+                           "agent/0/repulsion", "agent/1/repulsion", "agent/2/repulsion",
+                           "coordinator/rk"}  # fmt: skip
+    else:
+        assert not sensing
+    assert {layout[k] for k in layout} == {ticks}
     run = read_run(trace)
-    counts = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
-    assert len(counts) == 3 + 3 * 4 and set(counts.values()) == {300}
     assert run.invalid_messages == 0 and run.duplicate_messages == 0
 
 

@@ -9,15 +9,17 @@ from collections import Counter
 
 import msgpack
 import numpy as np
+import pytest
 import zenoh
 
 from agent.node import Agent
 from coordinator.node import Coordinator
 from swarm.keys import Keys
-from swarm.protocol import Header, Tally, decode, encode
+from swarm.protocol import SCHEMA_VERSION, Header, Tally, decode, encode
 from swarm.reference import simulate
 from swarm.runtime import Inbound, Net, Presence, RunConfig, Runtime
 from swarm.scenario import load_scenario
+from swarm.tracing import sensing_robots
 from world.node import RECORDER_GRACE_S, World
 
 
@@ -26,33 +28,55 @@ def _through_codec(key: str, message, keys: Keys) -> Inbound:
     return Inbound(key, decode(keys.kind_of(key), payload), payload, time.time_ns())
 
 
-def test_node_logic_equals_the_reference_bit_for_bit() -> None:
-    loaded = load_scenario("paper-fig5", duration=1.0)
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [],  # nothing sensed in the first second: no sensing, repulsion or rk message at all
+        ["controller.r_beta=250.0"],  # robots 0-2 sense, robot 3 does not
+    ],
+)
+def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> None:
+    loaded = load_scenario("paper-fig5", overrides, duration=1.0)
     config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
     keys = Keys("logic")
     world = World(keys, config, Counter())
     coordinator = Coordinator(keys, config, Counter())
     agents = [Agent(i, keys, config, Counter()) for i in range(4)]
-    out = world.start(time.monotonic())
+    # Who subscribes to what, as the nodes declare it (docs/protocol.md).
+    receivers = {
+        "state": [*(a.on_state for a in agents), coordinator.on_state],
+        "repulsion": [coordinator.on_repulsion],
+        "rk": [a.on_rk for a in agents],
+        "command": [world.on_command],
+    }
+    pending = world.start(time.monotonic())
     for record in simulate(loaded.scenario):
-        to_coordinator, to_world = [], []
-        for key, msg in out:
+        sent: list[tuple[str, object]] = []
+        while pending:  # deliver in send order until the world has published tick k + 1
+            key, msg = pending.pop(0)
+            sent.append((key, msg))
             kind = keys.kind_of(key)
-            for agent in agents:
-                if kind == "state" or (kind == "sensing" and msg.robot == agent.robot):
-                    handler = agent.on_state if kind == "state" else agent.on_sensing
-                    to_coordinator += handler(_through_codec(key, msg, keys))
-        rk = []
-        for key, msg in to_coordinator:
-            rk += coordinator.on_repulsion(_through_codec(key, msg, keys))
-        assert len(rk) == 1 and rk[0][1].r_k == record.adaptation.r_k
-        for agent in agents:
-            to_world += agent.on_rk(_through_codec(*rk[0], keys))
-        u = np.array([msg.u for _, msg in to_world])
+            handlers = receivers.get(kind, [])
+            if kind == "sensing":
+                handlers = [agents[msg.robot].on_sensing]
+            for handler in handlers:
+                pending += handler(_through_codec(key, msg, keys))
+            if kind == "state" and msg.header.tick == record.obs.tick + 1:
+                break
+        this_tick = [(k, m) for k, m in sent if m.header.tick == record.obs.tick]
+        kinds = Counter(keys.kind_of(k) for k, _ in this_tick)
+        sensing = sensing_robots(record.obs).size
+        assert kinds["sensing"] == kinds["repulsion"] == sensing
+        assert kinds["rk"] == (1 if sensing else 0)
+        for _, msg in this_tick:
+            if msg.kind == "rk":
+                assert (msg.r_k, msg.r_alpha, msg.k_d) == (
+                    record.adaptation.r_k, record.adaptation.r_alpha, record.adaptation.k_d,
+                )  # fmt: skip
+        u = np.array([msg.u for _, msg in sorted(
+            ((k, m) for k, m in this_tick if m.kind == "command"), key=lambda km: km[1].robot
+        )])  # fmt: skip
         assert np.array_equal(u, record.u)
-        out = []
-        for key, msg in to_world:
-            out += world.on_command(_through_codec(key, msg, keys))
     assert world.ended is not None and world.ended.ok and world.model.tick == 100
 
 
@@ -75,10 +99,11 @@ def test_bad_messages_are_counted_per_reason_and_never_raise() -> None:
         deadline = time.monotonic() + 10
         while not list(sender.liveliness().get(keys.alive("world"), timeout=1.0)):
             assert time.monotonic() < deadline, "the node's token never appeared"
-        good = msgpack.packb({"ver": 1, "tick": 0, "t": 0.0, "sender": "agent/1",
-                              "stamp_ns": 1, "robot": 1, "u": [0.0, 1.0]})  # fmt: skip
-        impostor = msgpack.packb({"ver": 1, "tick": 0, "t": 0.0, "sender": "agent/2",
-                                  "stamp_ns": 1, "robot": 1, "u": [0.0, 1.0]})  # fmt: skip
+        u = np.array([0.0, 1.0]).tobytes()
+        good = msgpack.packb({"ver": SCHEMA_VERSION, "tick": 0, "t": 0.0, "sender": "agent/1",
+                              "stamp_ns": 1, "robot": 1, "u": u})  # fmt: skip
+        impostor = msgpack.packb({"ver": SCHEMA_VERSION, "tick": 0, "t": 0.0, "sender": "agent/2",
+                                  "stamp_ns": 1, "robot": 1, "u": u})  # fmt: skip
         for payload in (b"\xc1garbage", impostor, msgpack.packb({"ver": 9}), good):
             sender.put(keys.command(1), payload)
         event = node.next(10.0)

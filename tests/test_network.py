@@ -46,6 +46,7 @@ from swarm.scenario import (
     validate_scenario,
     with_network_flags,
 )
+from swarm.tracing import sensing_robots
 from world.dynamics import integrate
 from world.model import WorldModel, sensed_by
 
@@ -517,7 +518,9 @@ def per_node_run(scenario: Scenario, ticks: int) -> list[tuple[np.ndarray, float
     for k in range(ticks):
         obs = world.observe()
         header = Header(k, obs.t, "world", 1)
-        state_msg = _wire(State(header, obs.p, obs.v, obs.target_p, obs.target_v))
+        state_msg = _wire(
+            State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensing_robots(obs))
+        )
         # Agents, step 1.
         views, repulsions, sums, counts = [], [], np.zeros(n), np.zeros(n)
         for i in range(n):

@@ -42,7 +42,7 @@ P = np.array([[0.1, -2.0 / 3.0], [1e-300, 123456.789], [-0.0, np.pi]])
 V = np.array([[1.0 / 3.0, 0.2], [-5e-324, 7.0], [2.0**60, -1.5]])
 
 SAMPLES: dict[str, Message] = {
-    "state": State(H, P, V, np.array([400.0, 300.1]), np.array([0.3, -0.2])),
+    "state": State(H, P, V, np.array([400.0, 300.1]), np.array([0.3, -0.2]), np.array([0, 2])),
     "obstacles": Obstacles(H, P, V),
     "sensing": Sensing(H, 3, np.array([0, 4, 11]), P, V),
     "repulsion": Repulsion(Header(42, 0.42, "agent/3", 5), 3, 35.08148148148148, 2.0),
@@ -61,7 +61,9 @@ SAMPLES: dict[str, Message] = {
     ),
 }
 EMPTY = {
-    "state": State(H, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(2), np.zeros(2)),
+    "state": State(
+        H, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(2), np.zeros(2), np.zeros(0, np.int64)
+    ),
     "obstacles": Obstacles(H, np.zeros((0, 2)), np.zeros((0, 2))),
     "sensing": Sensing(H, 0, np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2))),
     "tally": Tally(H, {}),
@@ -119,7 +121,8 @@ def test_header_is_on_the_wire() -> None:
     assert (data["tick"], data["t"], data["sender"], data["stamp_ns"]) == (
         42, 0.42, "world", 1_700_000_000_123_456_789,
     )  # fmt: skip
-    assert data["v"] == V.tolist()  # the velocity, not clobbered by the version
+    assert data["v"] == V.astype("<f8").tobytes()  # the velocity, not clobbered by the version
+    assert data["sensed"] == [0, 2]
 
 
 @pytest.mark.parametrize(
@@ -151,7 +154,7 @@ def test_unknown_kind() -> None:
     assert "unknown message kind" in rejects("bogus", encode(SAMPLES["rk"]))
 
 
-@pytest.mark.parametrize("version", [0, 2, -1, "1", 1.0, True, None, [1]])
+@pytest.mark.parametrize("version", [0, 1, 3, -1, "2", 2.0, True, None, [2]])
 def test_wrong_version(version: Any) -> None:
     data = wire("rk")
     data["ver"] = version
@@ -177,13 +180,14 @@ def test_unknown_fields(kind: str) -> None:
 # A value of each wrong type for each field; every one of them must be refused.
 NOT_A_NUMBER: list[Any] = ["1.0", b"1", None, [], {}, True, False, [1.0]]
 NOT_AN_INT: list[Any] = [*NOT_A_NUMBER, 1.0, 1.5]
+# Vectors are float64 bytes, 16 per [x, y]; lists (the schema 1 layout) are refused too.
+PAIR = np.array([1.0, 2.0]).tobytes()
 NOT_VECTORS: list[Any] = [
-    None, "[[1, 2]]", 1.0, {}, [1.0, 2.0], [[1.0]], [[1.0, 2.0, 3.0]], [[1.0, 2.0], [3.0]],
-    [["1", 2.0]], [[b"1", 2.0]], [[True, 2.0]], [[None, 2.0]], [[[1.0], 2.0]], [[{}, 1.0]],
-    [(1.0, 2.0, 3.0, 4.0)],
+    None, "[[1, 2]]", 1.0, {}, [1.0, 2.0], [[1.0, 2.0]], PAIR[:8], PAIR + PAIR[:8], PAIR[:-1],
+    bytearray(PAIR).decode("latin-1"),
 ]  # fmt: skip
 NOT_A_VECTOR: list[Any] = [
-    None, [], [1.0], [1.0, 2.0, 3.0], ["1", 2.0], [True, 1.0], [[1.0, 2.0]], "xy", {"x": 1},
+    None, [], [1.0, 2.0], b"", PAIR[:8], PAIR + PAIR, PAIR[:-1], "xy", {"x": 1},
 ]  # fmt: skip
 WRONG: dict[str, list[Any]] = {
     "tick": NOT_AN_INT,
@@ -197,6 +201,8 @@ WRONG: dict[str, list[Any]] = {
     "u": NOT_A_VECTOR,
     "robot": NOT_AN_INT,
     "ids": [None, 1, [1.0, 2.0, 3.0], [True, 1, 2], ["0", 1, 2], [0, 1], [0, 1, 2, 3]],
+    # the sample state has 3 robots
+    "sensed": [None, 1, PAIR, [1.0], [True], ["0"], [2, 1], [0, 0], [-1], [3], [0, 1, 2, 3]],
     "magnitude_sum": NOT_A_NUMBER,
     "count": NOT_A_NUMBER,
     "r_k": NOT_A_NUMBER,
@@ -250,28 +256,24 @@ def test_non_finite_numbers(kind: str, bad: float) -> None:
             data = wire(kind)
             data[name] = bad
             rejects(kind, pack(data))
-        elif isinstance(value, list) and value and isinstance(value[0], list):
-            for row in range(len(value)):
-                for col in (0, 1):
-                    data = wire(kind)
-                    data[name][row][col] = bad
-                    assert "not finite" in rejects(kind, pack(data))
-        elif isinstance(value, list) and len(value) == 2 and isinstance(value[0], float):
-            for col in (0, 1):
+        elif isinstance(value, bytes):  # every float64 of every vector in turn
+            for at in range(len(value) // 8):
+                floats = np.frombuffer(value, "<f8").copy()
+                floats[at] = bad
                 data = wire(kind)
-                data[name][col] = bad
-                rejects(kind, pack(data))
+                data[name] = floats.tobytes()
+                assert "not finite" in rejects(kind, pack(data))
 
 
 def test_mismatched_shapes() -> None:
     # v has one row fewer than p: a State or Obstacles for a different N.
     for kind in ("state", "obstacles"):
         data = wire(kind)
-        data["v"] = data["v"][:-1]
+        data["v"] = data["v"][:-16]
         assert "rows" in rejects(kind, pack(data))
     # Sensing: 3 ids but 2 positions.
     data = wire("sensing")
-    data["p"] = data["p"][:2]
+    data["p"] = data["p"][:32]
     assert "rows" in rejects("sensing", pack(data))
 
 
@@ -305,9 +307,6 @@ def test_ints_where_floats_are_expected_are_accepted() -> None:
     data["r_k"], data["t"] = 16, 0
     message = decode("rk", pack(data))
     assert message.r_k == 16.0 and type(message.r_k) is float and message.header.t == 0.0
-    data = wire("command")
-    data["u"] = [1, -2]
-    assert decode("command", pack(data)).u.tolist() == [1.0, -2.0]
 
 
 def _random_value(rng: random.Random, depth: int = 0) -> Any:

@@ -58,8 +58,10 @@ def test_every_decision_is_recorded_and_is_the_models(trace: Path) -> None:
             unreleased += measured == -1.0
     # Only what was still held at the end has no measurement: a few 15 ms of messages per robot.
     assert unreleased <= 10 * run.n_robots
-    # State and sensing of a tick share one decision; each robot gets both for every tick.
-    assert len(entries) == 2 * len(seen)
+    # State and sensing of a tick share one decision; a robot gets a sensing message only in
+    # the ticks in which it senses an obstacle (docs/protocol.md).
+    sensing = sum(n for key, n in run.channel_counts.items() if "/world/sensing/" in key)
+    assert len(seen) <= len(entries) <= len(seen) + sensing
     n = len(seen)
     rate = sum(seen.values()) / n
     assert abs(rate - LOSS) <= 4.5 * math.sqrt(LOSS * (1 - LOSS) / n), (rate, n)

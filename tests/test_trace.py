@@ -26,7 +26,7 @@ from swarm.scenario import load_scenario
 from swarm.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.trace import METADATA_NAME, TraceWriter
 from swarm.tracereader import read_run
-from swarm.tracing import tick_messages
+from swarm.tracing import sensing_robots, tick_messages
 
 DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
 RUN_ID = "trace-test"
@@ -119,22 +119,29 @@ def test_the_file_has_its_metadata_attachments_and_a_valid_scene_channel(trace: 
         ids = [entity["id"] for entity in scene["entities"]]
         assert ids == ["robots", "links", "obstacles", "target", "label"]
         assert len(scene["entities"][0]["spheres"]) == 4
-    # The channel counts cover every channel, one message per tick on each data channel.
+    # The channel counts cover every channel: one message per tick on the state, obstacles and
+    # command channels; sensing, repulsion and rk only in ticks in which a robot senses an
+    # obstacle, and in this first half second none does (docs/protocol.md).
     run = read_run(trace, commands=False)
     assert run.u is None
     data = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
-    assert len(data) == 3 + 3 * 4 and set(data.values()) == {run.n_ticks}
+    keys = Keys(RUN_ID)
+    assert set(data) == {keys.state(), keys.obstacles(), *(keys.command(i) for i in range(4))}
+    assert set(data.values()) == {run.n_ticks}
+    assert meta["implied_rk"] == "true"
+    assert set(run.r_k.tolist()) == {config["controller"]["r0_alpha"]}
 
 
 def _write_interleaved(path: Path, drop_rk_at: int, garbage_at: int) -> list[Any]:
-    """A short trace written in shuffled order, as a recorder might receive it."""
-    loaded = load_scenario("paper-fig5", duration=0.5)
+    """A short trace written in shuffled order, as a recorder might receive it. Every robot
+    senses every obstacle (a huge r^beta), so every tick has its rk message."""
+    loaded = load_scenario("paper-fig5", ["controller.r_beta=1000.0"], duration=0.5)
     keys = Keys("shuffled")
     records = list(simulate(loaded.scenario))
     messages = [
         (key, message)
         for record in records
-        for key, message in tick_messages(keys, record, 1_000)
+        for key, message in tick_messages(keys, record, 1_000, omit_rk=True)
         if not (isinstance(message, Rk) and message.header.tick == drop_rk_at)
     ]
     random.Random(7).shuffle(messages)
@@ -158,6 +165,35 @@ def test_messages_are_aligned_by_tick_not_by_file_order(tmp_path: Path) -> None:
     assert run.invalid_messages == 1
 
 
+def _rk_trace(path: Path, omit_rk: bool, mode: str) -> list[Any]:
+    """paper-fig5's first 0.3 s, in which no robot senses anything."""
+    loaded = load_scenario("paper-fig5", duration=0.3)
+    keys = Keys("implied")
+    records = list(simulate(loaded.scenario))
+    with TraceWriter(path, keys, loaded, producer="test", extra_metadata={"mode": mode}) as w:
+        for record in records:
+            for key, message in tick_messages(keys, record, 1, omit_rk):
+                w.write(key, message)
+    return records
+
+
+def test_an_omitted_rk_is_read_as_eq_19_with_an_empty_sum(tmp_path: Path) -> None:
+    records = _rk_trace(tmp_path / "implied.mcap", omit_rk=True, mode="lockstep")
+    run = read_run(tmp_path / "implied.mcap")
+    assert not any(topic.endswith("/rk") for topic in run.channel_counts)
+    assert run.n_ticks == len(records) and run.incomplete_ticks == 0
+    assert np.array_equal(run.r_alpha, np.array([r.adaptation.r_alpha for r in records]))
+    assert np.array_equal(run.k_d, np.array([r.adaptation.k_d for r in records]))
+    assert run.sensed_count is not None and not run.sensed_count.any()
+
+
+def test_without_implied_rk_a_tick_lacking_rk_is_incomplete(tmp_path: Path) -> None:
+    # A realtime trace never omits r_k: a state without its rk is not filled in.
+    _rk_trace(tmp_path / "realtime.mcap", omit_rk=True, mode="realtime")
+    with pytest.raises(UserError, match="no tick has both a world state and an rk message"):
+        read_run(tmp_path / "realtime.mcap")
+
+
 def test_a_state_for_a_tick_seen_twice_keeps_the_first(tmp_path: Path) -> None:
     path = tmp_path / "dup.mcap"
     loaded = load_scenario("paper-fig5", duration=0.02)
@@ -165,11 +201,14 @@ def test_a_state_for_a_tick_seen_twice_keeps_the_first(tmp_path: Path) -> None:
     records = list(simulate(loaded.scenario))
     with TraceWriter(path, keys, loaded, producer="test") as writer:
         for record in records:
-            for key, message in tick_messages(keys, record, 1):
+            for key, message in tick_messages(keys, record, 1, omit_rk=True):
                 writer.write(key, message)
         first = records[0].obs
         h = Header(0, 0.0, "world", 1)
-        writer.write(keys.state(), State(h, first.p + 1.0, first.v, first.target_p, first.target_v))
+        writer.write(
+            keys.state(),
+            State(h, first.p + 1.0, first.v, first.target_p, first.target_v, sensing_robots(first)),
+        )
     run = read_run(path)
     assert run.duplicate_messages == 1
     assert np.array_equal(run.p[0], first.p)
