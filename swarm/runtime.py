@@ -134,7 +134,21 @@ def zenoh_config(net: Net) -> zenoh.Config:
     return config
 
 
+# Zenoh's runtimes (rx, tx, acceptor, net, app) each start their own worker threads, and on
+# loopback a message crosses several of them before it reaches Python. Handing all of them to
+# the app runtime cut the round trip through the router from ~416 to ~255 us and a node's CPU
+# per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when the
+# first session of the process opens; a ZENOH_RUNTIME set by the user wins.
+ENV_ZENOH_RUNTIME = "ZENOH_RUNTIME"
+ZENOH_RUNTIME = (
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
+    " app: (worker_threads: {workers}))"
+)
+APP_WORKERS = 1
+
+
 def open_session(net: Net) -> zenoh.Session:
+    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME.format(workers=APP_WORKERS))
     try:
         return zenoh.open(zenoh_config(net))
     except zenoh.ZError as exc:
