@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import ctypes
 import os
 import selectors
@@ -269,6 +270,9 @@ def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
     import agent.node  # noqa: F401
     from swarm.cli import main as cli_main
 
+    # The imported modules live for the whole run: out of the collector's sight, its passes
+    # stay short, and the children do not copy the pages the collector would write to.
+    gc.freeze()
     children: dict[int, int] = {}
     for i, fd in enumerate(outputs):
         pid = os.fork()
