@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import ctypes
+import gc
 import os
 import selectors
 import signal
