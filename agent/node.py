@@ -150,8 +150,7 @@ class Agent(Logic):
         self.state = state
         self.started = True
         sensed = state.sensed
-        # sensed is ascending; a bisection would not pay for the few robots that sense
-        self.senses = bool(np.any(sensed == self.robot))
+        self.senses = bool(sensed.size) and bool(np.any(sensed == self.robot))
         if not self.senses and not _older(state, self.sensing):
             self.sensing = nothing_sensed(state, self.robot)  # no message comes for it
         return [] if self.realtime else self._lockstep_repulsion()
@@ -182,7 +181,8 @@ class Agent(Logic):
         out: list[Out] = []
         if self.senses:  # a robot that senses nothing has (0, 0), as the coordinator knows
             out.append(repulsion_message(self.keys, tick, state.header.t, self.robot,
-                                         self.repulsion, 0, self.clock()))  # fmt: skip
+                                         self.repulsion, 0, state.sensed.size,
+                                         self.clock()))  # fmt: skip
         if self.omit_rk and not state.sensed.size:
             out.extend(self._lockstep_command(self.unsensed, tick))
         elif self.rk is not None and self.rk.header.tick == tick:
@@ -237,7 +237,9 @@ class Agent(Logic):
         u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [
-            repulsion_message(self.keys, tick, t, self.robot, repulsion, 0, stamp),
+            repulsion_message(
+                self.keys, tick, t, self.robot, repulsion, 0, state.sensed.size, stamp
+            ),
             command_message(self.keys, tick, t, self.robot, u, stamp),
         ]
 

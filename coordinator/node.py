@@ -1,10 +1,11 @@
 """``swarm coordinator``: eqs. 19-21 from every robot's repulsion, published as r_k^alpha.
 
-Lockstep: r_k of tick k is computed once the world's state of tick k (whose ``sensed`` list
-names the robots that sense something) and the repulsion of each of those robots are in, by
-:func:`coordinator.adaptation.adapt` on the sums of all N robots in robot order (zero for a
-robot that senses nothing), as the reference does. When no robot senses anything and no
-channel model runs, eq. 19 has an empty sum and r_k is not sent (``rk_omitted``).
+Lockstep: r_k of tick k is computed once the repulsion of every robot that senses something
+in tick k is in (each repulsion says how many do), by :func:`coordinator.adaptation.adapt` on
+the sums of all N robots in robot order (zero for a robot that senses nothing), as the
+reference does. When no robot senses anything eq. 19 has an empty sum and r_k is not sent
+(``rk_omitted``). With a channel model r_k goes every tick, so the coordinator also reads the
+world's state, whose ``sensed`` list says whose repulsion tick k waits for.
 Realtime: on its own timer, from the latest repulsion of each robot (zero for a robot not
 heard from yet).
 """
@@ -52,15 +53,17 @@ class Coordinator(Logic):
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         self.realtime = config.mode == "realtime"
-        # lockstep: the tick being gathered, which robots send a repulsion for it (from the
-        # world's state; None until that arrives) and what they sent
+        # lockstep: the tick being gathered, how many robots send a repulsion for it (from the
+        # repulsions, or which ones, from the state; None until known) and what they sent
         self.tick = 0
         self.t = 0.0
         self.expected: np.ndarray | None = None
+        self.expected_count: int | None = None
         self.have = np.zeros(self.n, dtype=bool)
         self.sent_magnitudes = np.zeros(self.n)
         self.sent_counts = np.zeros(self.n)
         self.omit_rk = rk_omitted(config.mode, config.scenario)
+        self.reads_state = config.mode == "lockstep" and not self.omit_rk
         # realtime: the latest repulsion of each robot, and its tick
         self.magnitudes = np.zeros(self.n)
         self.counts_sensed = np.zeros(self.n)
@@ -83,7 +86,7 @@ class Coordinator(Logic):
         state: State = event.message
         self.started = True
         tick = state.header.tick
-        if self.realtime:
+        if not self.reads_state:
             return []
         if tick != self.tick or self.expected is not None:
             raise Rejected(f"state for tick {tick} while gathering tick {self.tick}")
@@ -118,15 +121,28 @@ class Coordinator(Logic):
             raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
         if self.expected is not None and not self.expected[robot]:
             raise Rejected(f"repulsion from robot {robot}, which senses nothing at tick {tick}")
+        if not 1 <= message.sensing <= self.n:
+            raise Rejected(f"repulsion of tick {tick} says {message.sensing} robots sense")
+        if self.expected_count is None:
+            self.expected_count = message.sensing
+        elif message.sensing != self.expected_count:
+            raise Rejected(f"repulsions of tick {tick} disagree on how many robots sense")
         self.sent_magnitudes[robot] = message.magnitude_sum
         self.sent_counts[robot] = message.count
         self.have[robot] = True
+        self.t = message.header.t
         return self._lockstep_rk()
 
     def _lockstep_rk(self) -> list[Out]:
-        expected = self.expected
-        if expected is None or not self.have[expected].all():
-            return []  # the state or a repulsion of this tick is on its way
+        if self.reads_state:
+            expected = self.expected
+            if expected is None or not self.have[expected].all():
+                return []  # the state or a repulsion of this tick is on its way
+        else:
+            count = self.expected_count
+            if count is None or np.count_nonzero(self.have) < count:
+                return []  # a repulsion of this tick is on its way
+            expected = self.have
         tick = self.tick
         magnitudes, counts = self.sent_magnitudes, self.sent_counts
         if self.repulsion_in is not None:
@@ -146,6 +162,7 @@ class Coordinator(Logic):
         self.sent_counts[:] = 0.0
         self.have[:] = False
         self.expected = None
+        self.expected_count = None
         self.tick += 1
         return out
 
@@ -190,7 +207,7 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
     rt.subscribe(rt.keys.end())
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
-    if config.mode == "lockstep":
+    if config.mode == "lockstep" and not rk_omitted(config.mode, config.scenario):
         rt.subscribe(rt.keys.state())  # its `sensed` says whose repulsion tick k waits for
     network = config.scenario.network_model()
     if config.mode == "realtime" and network.active:

@@ -85,6 +85,9 @@ class Repulsion:
     robot: int
     magnitude_sum: float  # sum over sensed o of ||F_i^o||
     count: float  # sum over o of c_i^o
+    # how many robots sense an obstacle in this tick (len(State.sensed)): in lockstep the
+    # coordinator waits for that many repulsions without reading the state
+    sensing: int
 
 
 @dataclass(frozen=True)
@@ -218,27 +221,35 @@ def _int(data: dict[str, Any], name: str, minimum: int = 0) -> int:
     return value
 
 
-def _floats(value: Any, name: str, what: str) -> np.ndarray:
-    if not isinstance(value, bytes) or len(value) % 16:
-        raise ProtocolError(f"{name}: expected {what} as float64 bytes (16 per [x, y])")
-    array = np.frombuffer(value, dtype=FLOAT64).reshape(-1, 2)  # read-only, like the message
-    if not np.isfinite(array).all():
-        raise ProtocolError(f"{name}: not finite")
-    return array
+SAME = -1  # expected rows of a vector field: as many as the first field has
 
 
-def _vectors(data: dict[str, Any], name: str, rows: int | None = None) -> np.ndarray:
-    array = _floats(data.get(name), name, "[x, y] pairs")
-    if rows is not None and array.shape[0] != rows:
-        raise ProtocolError(f"{name}: expected {rows} rows, got {array.shape[0]}")
-    return array
-
-
-def _vector(data: dict[str, Any], name: str) -> np.ndarray:
-    array = _floats(data.get(name), name, "one [x, y]")
-    if array.shape[0] != 1:
-        raise ProtocolError(f"{name}: expected one [x, y], got {array.shape[0]}")
-    return array[0]
+def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.ndarray]:
+    """The (rows, 2) float64 arrays of ``fields``, each ``(name, expected rows)`` with None
+    for any number and SAME for the first field's. One finiteness check covers them all: a
+    numpy call costs microseconds in a node, and a state has four vector fields."""
+    raw: list[bytes] = []
+    rows: list[int] = []
+    for name, expected in fields:
+        value = data.get(name)
+        if not isinstance(value, bytes) or len(value) % 16:
+            raise ProtocolError(f"{name}: expected float64 bytes, 16 per [x, y]")
+        n = len(value) // 16
+        want = rows[0] if expected == SAME else expected
+        if want is not None and n != want:
+            raise ProtocolError(f"{name}: expected {want} rows, got {n}")
+        raw.append(value)
+        rows.append(n)
+    floats = np.frombuffer(b"".join(raw), dtype=FLOAT64).reshape(-1, 2)  # read-only
+    if not np.isfinite(floats).all():
+        bad = next(name for (name, _), b in zip(fields, raw, strict=True)
+                   if not np.isfinite(np.frombuffer(b, dtype=FLOAT64)).all())  # fmt: skip
+        raise ProtocolError(f"{bad}: not finite")
+    out, at = [], 0
+    for n in rows:
+        out.append(floats[at : at + n])
+        at += n
+    return out
 
 
 def _robot_set(data: dict[str, Any], name: str, n: int) -> np.ndarray:
@@ -273,25 +284,20 @@ def from_wire(kind: str, data: Any) -> Message:
         raise ProtocolError(f"unknown fields {sorted(map(str, unknown))}")
     header = _header(data)
     if cls is State:
-        p = _vectors(data, "p")
-        return State(
-            header, p, _vectors(data, "v", p.shape[0]), _vector(data, "target_p"),
-            _vector(data, "target_v"), _robot_set(data, "sensed", p.shape[0]),
-        )  # fmt: skip
+        p, v, target_p, target_v = _pairs(
+            data, ("p", None), ("v", SAME), ("target_p", 1), ("target_v", 1)
+        )
+        return State(header, p, v, target_p[0], target_v[0], _robot_set(data, "sensed", len(p)))
     if cls is Obstacles:
-        p = _vectors(data, "p")
-        return Obstacles(header, p, _vectors(data, "v", p.shape[0]))
+        return Obstacles(header, *_pairs(data, ("p", None), ("v", SAME)))
     if cls is Sensing:
         ids = data.get("ids")
         if not isinstance(ids, list) or not all(
             isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= _MAX_ID for i in ids
         ):
             raise ProtocolError("ids: expected a list of non-negative integers")
-        p = _vectors(data, "p", len(ids))
-        return Sensing(
-            header, _int(data, "robot"), np.array(ids, dtype=np.int64), p,
-            _vectors(data, "v", len(ids)),
-        )  # fmt: skip
+        p, v = _pairs(data, ("p", len(ids)), ("v", len(ids)))
+        return Sensing(header, _int(data, "robot"), np.array(ids, dtype=np.int64), p, v)
     if cls is Repulsion:
         return Repulsion(
             header,
@@ -300,6 +306,7 @@ def from_wire(kind: str, data: Any) -> Message:
             # older state, so a sensed obstacle can lie just past r^beta, where eq. 12 is < 0.
             _float(data, "magnitude_sum"),
             _nonnegative(data, "count"),
+            _int(data, "sensing"),
         )
     if cls is Rk:
         r_alpha = _float(data, "r_alpha")
@@ -324,7 +331,7 @@ def from_wire(kind: str, data: Any) -> Message:
         return Tally(header, dict(counts))
     if cls is Net:
         return _net(header, data)
-    return Command(header, _int(data, "robot"), _vector(data, "u"))
+    return Command(header, _int(data, "robot"), _pairs(data, ("u", 1))[0][0])
 
 
 def _net(header: Header, data: dict[str, Any]) -> Net:

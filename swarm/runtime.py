@@ -266,6 +266,18 @@ def robot_of(keys: Keys, key: str) -> int | None:
     return None
 
 
+@dataclass(frozen=True)
+class Route:
+    """What a key says about its messages: their kind, their only sender, their robot."""
+
+    kind: str | None
+    owner: str | None
+    robot: int | None
+
+
+MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow it further
+
+
 def pack(body: dict[str, Any]) -> bytes:
     return msgpack.packb({"ver": CONTROL_VERSION, **body}, use_bin_type=True)
 
@@ -310,6 +322,7 @@ class Runtime:
         self._declared: list[Any] = []
         self._token: zenoh.LivelinessToken | None = None
         self._logged_reasons: set[str] = set()
+        self._routes: dict[str, Route] = {}
         self._previous_handlers: dict[int, Any] = {}
         # Realtime channel model (swarm/inject.py): messages held until their due wall time,
         # as (due_ns, order, Inbound, Decision) on one heap served by next(): no extra thread.
@@ -495,8 +508,18 @@ class Runtime:
         heapq.heappush(self._held, entry)
         return None
 
+    def _route(self, key: str) -> Route:
+        route = self._routes.get(key)
+        if route is None:
+            keys = self.keys
+            route = Route(keys.kind_of(key), owner_of(keys, key), robot_of(keys, key))
+            if len(self._routes) < MAX_ROUTES:
+                self._routes[key] = route
+        return route
+
     def _decode(self, key: str, payload: bytes, recv_ns: int) -> Inbound | None:
-        kind = self.keys.kind_of(key)
+        route = self._route(key)
+        kind = route.kind
         if kind is None:
             self.reject("unknown", f"no message kind for key {key}")
             return None
@@ -505,12 +528,11 @@ class Runtime:
         except ProtocolError as exc:
             self.reject(kind, str(exc))
             return None
-        owner = owner_of(self.keys, key)
-        if message.header.sender != owner:
+        if message.header.sender != route.owner:
             self.reject(kind, f"sender {message.header.sender!r} may not publish on {key}")
             return None
         robot = getattr(message, "robot", None)
-        if robot is not None and robot != robot_of(self.keys, key):
+        if robot is not None and robot != route.robot:
             self.reject(kind, f"robot {robot} does not match key {key}")
             return None
         self.counters.received[key] += 1

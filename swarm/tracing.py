@@ -65,14 +65,20 @@ def world_messages(keys: Keys, obs: Observation, stamp_ns: int) -> list[Out]:
 
 
 def repulsion_message(
-    keys: Keys, tick: int, t: float, robot: int, repulsion: ObstacleForce, row: int, stamp_ns: int
+    keys: Keys,
+    tick: int,
+    t: float,
+    robot: int,
+    repulsion: ObstacleForce,
+    row: int,
+    sensing: int,
+    stamp_ns: int,
 ) -> Out:
-    """Robot ``robot``'s eq. 19 inputs, taken from row ``row`` of ``repulsion``."""
+    """Robot ``robot``'s eq. 19 inputs, taken from row ``row`` of ``repulsion``; ``sensing``
+    robots sense an obstacle in this tick."""
     header = Header(tick, t, agent_name(robot), stamp_ns)
-    message = Repulsion(
-        header, robot, float(repulsion.magnitude_sum[row]), float(repulsion.count[row])
-    )
-    return keys.repulsion(robot), message
+    magnitude, count = float(repulsion.magnitude_sum[row]), float(repulsion.count[row])
+    return keys.repulsion(robot), Repulsion(header, robot, magnitude, count, sensing)
 
 
 def rk_message(keys: Keys, tick: int, t: float, adaptation: Adaptation, stamp_ns: int) -> Out:
@@ -94,7 +100,10 @@ def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int, omit_rk: bool) 
     obs, tick, t = record.obs, record.obs.tick, record.obs.t
     out = world_messages(keys, obs, stamp_ns)
     sensed = sensing_robots(obs).tolist()
-    out.extend(repulsion_message(keys, tick, t, i, record.repulsion, i, stamp_ns) for i in sensed)
+    out.extend(
+        repulsion_message(keys, tick, t, i, record.repulsion, i, len(sensed), stamp_ns)
+        for i in sensed
+    )
     if sensed or not omit_rk:
         out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
     n = obs.p.shape[0]

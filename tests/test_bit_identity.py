@@ -77,7 +77,7 @@ def per_robot_path(
         )
         repulsions.append(rep)
         msg = Repulsion(Header(obs.tick, obs.t, f"agent/{i}", 2), i, float(rep.magnitude_sum[0]),
-                        float(rep.count[0]))  # fmt: skip
+                        float(rep.count[0]), state.sensed.size)  # fmt: skip
         if wire:
             msg = _roundtrip(msg)
         sums[msg.robot], counts[msg.robot] = msg.magnitude_sum, msg.count

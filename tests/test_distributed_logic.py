@@ -13,11 +13,12 @@ import pytest
 import zenoh
 
 from agent.node import Agent
+from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
 from swarm.keys import Keys
-from swarm.protocol import SCHEMA_VERSION, Header, Tally, decode, encode
+from swarm.protocol import SCHEMA_VERSION, Header, Repulsion, Tally, decode, encode
 from swarm.reference import simulate
-from swarm.runtime import Inbound, Net, Presence, RunConfig, Runtime
+from swarm.runtime import Inbound, Net, Presence, Rejected, RunConfig, Runtime
 from swarm.scenario import load_scenario
 from swarm.tracing import sensing_robots
 from world.node import RECORDER_GRACE_S, World
@@ -78,6 +79,30 @@ def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> No
         )])  # fmt: skip
         assert np.array_equal(u, record.u)
     assert world.ended is not None and world.ended.ok and world.model.tick == 100
+
+
+def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> None:
+    loaded = load_scenario("paper-fig5", duration=1.0)
+    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("logic")
+    coordinator = Coordinator(keys, config, Counter())
+
+    def repulsion(robot: int, sensing: int) -> Inbound:
+        header = Header(0, 0.0, f"agent/{robot}", 1)
+        return _through_codec(keys.repulsion(robot), Repulsion(header, robot, 2.5, 1.0, sensing),
+                              keys)  # fmt: skip
+
+    with pytest.raises(Rejected, match="says 0 robots sense"):
+        coordinator.on_repulsion(repulsion(0, 0))
+    assert coordinator.on_repulsion(repulsion(0, 2)) == []  # one of two
+    with pytest.raises(Rejected, match="disagree"):
+        coordinator.on_repulsion(repulsion(1, 3))
+    [(key, rk)] = coordinator.on_repulsion(repulsion(2, 2))
+    sums = np.array([2.5, 0.0, 2.5, 0.0])
+    expected = adapt(sums, np.array([1.0, 0.0, 1.0, 0.0]), loaded.scenario.controller)
+    assert key == keys.rk() and rk.header.tick == 0 and rk.r_k == expected.r_k
+    with pytest.raises(Rejected, match="tick 0 while gathering tick 1"):
+        coordinator.on_repulsion(repulsion(3, 2))
 
 
 def _port() -> int:

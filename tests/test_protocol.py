@@ -45,7 +45,7 @@ SAMPLES: dict[str, Message] = {
     "state": State(H, P, V, np.array([400.0, 300.1]), np.array([0.3, -0.2]), np.array([0, 2])),
     "obstacles": Obstacles(H, P, V),
     "sensing": Sensing(H, 3, np.array([0, 4, 11]), P, V),
-    "repulsion": Repulsion(Header(42, 0.42, "agent/3", 5), 3, 35.08148148148148, 2.0),
+    "repulsion": Repulsion(Header(42, 0.42, "agent/3", 5), 3, 35.08148148148148, 2.0, 3),
     "rk": Rk(Header(42, 0.42, "coordinator", 6), 16.000000000000004, 24.0, 33.739),
     "command": Command(Header(42, 0.42, "agent/3", 7), 3, np.array([-0.96, 1e-17])),
     "end": End(H, 43, "complete", True),
@@ -217,6 +217,7 @@ WRONG: dict[str, list[Any]] = {
     "lost": [None, [0, True], [0, 2], [0, 1.0], [0]],
     "injected_s": [None, [0.1, -1.0], [0.1, float("nan")], [0.1, True], [0.1]],
     "measured_s": [None, [0.1, float("inf")], [0.1, None], [0.1]],
+    "sensing": NOT_AN_INT,
     "counts": [None, [], {"k": -1}, {"k": True}, {"k": 1.0}, {"k": "1"}, {"k": None}],
 }
 
