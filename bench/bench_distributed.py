@@ -1,13 +1,18 @@
 """Distributed lockstep benchmark: prints figures, asserts nothing.
 
-    python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 500]
+    python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 2000] [--no-full] [--no-dense]
 
 For each N it starts a router, the world (no recorder), the coordinator and N agent
 processes, and reports: lockstep ticks/s, start-up time (first process spawned -> first
 tick), peak RSS (VmHWM) and private memory (USS) per agent, and CPU ms per tick per role
 (/proc utime+stime deltas while the run ticks). Agents are forked by the launcher's zygote.
-The baseline, measured in the same run, is the Zenoh round trip through the router between
-two client processes.
+
+Rows: N = 4 runs the whole paper-fig5 (60,000 ticks, through the obstacles; --no-full: the
+first --ticks); larger N run the first --ticks (N >= 64: a fifth) of paper-fig5 scaled up,
+where no robot senses an obstacle yet. The "dense" rows (--no-dense to skip) set r^beta to
+1,000 m, so every robot senses every obstacle in every tick and the protocol sends all
+3N + 3 messages: the worst case. The baseline, measured in the same run with the same Zenoh
+runtime settings as the nodes, is the round trip through the router between two clients.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import sys
 import time
 
 from swarm.launcher import start_zygote, stop_zygote
+from swarm.runtime import APP_WORKERS, ENV_ZENOH_RUNTIME, ZENOH_RUNTIME
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 ECHO = r"""
@@ -118,7 +124,10 @@ def cpu_sample(procs: dict[str, list[int]]) -> dict[str, float]:
     return out
 
 
-def bench(n: int, ticks: int) -> dict[str, float]:
+DENSE = ["--set", "controller.r_beta=1000.0"]  # every robot senses every obstacle
+
+
+def bench(n: int, ticks: int, extra: list[str]) -> dict[str, float]:
     port = free_port()
     router = start_router(port)
     env = dict(os.environ, SWARM_CONNECT=f"tcp/127.0.0.1:{port}", SWARM_RUN=f"bench{n}",
@@ -127,7 +136,7 @@ def bench(n: int, ticks: int) -> dict[str, float]:
     t0 = time.monotonic()
     world = subprocess.Popen(
         [*SWARM, "world", "paper-fig5", "--robots", str(n), f"--duration={duration}",
-         "--no-recorder", "--start-timeout=120"],
+         "--no-recorder", "--start-timeout=120", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     others = [subprocess.Popen([*SWARM, "coordinator"], env=env, stderr=subprocess.DEVNULL)]
@@ -189,8 +198,12 @@ def bench(n: int, ticks: int) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 16, 64, 100])
-    parser.add_argument("--ticks", type=int, default=500)
+    parser.add_argument("--ticks", type=int, default=2000)
+    parser.add_argument("--no-full", action="store_true", help="N = 4: --ticks, not all 60,000")
+    parser.add_argument("--no-dense", action="store_true", help="skip the every-robot-senses rows")
     args = parser.parse_args()
+    # The baseline uses the Zenoh runtime settings every node uses (swarm.runtime).
+    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME.format(workers=APP_WORKERS))
     port = free_port()
     router = start_router(port)
     try:
@@ -199,13 +212,23 @@ def main() -> None:
         router.terminate()
         router.wait(10)
     print(f"baseline: Zenoh round trip through the router (2 client processes): {rtt:.0f} us "
-          f"median; a lockstep tick is 4 hops = 2 round trips = {2 * rtt:.0f} us "
-          f"-> at most {1e6 / (2 * rtt):,.0f} ticks/s with zero compute")  # fmt: skip
-    print(f"{'N':>4} {'ticks/s':>9} {'start-up s':>11} {'peak RSS MiB':>13} {'private MiB':>12}")
+          f"median; a lockstep tick that nobody senses in is 2 hops = 1 round trip -> at most "
+          f"{1e6 / rtt:,.0f} ticks/s with zero compute", flush=True)  # fmt: skip
+    print(f"{'N':>4} {'case':>7} {'ticks':>6} {'ticks/s':>8} {'start-up s':>11} "
+          f"{'peak RSS MiB':>13} {'private MiB':>12}", flush=True)  # fmt: skip
+    rows: list[tuple[int, str, int, list[str]]] = []
     for n in args.robots:
-        r = bench(n, args.ticks if n <= 16 else max(100, args.ticks // 5))
+        ticks = args.ticks if n <= 16 else max(100, args.ticks // 5)
+        if n == 4 and not args.no_full:
+            ticks = 60_000
+        rows.append((n, "sparse", ticks, []))
+    if not args.no_dense:
+        rows += [(n, "dense", args.ticks if n <= 16 else max(100, args.ticks // 5), DENSE)
+                 for n in (min(args.robots), max(args.robots))]  # fmt: skip
+    for n, case, ticks, extra in rows:
+        r = bench(n, ticks, extra)
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())
-        print(f"{r['n']:>4} {r['ticks_per_s']:>9,.0f} {r['startup_s']:>11.1f} "
+        print(f"{r['n']:>4} {case:>7} {ticks:>6} {r['ticks_per_s']:>8,.0f} {r['startup_s']:>11.1f} "
               f"{r['peak_rss_mib']:>13.1f} {r['private_mib']:>12.1f}   CPU ms/tick: {cpu}",
               flush=True)  # fmt: skip
 
