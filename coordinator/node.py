@@ -115,6 +115,8 @@ class Coordinator(Logic):
             if tick >= self.latest_tick:
                 self.latest_tick, self.t = tick, message.header.t
             return []
+        if not self.reads_state and self.expected_count is None and tick > self.tick:
+            self.tick = tick  # nobody sensed in the ticks between: no repulsion, no r_k
         if tick != self.tick:
             raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
         if self.have[robot]:

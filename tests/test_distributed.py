@@ -127,10 +127,10 @@ def channel_layout(trace: Path) -> dict[str, int]:
     "args",
     [
         ["paper-fig5", "--duration", "3"],  # nothing sensed: no sensing, repulsion or rk
-        # robots 0-2 sense obstacles from the start, robot 3 does not
-        ["paper-fig5", "--duration", "1", "--set", "controller.r_beta=250.0"],
+        # nobody senses an obstacle until robot 2 does, from tick 78 on
+        ["paper-fig5", "--duration", "1.5", "--set", "controller.r_beta=213.6"],
     ],
-    ids=["nothing-sensed", "three-of-four-sense"],
+    ids=["nothing-sensed", "sensing-from-tick-78"],
 )
 def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(
     tmp_path: Path, args: list[str]
@@ -151,12 +151,11 @@ def test_lockstep_run_equals_simulate_fig5_with_n_plus_4_processes(
     assert layout == channel_layout(reference)
     sensing = {k for k in layout if "/sensing/" in k or k.endswith(("/repulsion", "/rk"))}
     if "--set" in args:
-        assert sensing == {"world/sensing/0", "world/sensing/1", "world/sensing/2",
-                           "agent/0/repulsion", "agent/1/repulsion", "agent/2/repulsion",
-                           "coordinator/rk"}  # fmt: skip
+        assert sensing == {"world/sensing/2", "agent/2/repulsion", "coordinator/rk"}
+        assert {layout[k] for k in sensing} == {ticks - 78}
     else:
         assert not sensing
-    assert {layout[k] for k in layout} == {ticks}
+    assert {layout[k] for k in set(layout) - sensing} == {ticks}
     run = read_run(trace)
     assert run.invalid_messages == 0 and run.duplicate_messages == 0
 

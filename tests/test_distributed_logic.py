@@ -34,6 +34,7 @@ def _through_codec(key: str, message, keys: Keys) -> Inbound:
     [
         [],  # nothing sensed in the first second: no sensing, repulsion or rk message at all
         ["controller.r_beta=250.0"],  # robots 0-2 sense, robot 3 does not
+        ["controller.r_beta=213.6"],  # nobody senses until robot 2 does, from tick 78
     ],
 )
 def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> None:
@@ -103,6 +104,11 @@ def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> Non
     assert key == keys.rk() and rk.header.tick == 0 and rk.r_k == expected.r_k
     with pytest.raises(Rejected, match="tick 0 while gathering tick 1"):
         coordinator.on_repulsion(repulsion(3, 2))
+    # nobody sensed in ticks 1-4, so nothing came for them: tick 5 is the next one gathered
+    header = Header(5, 0.05, "agent/3", 1)
+    late = Repulsion(header, 3, 2.5, 1.0, 1)
+    [(_, rk)] = coordinator.on_repulsion(_through_codec(keys.repulsion(3), late, keys))
+    assert rk.header.tick == 5
 
 
 def _port() -> int:
