@@ -199,6 +199,11 @@ class Coordinator(Logic):
         return []
 
     def stalled(self, idle: float) -> str | None:
+        if self.omit_rk:
+            # Silence is normal here: nothing comes while nobody senses, for minutes of a run.
+            # A stuck run is the world's to report (it names the missing commands), and the
+            # world's token going away ends this node (on_presence).
+            return None
         if self.started and idle > self.config.peer_timeout:
             return f"no repulsion from the agents for {self.config.peer_timeout:g} s"
         return None

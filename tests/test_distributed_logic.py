@@ -19,7 +19,7 @@ from swarm.keys import Keys
 from swarm.protocol import SCHEMA_VERSION, Header, Repulsion, Tally, decode, encode
 from swarm.reference import simulate
 from swarm.runtime import Inbound, Net, Presence, Rejected, RunConfig, Runtime
-from swarm.scenario import load_scenario
+from swarm.scenario import load_scenario, with_network_flags
 from swarm.tracing import sensing_robots
 from world.node import RECORDER_GRACE_S, World
 
@@ -109,6 +109,23 @@ def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> Non
     late = Repulsion(header, 3, 2.5, 1.0, 1)
     [(_, rk)] = coordinator.on_repulsion(_through_codec(keys.repulsion(3), late, keys))
     assert rk.header.tick == 5
+
+
+def test_a_coordinator_that_hears_nothing_while_nobody_senses_keeps_waiting() -> None:
+    # paper-fig5 has minutes without a sensed obstacle, hence without a repulsion; only the
+    # world, which waits for commands, can tell a stuck run from a quiet one.
+    loaded = load_scenario("paper-fig5", duration=1.0)
+    quiet = Coordinator(Keys("logic"), RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0,
+                                                 False), Counter())  # fmt: skip
+    quiet.started = True
+    assert quiet.stalled(3600.0) is None
+    # With a channel model r_k goes every tick, so silence there is a missing peer.
+    modelled = with_network_flags(loaded, ["rk=20ms"])
+    config = RunConfig(modelled, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
+    waiting = Coordinator(Keys("logic"), config, Counter())
+    waiting.started = True
+    assert waiting.stalled(5.0) is None
+    assert "no repulsion" in (waiting.stalled(11.0) or "")
 
 
 def _port() -> int:
