@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from swarm.errors import UserError
-from swarm.scenario import ScenarioError
+from swarm.scenario import LoadedScenario, ScenarioError
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -61,6 +61,26 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
     )
+
+
+def scenario_from_args(args: argparse.Namespace) -> LoadedScenario:
+    """The scenario that the flags of :func:`add_scenario_arguments` and
+    :func:`add_network_arguments` describe; raises ScenarioError naming the bad flag."""
+    from swarm.scenario import load_scenario, with_network_flags
+
+    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    return with_network_flags(loaded, args.latency, args.seed)
+
+
+def run_id_from_args(args: argparse.Namespace, loaded: LoadedScenario) -> str:
+    """``--run-id``, or a fresh one named after the scenario."""
+    from swarm.keys import valid_run_id
+    from swarm.simulate_cmd import default_run_id
+
+    run_id = args.run_id or default_run_id(loaded.scenario.meta.name)
+    if not valid_run_id(run_id):
+        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
+    return run_id
 
 
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:

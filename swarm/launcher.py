@@ -30,7 +30,6 @@ from pathlib import Path
 from tqdm import tqdm
 
 from swarm.errors import UserError
-from swarm.keys import valid_run_id
 from swarm.runtime import (
     ENV_CONNECT,
     ENV_RUN,
@@ -39,8 +38,6 @@ from swarm.runtime import (
     EXIT_OK,
     EXIT_USAGE,
 )
-from swarm.scenario import load_scenario, with_network_flags
-from swarm.simulate_cmd import default_run_id
 from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
@@ -310,14 +307,13 @@ def _node_argv(*args: str) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    from swarm.cli import run_id_from_args, scenario_from_args
+
     # Checked here so a bad flag fails before any process starts; the world applies the same
     # flags and serves the result to every node inside world/config.
-    loaded = with_network_flags(loaded, args.latency, args.seed)
+    loaded = scenario_from_args(args)
     scenario = loaded.scenario
-    run_id = args.run_id or default_run_id(scenario.meta.name)
-    if not valid_run_id(run_id):
-        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
+    run_id = run_id_from_args(args, loaded)
     if args.speed <= 0:
         raise UserError("--speed must be positive")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")

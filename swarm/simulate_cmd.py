@@ -18,9 +18,9 @@ from tqdm import tqdm
 from swarm.analysis import analyze
 from swarm.analyze_cmd import summary_lines
 from swarm.errors import UserError
-from swarm.keys import Keys, valid_run_id
+from swarm.keys import Keys
 from swarm.reference import simulate
-from swarm.scenario import LoadedScenario, load_scenario, with_network_flags
+from swarm.scenario import LoadedScenario
 from swarm.trace import TraceWriter
 from swarm.tracing import rk_omitted, scene_every, write_reference_tick
 
@@ -65,13 +65,11 @@ def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
-    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
-    loaded = with_network_flags(loaded, args.latency, args.seed)
+    from swarm.cli import run_id_from_args, scenario_from_args
+
+    loaded = scenario_from_args(args)
     scenario = loaded.scenario
-    run_id = args.run_id or default_run_id(scenario.meta.name)
-    if not valid_run_id(run_id):
-        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
-    keys = Keys(run_id)
+    keys = Keys(run_id_from_args(args, loaded))
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
     every = scene_every(scenario)
     omit_rk = rk_omitted("lockstep", scenario)

@@ -416,12 +416,11 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from swarm.cli import scenario_from_args
     from swarm.errors import UserError
-    from swarm.scenario import load_scenario, with_network_flags
 
     env = environment()
-    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
-    loaded = with_network_flags(loaded, args.latency, args.seed)
+    loaded = scenario_from_args(args)
     if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
         raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
     rate = 1.0 / loaded.scenario.sim.dt
