@@ -19,6 +19,7 @@ included) selects the low-latency transport, see docs/protocol.md for the measur
 from __future__ import annotations
 
 import argparse
+import gc
 import heapq
 import json
 import os
@@ -682,6 +683,9 @@ class Logic:
 
 def drive(rt: Runtime, logic: Logic) -> None:
     """Run ``logic`` until it is finished; raises NodeFailure or Interrupted."""
+    # Everything set up so far lives for the run: out of the cyclic collector's passes, which
+    # would otherwise walk it again in the middle of some tick.
+    gc.freeze()
     handlers = logic.handlers()
     last_input = time.monotonic()
     while not logic.finished:
