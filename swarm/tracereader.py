@@ -34,7 +34,7 @@ from mcap.stream_reader import get_chunk_data_stream
 from coordinator.adaptation import unsensed
 from swarm.errors import UserError
 from swarm.keys import Keys
-from swarm.protocol import ProtocolError, decode
+from swarm.protocol import SCHEMA_VERSION, ProtocolError, decode
 from swarm.scenario import Controller
 from swarm.trace import METADATA_NAME
 
@@ -273,6 +273,14 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         if was_enabled:
             gc.enable()
     metadata = cols.metadata or {}
+    version = metadata.get("schema_version")
+    if version != str(SCHEMA_VERSION):
+        # Schema 1 sent vectors as lists and every message in every tick; nothing of it would
+        # decode, and "no complete tick" would not say why.
+        raise UserError(
+            f"{path}: written with message schema {version}; this swarm reads schema "
+            f"{SCHEMA_VERSION} (run the scenario again to get a trace it can read)"
+        )
     try:
         config = json.loads(metadata["config"])
         keys = Keys(metadata["run_id"])

@@ -194,6 +194,17 @@ def test_without_implied_rk_a_tick_lacking_rk_is_incomplete(tmp_path: Path) -> N
         read_run(tmp_path / "realtime.mcap")
 
 
+def test_a_trace_of_another_schema_is_one_line_user_error(tmp_path: Path) -> None:
+    loaded = load_scenario("paper-fig5", duration=0.02)
+    with TraceWriter(tmp_path / "old.mcap", Keys("old"), loaded, producer="test",
+                     extra_metadata={"schema_version": "1"}) as writer:  # fmt: skip
+        for record in simulate(loaded.scenario):
+            for key, message in tick_messages(writer.keys, record, 1, omit_rk=True):
+                writer.write(key, message)
+    with pytest.raises(UserError, match="written with message schema 1; this swarm reads"):
+        read_run(tmp_path / "old.mcap")
+
+
 def test_a_state_for_a_tick_seen_twice_keeps_the_first(tmp_path: Path) -> None:
     path = tmp_path / "dup.mcap"
     loaded = load_scenario("paper-fig5", duration=0.02)
