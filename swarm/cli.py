@@ -8,6 +8,7 @@ line on stderr and exit status 2; Ctrl-C is exit status 130.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -29,6 +30,18 @@ class _Parser(argparse.ArgumentParser):
 
 def _formatter(prog: str) -> argparse.HelpFormatter:
     return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def run_with(parser: argparse.ArgumentParser, target: str) -> None:
+    """Make ``target`` (``module:function``, called with the parsed args) the subcommand's
+    handler; the module is imported only when that subcommand runs, so ``swarm --help`` and
+    the light commands start without numpy, zenoh or mcap."""
+    module, _, function = target.partition(":")
+
+    def handler(args: argparse.Namespace) -> int:
+        return getattr(importlib.import_module(module), function)(args)
+
+    parser.set_defaults(handler=handler)
 
 
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
@@ -126,12 +139,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.simulate_cmd import run_simulate
-
-        return run_simulate(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.simulate_cmd:run_simulate")
 
 
 def _add_distributed(sub: argparse._SubParsersAction) -> None:
@@ -162,12 +170,7 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
         "--plots", metavar="DIR", help="write trajectories.png, size.png, distances.png to DIR"
     )
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.analyze_cmd import run_analyze
-
-        return run_analyze(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.analyze_cmd:run_analyze")
 
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
@@ -220,12 +223,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--plots", metavar="DIR|FILE.png", help="write DIR/sweep.png (or FILE.png)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.sweep_cmd import run_sweep
-
-        return run_sweep(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.sweep_cmd:run_sweep")
 
 
 # The subcommands, in the order `swarm --help` lists them.

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
+from swarm.cli import add_network_arguments, add_scenario_arguments, run_with
 from swarm.runtime import add_net_arguments
 
 START_TIMEOUT_S = 60.0
@@ -38,17 +39,10 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
     )
     add_net_arguments(parser, run=False)
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.router_cmd import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.router_cmd:main")
 
 
 def _add_world(sub: argparse._SubParsersAction) -> None:
-    from swarm.cli import add_network_arguments, add_scenario_arguments
-
     parser = sub.add_parser(
         "world",
         help="the world node: physics, movers, sensing, slots, start barrier",
@@ -69,12 +63,7 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
 
     add_world_arguments(parser)
 
-    def handler(args: argparse.Namespace) -> int:
-        from world.node import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "world.node:main")
 
 
 def _add_agent(sub: argparse._SubParsersAction) -> None:
@@ -92,12 +81,7 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
     add_net_arguments(parser)
     _start_timeout(parser)
 
-    def handler(args: argparse.Namespace) -> int:
-        from agent.node import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "agent.node:main")
 
 
 def _add_coordinator(sub: argparse._SubParsersAction) -> None:
@@ -110,12 +94,7 @@ def _add_coordinator(sub: argparse._SubParsersAction) -> None:
     add_net_arguments(parser)
     _start_timeout(parser)
 
-    def handler(args: argparse.Namespace) -> int:
-        from coordinator.node import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "coordinator.node:main")
 
 
 def _add_record(sub: argparse._SubParsersAction) -> None:
@@ -132,17 +111,10 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
     add_net_arguments(parser)
     _start_timeout(parser)
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.recorder import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.recorder:main")
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from swarm.cli import add_network_arguments, add_scenario_arguments
-
     parser = sub.add_parser(
         "run",
         help="launch router, world, coordinator, N agents and the recorder as processes",
@@ -181,12 +153,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.launcher import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.launcher:main")
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
@@ -207,12 +174,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "--tolerance", type=float, default=0.0, help="deviation that still counts as equal (0)"
     )
 
-    def handler(args: argparse.Namespace) -> int:
-        from swarm.compare import main
-
-        return main(args)
-
-    parser.set_defaults(handler=handler)
+    run_with(parser, "swarm.compare:main")
 
 
 NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
