@@ -149,12 +149,22 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
-    ctrl = run.controller
+def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int]:
+    """A figure for one quantity over sim time: the shrink/split shading, the run's time
+    span, its axis labels; and the tick stride that keeps the lines light."""
     fig = Figure(figsize=(9, 4.5))
     ax = fig.subplots()
-    s = _stride(run.n_ticks)
     _shade(ax, analysis)
+    ax.set_xlim(run.t[0], run.t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("distance (m)")
+    ax.grid(alpha=0.3)
+    return fig, ax, _stride(run.n_ticks)
+
+
+def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
+    ctrl = run.controller
+    fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.mean_link_distance[::s], color="tab:blue", lw=1.2,
             label="mean neighbour distance")  # fmt: skip
     ax.plot(run.t[::s], run.r_k[::s], color="black", lw=1.2, ls="--", label="$r_k^\\alpha$")
@@ -166,21 +176,14 @@ def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path
     low = min(ctrl["r1_alpha"], float(np.nanmin(run.r_k))) * 0.8
     high = ctrl["r0_alpha"] * 1.5
     ax.set_ylim(max(0.0, low), high)
-    ax.set_xlim(run.t[0], run.t[-1])
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("distance (m)")
     ax.set_title(f"{analysis.get('scenario') or 'run'}: swarm size")
-    ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     return _save(fig, path)
 
 
 def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
     ctrl = run.controller
-    fig = Figure(figsize=(9, 4.5))
-    ax = fig.subplots()
-    s = _stride(run.n_ticks)
-    _shade(ax, analysis)
+    fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.min_robot_distance[::s], color="tab:blue", lw=1.2,
             label="min robot-robot")  # fmt: skip
     if run.n_obstacles:
@@ -190,17 +193,13 @@ def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries, path:
     radius = analysis.get("collision_radius", 0.0)
     ax.axhline(radius, color="black", lw=0.9, ls=":", label=f"collision radius ({radius:g} m)")
     ax.set_yscale("log")  # contacts near the radius and ranges of 100s of m on one axis
-    ax.set_xlim(run.t[0], run.t[-1])
     lows = [series.min_robot_distance, series.min_obstacle_distance]
     lowest = min(float(np.nanmin(x)) for x in lows if np.isfinite(x).any())
     ax.set_ylim(max(min(lowest, radius if radius > 0 else lowest) * 0.5, 1e-3), None)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("distance (m)")
     ax.set_title(
         f"{analysis.get('scenario') or 'run'}: closest approaches"
         f" ({analysis.get('collisions', 0)} collisions)"
     )
-    ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
     return _save(fig, path)
 
