@@ -28,7 +28,8 @@ import sys
 import time
 
 from swarm.launcher import start_zygote, stop_zygote
-from swarm.runtime import APP_WORKERS, ENV_ZENOH_RUNTIME, ZENOH_RUNTIME
+from swarm.runtime import use_zenoh_runtime
+from swarm.scenario import load_scenario
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 ECHO = r"""
@@ -203,7 +204,7 @@ def main() -> None:
     parser.add_argument("--no-dense", action="store_true", help="skip the every-robot-senses rows")
     args = parser.parse_args()
     # The baseline uses the Zenoh runtime settings every node uses (swarm.runtime).
-    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME.format(workers=APP_WORKERS))
+    use_zenoh_runtime()
     port = free_port()
     router = start_router(port)
     try:
@@ -216,15 +217,17 @@ def main() -> None:
           f"{1e6 / rtt:,.0f} ticks/s with zero compute", flush=True)  # fmt: skip
     print(f"{'N':>4} {'case':>7} {'ticks':>6} {'ticks/s':>8} {'start-up s':>11} "
           f"{'peak RSS MiB':>13} {'private MiB':>12}", flush=True)  # fmt: skip
-    rows: list[tuple[int, str, int, list[str]]] = []
-    for n in args.robots:
-        ticks = args.ticks if n <= 16 else max(100, args.ticks // 5)
-        if n == 4 and not args.no_full:
-            ticks = 60_000
-        rows.append((n, "sparse", ticks, []))
+
+    def ticks_for(n: int) -> int:  # the large runs are slow: a fifth of the ticks
+        return args.ticks if n <= 16 else max(100, args.ticks // 5)
+
+    whole_run = load_scenario("paper-fig5").scenario.n_ticks
+    rows: list[tuple[int, str, int, list[str]]] = [
+        (n, "sparse", whole_run if n == 4 and not args.no_full else ticks_for(n), [])
+        for n in args.robots
+    ]
     if not args.no_dense:
-        rows += [(n, "dense", args.ticks if n <= 16 else max(100, args.ticks // 5), DENSE)
-                 for n in (min(args.robots), max(args.robots))]  # fmt: skip
+        rows += [(n, "dense", ticks_for(n), DENSE) for n in (min(args.robots), max(args.robots))]
     for n, case, ticks, extra in rows:
         r = bench(n, ticks, extra)
         cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())

@@ -182,7 +182,8 @@ def to_wire(message: Message) -> dict[str, Any]:
     for name in _BODY_FIELDS[type(message)]:
         value = getattr(message, name)
         if isinstance(value, np.ndarray):
-            value = value.astype(FLOAT64).tobytes() if value.dtype.kind == "f" else value.tolist()
+            kind = value.dtype.kind
+            value = value.astype(FLOAT64, copy=False).tobytes() if kind == "f" else value.tolist()
         out[name] = value
     return out
 

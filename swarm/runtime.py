@@ -99,8 +99,8 @@ def net_from_args(args: argparse.Namespace, env: Mapping[str, str], mode: str = 
     listen = tuple(args.listen or ()) or _split(env.get(ENV_LISTEN))
     if mode == "client" and not connect:
         connect = (DEFAULT_ROUTER,)
-    # Off by default: measured here, the low-latency transport halves the loopback round trip
-    # but stalls membership at 64 clients (start barrier never completes); batched works.
+    # Off by default: it cannot fragment, so a message over one 64 KiB batch (a large realtime
+    # net report) would be lost; measurements in docs/protocol.md, "QoS".
     lowlatency = args.lowlatency or env.get(ENV_LOWLATENCY, "0") in ("1", "true")
     for endpoint in connect + listen:
         if "/" not in endpoint:
@@ -139,17 +139,23 @@ def zenoh_config(net: Net) -> zenoh.Config:
 # loopback a message crosses several of them before it reaches Python. Handing all of them to
 # the app runtime cut the round trip through the router from ~416 to ~255 us and a node's CPU
 # per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when the
-# first session of the process opens; a ZENOH_RUNTIME set by the user wins.
+# first session of the process opens; a ZENOH_RUNTIME set by the user wins. (Two app workers
+# measured slower at N = 100.)
 ENV_ZENOH_RUNTIME = "ZENOH_RUNTIME"
 ZENOH_RUNTIME = (
     "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
-    " app: (worker_threads: {workers}))"
+    " app: (worker_threads: 1))"
 )
-APP_WORKERS = 1
+
+
+def use_zenoh_runtime() -> None:
+    """This process's Zenoh thread settings, unless the environment gives its own; call it
+    before the first ``zenoh.open``."""
+    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME)
 
 
 def open_session(net: Net) -> zenoh.Session:
-    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME.format(workers=APP_WORKERS))
+    use_zenoh_runtime()
     try:
         return zenoh.open(zenoh_config(net))
     except zenoh.ZError as exc:
@@ -461,7 +467,7 @@ class Runtime:
                 due_ns, _, held, decision = self._held[0]
                 if due_ns <= now_ns:
                     heapq.heappop(self._held)
-                    measured = (self.clock() - held.message.header.stamp_ns) / 1e9
+                    measured = (now_ns - held.message.header.stamp_ns) / 1e9
                     self.injector.record(decision, measured)
                     if self.injector.full():
                         self._report()
