@@ -4,11 +4,13 @@ Every node (world, agent, coordinator, recorder) is a single thread of typed han
 module wires them to Zenoh so that no node repeats a loop, a codec or a signal handler.
 
 Receive path: each subscription is a callback that runs on Zenoh's own network thread
-(``indirect=False``, so no extra Python thread per subscriber) and only appends
-``(key, bytes, receive time)`` to one queue. The node's main thread blocks on that queue,
-decodes with :func:`swarm.protocol.decode` (the one validation layer), checks that the key's
-owner sent it, and hands a typed message to the node. A bad message is counted per reason and
-dropped, never raised. Query requests and liveliness changes arrive through the same queue,
+(``indirect=False``, so no extra Python thread per subscriber). Once the node's loop
+(:func:`drive`) runs, that callback decodes the sample with :func:`swarm.protocol.decode` (the
+one validation layer), checks that the key's owner sent it and runs the node's handler right
+there, publishing its outputs from the same thread: one thread wake-up per message instead of
+three (docs/performance.md). A bad message is counted per reason and dropped, never raised.
+Liveliness changes, queries, signals, timers and messages held by the channel model go through
+one queue to the main thread. Both threads run node logic only under the runtime's one lock,
 so node logic never runs concurrently with itself.
 
 Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message).
@@ -19,6 +21,7 @@ included) selects the low-latency transport, see docs/protocol.md for the measur
 from __future__ import annotations
 
 import argparse
+import ctypes
 import gc
 import heapq
 import json
@@ -26,6 +29,7 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -308,6 +312,26 @@ def log(member: str, text: str) -> None:
 # -- the runtime -----------------------------------------------------------------------------
 
 
+class LogicLock:
+    """The node logic's one lock, held by whichever thread runs the logic; it knows its holder."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._holder: int | None = None
+
+    def __enter__(self) -> LogicLock:
+        self._lock.acquire()
+        self._holder = threading.get_ident()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._holder = None
+        self._lock.release()
+
+    def held_here(self) -> bool:
+        return self._holder == threading.get_ident()
+
+
 @dataclass
 class Counters:
     sent: Counter[str] = field(default_factory=Counter)
@@ -336,6 +360,11 @@ class Runtime:
         self.injector: Any = None
         self._held: list[tuple[int, int, Inbound, Any]] = []
         self._held_order = 0
+        self.lock = LogicLock()
+        # Set by drive() while the node's loop runs: messages go straight to the node's handler
+        # on Zenoh's thread. Unset (before and after the loop), they wait in the inbox.
+        self._sink: Callable[[Inbound], None] | None = None
+        self._kept_thread_states: set[int] = set()
         self._install_signals()
         self.session = open_session(net)
 
@@ -347,12 +376,34 @@ class Runtime:
     def _on_signal(self, signum: int, _frame: object) -> None:
         self._inbox.put(("stop", signum, None, 0))  # SimpleQueue.put is reentrant
 
+    def _keep_thread_state(self) -> None:
+        """Give the calling Zenoh thread a Python thread state for good.
+
+        pyo3 enters each callback on a Zenoh thread with PyGILState_Ensure and leaves it with
+        PyGILState_Release, so without this CPython builds and frees a thread state (a
+        gettid, an mmap'd frame stack and its munmap) around every single message: measured
+        with strace here, one of each per received message. One extra Ensure that is never
+        released keeps the thread's state alive between callbacks.
+        """
+        thread = threading.get_ident()
+        if thread not in self._kept_thread_states:
+            self._kept_thread_states.add(thread)
+            ctypes.pythonapi.PyGILState_Ensure()
+
     # -- declarations
     def subscribe(self, key_expr: str) -> None:
-        inbox, clock = self._inbox, self.clock
+        inbox, clock, keep = self._inbox, self.clock, self._keep_thread_state
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.put(("data", str(sample.key_expr), sample.payload.to_bytes(), clock()))
+            keep()
+            key, payload, recv_ns = str(sample.key_expr), sample.payload.to_bytes(), clock()
+            # Outside the node's loop, and for a message this node sent to itself (Zenoh
+            # delivers it inside the put, with the lock held here), the main thread takes it.
+            if self._sink is None or self.lock.held_here():
+                inbox.put(("data", key, payload, recv_ns))
+                return
+            with self.lock:
+                self._receive(key, payload, recv_ns)
 
         handler = zenoh.handlers.Callback(on_sample, indirect=False)
         self._declared.append(self.session.declare_subscriber(key_expr, handler))
@@ -361,6 +412,7 @@ class Runtime:
         inbox, keys = self._inbox, self.keys
 
         def on_token(sample: zenoh.Sample) -> None:
+            self._keep_thread_state()
             member = keys.member_of_alive(str(sample.key_expr))
             if member is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
@@ -377,6 +429,7 @@ class Runtime:
         inbox = self._inbox
 
         def on_query(query: zenoh.Query) -> None:
+            self._keep_thread_state()
             payload = query.payload.to_bytes() if query.payload is not None else b""
             inbox.put(("query", key, (payload, query), 0))
 
@@ -457,47 +510,82 @@ class Runtime:
             log(self.member, f"rejected a {kind} message: {reason}")
 
     def next(self, timeout: float) -> Event | None:
-        """The next valid event, or None when ``timeout`` seconds pass without one."""
+        """The next event from the inbox, or None when ``timeout`` seconds pass without one or
+        when :meth:`wake` is called (the caller then re-checks its state). Takes the lock while
+        it decodes or releases a held message; never call it with the lock held."""
         deadline = time.monotonic() + max(timeout, 0.0)
         while True:
             remaining = deadline - time.monotonic()
-            wait = remaining
-            if self._held:
-                now_ns = self.clock()
-                due_ns, _, held, decision = self._held[0]
-                if due_ns <= now_ns:
-                    heapq.heappop(self._held)
-                    measured = (now_ns - held.message.header.stamp_ns) / 1e9
-                    self.injector.record(decision, measured)
-                    if self.injector.full():
-                        self._report()
-                    return held
-                wait = min(remaining, (due_ns - now_ns) / 1e9)
+            with self.lock:
+                released, wait = self._release_held(remaining)
+            if released is not None:
+                return released
             try:
-                tag, a, b, recv_ns = self._inbox.get(timeout=max(wait, 0.0))
+                item = self._inbox.get(timeout=max(wait, 0.0))
             except queue.Empty:
                 if wait >= remaining:
                     return None
                 continue  # a held message is due
-            if tag == "data":
-                event = self._decode(a, b, recv_ns)
-                if event is not None and self.injector is not None:
-                    event = self._inject(event)
-                if event is not None:
-                    return event
-            elif tag == "presence":
-                return Presence(a, b)
-            elif tag == "query":
-                payload, query = b
-                try:
-                    return Request(a, unpack(payload), query)
-                except ProtocolError as exc:
-                    self.reject("query", str(exc))
-                    query.reply_err(f"bad request: {exc}".encode())
-            elif tag == "stop":
-                return Stop(a)
+            with self.lock:
+                event = self._event_of(*item)
+            if event is not None or item[0] == "wake":
+                return event
             if remaining <= 0:
                 return None
+
+    def wake(self) -> None:
+        """Make the main thread's :meth:`next` return (safe from any thread, and reentrant)."""
+        self._inbox.put(("wake", None, None, 0))
+
+    def _release_held(self, remaining: float) -> tuple[Inbound | None, float]:
+        """A held message that is due, or how long to wait for the next one (lock held)."""
+        if not self._held:
+            return None, remaining
+        now_ns = self.clock()
+        due_ns, _, held, decision = self._held[0]
+        if due_ns > now_ns:
+            return None, min(remaining, (due_ns - now_ns) / 1e9)
+        heapq.heappop(self._held)
+        measured = (now_ns - held.message.header.stamp_ns) / 1e9
+        self.injector.record(decision, measured)
+        if self.injector.full():
+            self._report()
+        return held, 0.0
+
+    def _event_of(self, tag: str, a: Any, b: Any, recv_ns: int) -> Event | None:
+        """What an inbox entry means, or None for nothing to act on (lock held)."""
+        if tag == "data":
+            event = self._decode(a, b, recv_ns)
+            if event is not None and self.injector is not None:
+                return self._inject(event)
+            return event
+        if tag == "presence":
+            return Presence(a, b)
+        if tag == "query":
+            payload, query = b
+            try:
+                return Request(a, unpack(payload), query)
+            except ProtocolError as exc:
+                self.reject("query", str(exc))
+                query.reply_err(f"bad request: {exc}".encode())
+        elif tag == "stop":
+            return Stop(a)
+        return None
+
+    def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """A sample on Zenoh's thread, lock held: decoded, then handled, held or dropped."""
+        sink = self._sink
+        if sink is None:  # the loop ended while this callback waited for the lock
+            self._inbox.put(("data", key, payload, recv_ns))
+            return
+        event = self._decode(key, payload, recv_ns)
+        if event is not None and self.injector is not None:
+            event = self._inject(event)
+            if event is None:
+                self.wake()  # the message it held may be due before the main thread's wait ends
+                return
+        if event is not None:
+            sink(event)
 
     def _inject(self, event: Inbound) -> Inbound | None:
         """Apply the channel model to a received message: drop it, or hold it."""
@@ -688,46 +776,87 @@ class Logic:
 
 
 def drive(rt: Runtime, logic: Logic) -> None:
-    """Run ``logic`` until it is finished; raises NodeFailure or Interrupted."""
+    """Run ``logic`` until it is finished; raises NodeFailure or Interrupted.
+
+    Messages are handled on Zenoh's thread as they arrive (:meth:`Runtime._receive`); this
+    thread handles the rest (liveliness, queries, signals, timers, held messages) and gives up
+    when the logic says it has stalled. Either thread runs the logic only with ``rt.lock``.
+    """
     # Everything set up so far lives for the run: out of the cyclic collector's passes, which
     # would otherwise walk it again in the middle of some tick.
     gc.freeze()
     handlers = logic.handlers()
     last_input = time.monotonic()
-    while not logic.finished:
+    failure: list[Exception] = []  # what a handler raised, re-raised on this thread
+    awaited: float | None = None  # the timer deadline this thread is waiting for
+
+    def on_inbound(event: Inbound) -> None:  # lock held, on either thread
+        nonlocal last_input
+        if logic.finished or failure:
+            return
+        last_input = time.monotonic()
+        kind = event.message.kind
+        handler = handlers.get(kind)
+        if handler is None:
+            rt.reject(kind, f"not expected by {rt.member}")
+            return
+        try:
+            rt.publish_all(handler(event))
+        except Rejected as exc:
+            rt.reject(kind, str(exc))
+        except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
+            failure.append(exc)
         due = logic.deadline()
-        now = time.monotonic()
-        timeout = POLL_S if due is None else min(POLL_S, due - now)
-        event = rt.next(timeout)
-        if isinstance(event, Inbound):
-            last_input = time.monotonic()
-            kind = event.message.kind
-            handler = handlers.get(kind)
-            if handler is None:
-                rt.reject(kind, f"not expected by {rt.member}")
-            else:
-                try:
-                    rt.publish_all(handler(event))
-                except Rejected as exc:
-                    rt.reject(kind, str(exc))
-        elif isinstance(event, Presence):
-            rt.publish_all(logic.on_presence(event))
-        elif isinstance(event, Request):
-            answer = logic.on_request(event)
-            if isinstance(answer, str):
-                rt.refuse(event, answer)
-            else:
-                rt.reply(event, answer)
-        elif isinstance(event, Stop):
-            rt.publish_all(logic.on_stop())
-            raise Interrupted(event.signal)
-        if logic.finished:
-            break  # no timer after the end: a node's tally must be its last message
-        now = time.monotonic()
-        due = logic.deadline()
-        if due is not None and now >= due:
-            rt.publish_all(logic.on_timer(now))
-        elif event is None or not isinstance(event, Inbound):
-            reason = logic.stalled(now - last_input)
-            if reason is not None:
-                raise NodeFailure(reason)
+        if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
+            rt.wake()  # the end, or a timer (realtime) that this message started or moved up
+
+    with rt.lock:
+        rt._sink = on_inbound
+    try:
+        while True:
+            with rt.lock:
+                if failure:
+                    raise failure[0]
+                if logic.finished:
+                    return
+                due = awaited = logic.deadline()
+            now = time.monotonic()
+            event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
+            with rt.lock:
+                if failure:
+                    raise failure[0]
+                if logic.finished:
+                    return  # no timer after the end: a node's tally must be its last message
+                _handle(rt, logic, event, on_inbound)
+                if logic.finished or failure:
+                    continue
+                now = time.monotonic()
+                due = logic.deadline()
+                if due is not None and now >= due:
+                    rt.publish_all(logic.on_timer(now))
+                elif event is None or not isinstance(event, Inbound):
+                    reason = logic.stalled(now - last_input)
+                    if reason is not None:
+                        raise NodeFailure(reason)
+    finally:
+        with rt.lock:
+            rt._sink = None
+
+
+def _handle(
+    rt: Runtime, logic: Logic, event: Event | None, on_inbound: Callable[[Inbound], None]
+) -> None:
+    """One event from the inbox, on the main thread with the lock held."""
+    if isinstance(event, Inbound):
+        on_inbound(event)
+    elif isinstance(event, Presence):
+        rt.publish_all(logic.on_presence(event))
+    elif isinstance(event, Request):
+        answer = logic.on_request(event)
+        if isinstance(answer, str):
+            rt.refuse(event, answer)
+        else:
+            rt.reply(event, answer)
+    elif isinstance(event, Stop):
+        rt.publish_all(logic.on_stop())
+        raise Interrupted(event.signal)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 from collections import Counter
 
@@ -16,9 +17,19 @@ from agent.node import Agent
 from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
 from swarm.keys import Keys
-from swarm.protocol import SCHEMA_VERSION, Header, Repulsion, Tally, decode, encode
+from swarm.protocol import SCHEMA_VERSION, Command, End, Header, Repulsion, Tally, decode, encode
 from swarm.reference import simulate
-from swarm.runtime import Inbound, Net, Presence, Rejected, RunConfig, Runtime
+from swarm.runtime import (
+    Inbound,
+    Logic,
+    Net,
+    NodeFailure,
+    Presence,
+    Rejected,
+    RunConfig,
+    Runtime,
+    drive,
+)
 from swarm.scenario import load_scenario, with_network_flags
 from swarm.tracing import sensing_robots
 from world.node import RECORDER_GRACE_S, World
@@ -165,6 +176,78 @@ def test_bad_messages_are_counted_per_reason_and_never_raise() -> None:
         sender.close()
         node.close()
         router.close()
+
+
+class _WorldThatEndsOnACommand(Logic):
+    """Handles one command on Zenoh's thread: ends the run on a key it hears itself, or fails."""
+
+    def __init__(self, keys: Keys, fail: bool) -> None:
+        super().__init__()
+        self.keys, self.fail, self.heard_end = keys, fail, False
+
+    def handlers(self):
+        return {"command": self.on_command, "end": self.on_end}
+
+    def on_command(self, event: Inbound):
+        if self.fail:
+            raise NodeFailure("the handler gave up")
+        header = Header(event.message.header.tick, 0.0, "world", 1)
+        return [(self.keys.end(), End(header, 1, "complete", True))]
+
+    def on_end(self, event: Inbound):
+        self.heard_end = self.finished = True
+        return []
+
+    def stalled(self, idle: float) -> str | None:
+        return "nothing arrived" if idle > 20.0 else None
+
+
+def _drive_on_one_command(fail: bool) -> tuple[_WorldThatEndsOnACommand, list[BaseException]]:
+    """drive() a world node over a real router while one agent command arrives."""
+    port = _port()
+    keys = Keys("inline")
+    router = Runtime(Net("router", (), (f"tcp/127.0.0.1:{port}",)), keys, "router")
+    node = Runtime(Net("client", (f"tcp/127.0.0.1:{port}",)), keys, "world")
+    sender = zenoh.open(_client(port))
+    logic = _WorldThatEndsOnACommand(keys, fail)
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            drive(node, logic)
+        except BaseException as exc:  # what the node's main thread would see
+            raised.append(exc)
+
+    node.subscribe(f"{keys.prefix}/agent/*/command")
+    node.subscribe(keys.end())
+    node.announce()
+    deadline = time.monotonic() + 10
+    while not list(sender.liveliness().get(keys.alive("world"), timeout=1.0)):
+        assert time.monotonic() < deadline, "the node's token never appeared"
+    loop = threading.Thread(target=run, daemon=True)
+    loop.start()
+    while node._sink is None:  # drive() is in its loop: the command is handled on Zenoh's thread
+        time.sleep(0.01)
+    header = Header(0, 0.0, "agent/1", 1)
+    sender.put(keys.command(1), encode(Command(header, 1, np.zeros(2))))
+    loop.join(30.0)
+    assert not loop.is_alive(), "drive() hung: the node's logic deadlocked"
+    sender.close()
+    node.close()
+    router.close()
+    return logic, raised
+
+
+def test_a_message_a_node_sends_itself_from_a_handler_is_handled_not_deadlocked() -> None:
+    # Zenoh delivers a node's own message inside its put, on the thread that holds the lock.
+    logic, raised = _drive_on_one_command(fail=False)
+    assert raised == [] and logic.heard_end
+
+
+def test_a_handler_failure_on_zenohs_thread_stops_the_node_loop_with_its_reason() -> None:
+    logic, raised = _drive_on_one_command(fail=True)
+    assert [str(e) for e in raised] == ["the handler gave up"]
+    assert isinstance(raised[0], NodeFailure) and not logic.heard_end
 
 
 def _client(port: int) -> zenoh.Config:
