@@ -402,8 +402,11 @@ class Runtime:
             if self._sink is None or self.lock.held_here():
                 inbox.put(("data", key, payload, recv_ns))
                 return
-            with self.lock:
-                self._receive(key, payload, recv_ns)
+            try:
+                with self.lock:
+                    self._receive(key, payload, recv_ns)
+            except Exception as exc:  # a bug: raised on the main thread, not lost in pyo3
+                inbox.put(("error", exc, None, 0))
 
         handler = zenoh.handlers.Callback(on_sample, indirect=False)
         self._declared.append(self.session.declare_subscriber(key_expr, handler))
@@ -570,6 +573,8 @@ class Runtime:
                 query.reply_err(f"bad request: {exc}".encode())
         elif tag == "stop":
             return Stop(a)
+        elif tag == "error":
+            raise a
         return None
 
     def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
