@@ -486,6 +486,13 @@ class Runtime:
     def refuse(self, request: Request, reason: str) -> None:
         request.query.reply_err(reason.encode())
 
+    def answer(self, request: Request, answer: dict[str, Any] | str) -> None:
+        """Reply with a body, or refuse with a reason (what ``Logic.on_request`` returns)."""
+        if isinstance(answer, str):
+            self.refuse(request, answer)
+        else:
+            self.reply(request, answer)
+
     def query(self, key: str, body: dict[str, Any], timeout: float) -> dict[str, Any] | str | None:
         """Ask a queryable; returns its reply body, its error text, or None if nobody answered."""
         replies = self.session.get(key, payload=pack(body), timeout=timeout)
@@ -815,22 +822,25 @@ def drive(rt: Runtime, logic: Logic) -> None:
         if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
             rt.wake()  # the end, or a timer (realtime) that this message started or moved up
 
+    def over() -> bool:  # lock held: from here on, messages wait in the inbox again
+        if failure or logic.finished:
+            rt._sink = None
+        if failure:
+            raise failure[0]
+        return logic.finished
+
     with rt.lock:
         rt._sink = on_inbound
     try:
         while True:
             with rt.lock:
-                if failure:
-                    raise failure[0]
-                if logic.finished:
+                if over():
                     return
                 due = awaited = logic.deadline()
             now = time.monotonic()
             event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
             with rt.lock:
-                if failure:
-                    raise failure[0]
-                if logic.finished:
+                if over():
                     return  # no timer after the end: a node's tally must be its last message
                 _handle(rt, logic, event, on_inbound)
                 if logic.finished or failure:
@@ -857,11 +867,7 @@ def _handle(
     elif isinstance(event, Presence):
         rt.publish_all(logic.on_presence(event))
     elif isinstance(event, Request):
-        answer = logic.on_request(event)
-        if isinstance(answer, str):
-            rt.refuse(event, answer)
-        else:
-            rt.reply(event, answer)
+        rt.answer(event, logic.on_request(event))
     elif isinstance(event, Stop):
         rt.publish_all(logic.on_stop())
         raise Interrupted(event.signal)

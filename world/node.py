@@ -291,11 +291,7 @@ def barrier(rt: Runtime, world: World, timeout: float) -> None:
         if isinstance(event, Presence):
             world.on_presence(event)
         elif isinstance(event, Request):
-            answer = world.on_request(event)
-            if isinstance(answer, str):
-                rt.refuse(event, answer)
-            else:
-                rt.reply(event, answer)
+            rt.answer(event, world.on_request(event))
         elif isinstance(event, Stop):
             raise Interrupted(event.signal)
         elif isinstance(event, Inbound):
