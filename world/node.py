@@ -20,11 +20,10 @@ import numpy as np
 from swarm.inject import Injector
 from swarm.keys import Keys
 from swarm.network import Inbox
-from swarm.protocol import DATA_KINDS, End, Header, Tally
+from swarm.protocol import DATA_KINDS, KINDS, End, Header, Tally
 from swarm.runtime import (
     EXIT_FAILED,
     EXIT_OK,
-    POLL_S,
     Handler,
     Inbound,
     Interrupted,
@@ -36,7 +35,6 @@ from swarm.runtime import (
     Request,
     RunConfig,
     Runtime,
-    Stop,
     drive,
     environment,
     log,
@@ -279,23 +277,62 @@ class World(Logic):
             print(f"{PROGRESS_TAG} {self.model.tick} {self.model.t:.6f}", flush=True)
 
 
-def barrier(rt: Runtime, world: World, timeout: float) -> None:
-    """Serve config and slot queries until every member is alive, or fail naming who is not."""
-    deadline = time.monotonic() + timeout
-    while not world.ready():
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            missing = ", ".join(world.slots.missing(world.config.recorder))
-            raise NodeFailure(f"start barrier timed out after {timeout:g} s; missing: {missing}")
-        event = rt.next(min(POLL_S, remaining))
-        if isinstance(event, Presence):
-            world.on_presence(event)
-        elif isinstance(event, Request):
-            rt.answer(event, world.on_request(event))
-        elif isinstance(event, Stop):
-            raise Interrupted(event.signal)
-        elif isinstance(event, Inbound):
-            rt.reject(event.message.kind, "received before the start barrier")
+class StartBarrier(Logic):
+    """The world before its first tick, run by :func:`drive`: it serves the config and slot
+    queries until every member is alive, or fails naming who is not."""
+
+    def __init__(self, world: World, timeout: float) -> None:
+        super().__init__()
+        self.world, self.timeout = world, timeout
+        self.until = time.monotonic() + timeout
+        self.finished = world.ready()
+
+    def handlers(self) -> dict[str, Handler]:
+        return {kind: self.too_early for kind in KINDS}
+
+    @staticmethod
+    def too_early(event: Inbound) -> list[Out]:
+        raise Rejected("received before the start barrier")
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        self.world.on_presence(presence)
+        self.finished = self.world.ready()
+        return []
+
+    def on_request(self, request: Request) -> dict[str, Any] | str:
+        return self.world.on_request(request)
+
+    def deadline(self) -> float | None:
+        return self.until
+
+    def on_timer(self, now: float) -> list[Out]:
+        missing = ", ".join(self.world.slots.missing(self.world.config.recorder))
+        raise NodeFailure(f"start barrier timed out after {self.timeout:g} s; missing: {missing}")
+
+
+class RecorderConfirmation(Logic):
+    """After an interrupted run: the recorder's tally, for a few seconds at most."""
+
+    def __init__(self, world: World) -> None:
+        super().__init__()
+        self.world = world
+        self.until = time.monotonic() + min(world.config.peer_timeout, 5.0)
+        self.finished = not world.config.recorder or world.recorder_tally is not None
+
+    def handlers(self) -> dict[str, Handler]:
+        return {"tally": self.on_tally}
+
+    def on_tally(self, event: Inbound) -> list[Out]:
+        self.world.on_tally(event)
+        self.finished = self.world.recorder_tally is not None
+        return []
+
+    def deadline(self) -> float | None:
+        return self.until
+
+    def on_timer(self, now: float) -> list[Out]:
+        self.finished = True
+        return []
 
 
 def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
@@ -312,7 +349,7 @@ def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
     n = config.scenario.n_robots
     log(WORLD, f"run {rt.keys.run}: waiting for {n} agents, the coordinator"
         + (" and the recorder" if config.recorder else ""))  # fmt: skip
-    barrier(rt, world, start_timeout)
+    drive(rt, StartBarrier(world, start_timeout))
     started = time.monotonic()
     log(
         WORLD, f"all {n + 1 + config.recorder} members up; {config.mode} run of {world.total} ticks"
@@ -322,8 +359,9 @@ def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
     try:
         drive(rt, progress)
     except Interrupted:
-        # the End went out in on_stop; wait briefly for the recorder to confirm
-        _drain_until_recorded(rt, world)
+        # the End went out in on_stop; wait briefly for the recorder to confirm (a second
+        # signal stops that wait too)
+        drive(rt, RecorderConfirmation(world))
         raise
     wall = time.monotonic() - started
     ticks = world.model.tick
@@ -351,18 +389,6 @@ def _unrecorded(keys: Keys, sent: Counter[str], recorded: dict[str, int]) -> str
         if keys.kind_of(k) in DATA_KINDS and recorded.get(k, 0) != n
     }
     return ", ".join(f"{k}: sent {a}, recorded {b}" for k, (a, b) in sorted(short.items()))
-
-
-def _drain_until_recorded(rt: Runtime, world: World) -> None:
-    if not world.config.recorder:
-        return
-    deadline = time.monotonic() + min(world.config.peer_timeout, 5.0)
-    while world.recorder_tally is None and time.monotonic() < deadline:
-        event = rt.next(0.2)
-        if isinstance(event, Inbound) and event.message.kind == "tally":
-            world.on_tally(event)
-        elif isinstance(event, Stop):
-            return  # a second signal: stop now
 
 
 def _with_progress(world: World) -> World:
