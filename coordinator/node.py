@@ -53,20 +53,20 @@ class Coordinator(Logic):
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         self.realtime = config.mode == "realtime"
+        # Each robot's eq. 19 inputs: lockstep, what it sent for the tick being gathered (zero
+        # for a robot that senses nothing); realtime, its latest repulsion.
+        self.magnitudes = np.zeros(self.n)
+        self.counts_sensed = np.zeros(self.n)
         # lockstep: the tick being gathered, how many robots send a repulsion for it (from the
-        # repulsions, or which ones, from the state; None until known) and what they sent
+        # repulsions, or which ones, from the state; None until known) and who has sent
         self.tick = 0
         self.t = 0.0
         self.expected: np.ndarray | None = None
         self.expected_count: int | None = None
         self.have = np.zeros(self.n, dtype=bool)
-        self.sent_magnitudes = np.zeros(self.n)
-        self.sent_counts = np.zeros(self.n)
         self.omit_rk = rk_omitted(config.mode, config.scenario)
         self.reads_state = config.mode == "lockstep" and not self.omit_rk
-        # realtime: the latest repulsion of each robot, and its tick
-        self.magnitudes = np.zeros(self.n)
-        self.counts_sensed = np.zeros(self.n)
+        # realtime: the tick of the latest repulsion, overall and per robot
         self.latest_tick = -1
         self.repulsion_tick = np.zeros(self.n, dtype=np.int64)
         self._period = 1.0 / (config.coordinator_rate * config.speed)
@@ -129,8 +129,8 @@ class Coordinator(Logic):
             self.expected_count = message.sensing
         elif message.sensing != self.expected_count:
             raise Rejected(f"repulsions of tick {tick} disagree on how many robots sense")
-        self.sent_magnitudes[robot] = message.magnitude_sum
-        self.sent_counts[robot] = message.count
+        self.magnitudes[robot] = message.magnitude_sum
+        self.counts_sensed[robot] = message.count
         self.have[robot] = True
         self.t = message.header.t
         return self._lockstep_rk()
@@ -144,9 +144,8 @@ class Coordinator(Logic):
             count = self.expected_count
             if count is None or np.count_nonzero(self.have) < count:
                 return []  # a repulsion of this tick is on its way
-            expected = self.have
         tick = self.tick
-        magnitudes, counts = self.sent_magnitudes, self.sent_counts
+        magnitudes, counts = self.magnitudes, self.counts_sensed
         if self.repulsion_in is not None:
             # Every robot's link carries a message each tick: one that senses nothing sends
             # (0, 0) without a message (the zeros here), as the reference's robots do.
@@ -156,12 +155,12 @@ class Coordinator(Logic):
             ]
             magnitudes = np.array([m for m, _ in held])
             counts = np.array([c for _, c in held])
-        out: list[Out] = []
-        if expected.any() or not self.omit_rk:
-            adaptation = adapt(magnitudes, counts, self.ctrl)
-            out.append(rk_message(self.keys, tick, self.t, adaptation, self.clock()))
-        self.sent_magnitudes[:] = 0.0
-        self.sent_counts[:] = 0.0
+        # Always sent from here: without a channel model a completed tick had a repulsion, and
+        # with one r_k goes every tick (rk_omitted).
+        out = [rk_message(self.keys, tick, self.t, adapt(magnitudes, counts, self.ctrl),
+                          self.clock())]  # fmt: skip
+        self.magnitudes[:] = 0.0
+        self.counts_sensed[:] = 0.0
         self.have[:] = False
         self.expected = None
         self.expected_count = None

@@ -99,7 +99,9 @@ def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int, omit_rk: bool) 
     (:func:`rk_omitted`) allows leaving it out of a tick in which nothing is sensed."""
     obs, tick, t = record.obs, record.obs.tick, record.obs.t
     out = world_messages(keys, obs, stamp_ns)
-    sensed = sensing_robots(obs).tolist()
+    state = out[0][1]
+    assert isinstance(state, State)  # world_messages sends the state first
+    sensed = state.sensed.tolist()
     out.extend(
         repulsion_message(keys, tick, t, i, record.repulsion, i, len(sensed), stamp_ns)
         for i in sensed
