@@ -35,24 +35,26 @@ def _offsets(p: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """Vectors p_i - q and their lengths, shapes (n, K, 2) and (n, K).
 
     Only IEEE-754 basic operations (no hypot, einsum or BLAS), so the bits are the same on
-    every conforming host, not just on this one.
+    every conforming host, not just on this one. The reduction over [x^2, y^2] is one
+    addition whatever numpy's strategy, and one call instead of three: a robot process pays
+    a few microseconds per numpy call, which is most of its controller step.
     """
-    diff = p[:, None, :] - points[None, :, :]
+    diff = p[:, None] - points
     square = diff * diff
-    return diff, np.sqrt(square[..., 0] + square[..., 1])
+    return diff, np.sqrt(np.add.reduce(square, axis=2))
 
 
 def _sum_rows(row: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
     """Sum per-pair vectors (L, 2) into their rows (n, 2), adding in pair order.
 
-    ``np.bincount`` accumulates sequentially in index order, and pairs come from
+    ``np.add.at`` accumulates unbuffered, sequentially in index order from 0.0 (as
+    ``np.bincount`` does, bit for bit, in two calls per column), and pairs come from
     ``np.nonzero`` in row-major order, so a row's sum is the same sequence of additions
     whether it is computed alone or within all rows: that is what makes the robot process
     and the reference bit-identical, without relying on numpy's reduction strategy.
     """
-    out = np.empty((n, 2))
-    out[:, 0] = np.bincount(row, weights=terms[:, 0], minlength=n)
-    out[:, 1] = np.bincount(row, weights=terms[:, 1], minlength=n)
+    out = np.zeros((n, 2))
+    np.add.at(out, row, terms)
     return out
 
 
@@ -74,7 +76,8 @@ def obstacle_force(
     if not row.size:  # nothing sensed, the usual case: eqs. 9, 11 and 12 are empty sums
         return ObstacleForce(np.zeros((n, 2)), np.zeros(n), np.zeros(n))
     diff = p[row] - obstacle_p[col]
-    distance = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
+    square = diff * diff
+    distance = np.sqrt(np.add.reduce(square, axis=1))
     d = np.maximum(distance, MIN_DISTANCE)
     # Eq. 12's scalar factor; it is >= 0 for d <= r^beta, so it is also ||F_i^o||.
     magnitude = (1.0 / d - 1.0 / ctrl.r_beta) * ctrl.k_ip_o / (d * d) - ctrl.k_ip_delta * (
@@ -101,11 +104,11 @@ def neighbour_force(
 ) -> np.ndarray:
     """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` (indices into ``all_p``)."""
     n = p.shape[0]
-    _, distance = _offsets(p, all_p)
+    offsets, distance = _offsets(p, all_p)
     linked = distance <= r_alpha  # c_i^j, eqs. 2 and 15
     linked[np.arange(n), rows] = False  # j != i
     row, col = np.nonzero(linked)
-    diff = p[row] - all_p[col]
+    diff = offsets[row, col]
     d = np.maximum(distance[row, col], MIN_DISTANCE)
     k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
     # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md).
@@ -132,13 +135,14 @@ def target_force(
     ctrl: Controller,
 ) -> np.ndarray:
     """Eqs. 22 and 23: f_i^t, shape (n, 2)."""
-    diff = p - target_p[None, :]
-    distance = np.sqrt(diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1])
+    diff = p - target_p
+    square = diff * diff
+    distance = np.sqrt(np.add.reduce(square, axis=1))
     # Eq. 23's two branches share the direction; only the scale differs.
     scale = np.where(
         distance < ctrl.r_tau, k_t / ctrl.r_tau, k_t / np.maximum(distance, MIN_DISTANCE)
     )
-    return -scale[:, None] * diff - ctrl.k_iv_t * (v - target_v[None, :])
+    return -scale[:, None] * diff - ctrl.k_iv_t * (v - target_v)
 
 
 def control(f_o: np.ndarray, f_j: np.ndarray, f_t: np.ndarray) -> np.ndarray:
