@@ -129,6 +129,11 @@ def zenoh_config(net: Net) -> zenoh.Config:
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
     config.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
+    # Zenoh sends a payload of 3 KiB or more through shared memory when both ends share a
+    # host, such as the 100-robot state: every process then runs a watchdog thread, and at
+    # N = 100 the run measured 13-15 % faster without it (docs/performance.md). Across
+    # hosts it is never used.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     if net.lowlatency:
         # Measured on loopback: 174 us round trip through a router instead of 317 us.
         config.insert_json5("transport/unicast/lowlatency", "true")
