@@ -15,6 +15,7 @@ The full field list is in docs/protocol.md.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
@@ -24,6 +25,7 @@ import numpy as np
 # 2: vectors as float64 bin; State.sensed, and the messages it lets the lockstep protocol omit
 SCHEMA_VERSION = 2
 FLOAT64 = np.dtype("<f8")
+_PAIR = struct.Struct("<2d")  # one FLOAT64 [x, y]
 
 
 class ProtocolError(ValueError):
@@ -253,6 +255,20 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
     return out
 
 
+def _vector(data: dict[str, Any], name: str) -> np.ndarray:
+    """One [x, y] float64 pair, checked in Python: the world decodes N of these per tick,
+    and two math.isfinite calls cost less than numpy's finiteness check on one row."""
+    value = data.get(name)
+    if not isinstance(value, bytes) or len(value) % 16:
+        raise ProtocolError(f"{name}: expected float64 bytes, 16 per [x, y]")
+    if len(value) != 16:
+        raise ProtocolError(f"{name}: expected one [x, y] row, got {len(value) // 16}")
+    x, y = _PAIR.unpack(value)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ProtocolError(f"{name}: not finite")
+    return np.frombuffer(value, dtype=FLOAT64)  # read-only
+
+
 def _robot_set(data: dict[str, Any], name: str, n: int) -> np.ndarray:
     """Distinct robot indices below ``n``, ascending."""
     value = data.get(name)
@@ -332,7 +348,7 @@ def from_wire(kind: str, data: Any) -> Message:
         return Tally(header, dict(counts))
     if cls is Net:
         return _net(header, data)
-    return Command(header, _int(data, "robot"), _pairs(data, ("u", 1))[0][0])
+    return Command(header, _int(data, "robot"), _vector(data, "u"))
 
 
 def _net(header: Header, data: dict[str, Any]) -> Net:
