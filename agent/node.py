@@ -72,12 +72,6 @@ def view_of(state: State, sensing: Sensing, tick: int, dt: float, compensate: bo
     return View(p, state.v, sensed_p, sensing.v, target_p, state.target_v)
 
 
-def nothing_sensed(state: State, robot: int) -> Sensing:
-    """The sensing ``state`` implies for a robot it does not list in ``sensed``."""
-    empty = np.zeros((0, 2))
-    return Sensing(state.header, robot, np.zeros(0, dtype=np.int64), empty, empty)
-
-
 def _older(message: State | Sensing | Rk, held: State | Sensing | Rk | None) -> bool:
     return held is not None and message.header.tick < held.header.tick
 
@@ -115,6 +109,14 @@ class Agent(Logic):
         self.rk_in: Inbox | None = None
         self.compensate = network.compensate
         self.view: View | None = None  # the view of self.repulsion_tick
+        # What a tick in which this robot senses nothing gives, built once: most ticks are
+        # such ticks, and each numpy call costs a robot process microseconds. Eq. 9 over the
+        # empty set is 0 whatever p_i, so repulsion_step's one evaluation serves every tick.
+        empty = np.zeros((0, 2))
+        self.no_obstacle = (np.zeros(0, dtype=np.int64), empty, empty)
+        self.no_repulsion = repulsion_step(
+            np.zeros((1, 2)), np.zeros((1, 2)), empty, empty, np.ones((1, 0)), self.ctrl
+        )
         if network.active and not self.realtime:
             self.state_in = network.inbox("state", robot, FIRST_MESSAGE)
             self.rk_in = network.inbox("rk", robot, self.unsensed)
@@ -129,6 +131,8 @@ class Agent(Logic):
 
     # -- the two steps, on this robot's row of what it holds (a View)
     def _repulse(self, view: View) -> ObstacleForce:
+        if not view.sensed_p.shape[0]:
+            return self.no_repulsion
         i = self.robot
         ones = np.ones((1, view.sensed_p.shape[0]))
         return repulsion_step(
@@ -152,7 +156,8 @@ class Agent(Logic):
         sensed = state.sensed
         self.senses = bool(sensed.size) and bool(np.any(sensed == self.robot))
         if not self.senses and not _older(state, self.sensing):
-            self.sensing = nothing_sensed(state, self.robot)  # no message comes for it
+            # the sensing the state implies for a robot it does not list: no message comes
+            self.sensing = Sensing(state.header, self.robot, *self.no_obstacle)
         return [] if self.realtime else self._lockstep_repulsion()
 
     def on_sensing(self, event: Inbound) -> list[Out]:
