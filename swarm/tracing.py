@@ -50,17 +50,20 @@ def rk_omitted(mode: str, scenario: Scenario) -> bool:
     return mode == "lockstep" and not scenario.network_model().active
 
 
-def world_messages(keys: Keys, obs: Observation, stamp_ns: int) -> list[Out]:
-    """State, obstacles and the sensing of each robot that senses something, in send order."""
+def world_messages(keys: Keys, obs: Observation, stamp_ns: int, truth: bool = True) -> list[Out]:
+    """State, the sensing of each robot that senses something, and (``truth``) the
+    obstacles, in send order: the robots' inputs first, the recorder's ground truth last,
+    off the tick's critical path. Without a recorder nobody takes the truth."""
     header = Header(obs.tick, obs.t, WORLD, stamp_ns)
     sensed = sensing_robots(obs)
     out: list[Out] = [
-        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed)),
-        (keys.obstacles(), Obstacles(header, obs.obstacle_p, obs.obstacle_v)),
+        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed))
     ]
     for i in sensed.tolist():
         ids, p, v = sensed_by(obs, i)
         out.append((keys.sensing(i), Sensing(header, i, ids, p, v)))
+    if truth:
+        out.append((keys.obstacles(), Obstacles(header, obs.obstacle_p, obs.obstacle_v)))
     return out
 
 

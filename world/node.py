@@ -175,7 +175,8 @@ class World(Logic):
 
     def _observe(self) -> list[Out]:
         self.published += 1
-        return world_messages(self.keys, self.model.observe(), self.clock())
+        truth = self.config.recorder
+        return world_messages(self.keys, self.model.observe(), self.clock(), truth)
 
     # -- lockstep: advance k -> k+1 only with every robot's command of tick k
     def handlers(self) -> dict[str, Handler]:
