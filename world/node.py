@@ -434,7 +434,9 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a running node waits for a silent peer before it stops the run (10)",
     )  # fmt: skip
     parser.add_argument(
-        "--no-recorder", action="store_true", help="do not wait for a recorder (benchmarks)"
+        "--no-recorder",
+        action="store_true",
+        help="do not wait for a recorder, and send no obstacles' truth (benchmarks)",
     )
 
 
