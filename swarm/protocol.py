@@ -227,6 +227,14 @@ def _int(data: dict[str, Any], name: str, minimum: int = 0) -> int:
 SAME = -1  # expected rows of a vector field: as many as the first field has
 
 
+def _float_bytes(data: dict[str, Any], name: str) -> bytes:
+    """A vector field's raw payload: float64 bytes, a whole number of [x, y] rows."""
+    value = data.get(name)
+    if not isinstance(value, bytes) or len(value) % 16:
+        raise ProtocolError(f"{name}: expected float64 bytes, 16 per [x, y]")
+    return value
+
+
 def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.ndarray]:
     """The (rows, 2) float64 arrays of ``fields``, each ``(name, expected rows)`` with None
     for any number and SAME for the first field's. One finiteness check covers them all: a
@@ -234,9 +242,7 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
     raw: list[bytes] = []
     rows: list[int] = []
     for name, expected in fields:
-        value = data.get(name)
-        if not isinstance(value, bytes) or len(value) % 16:
-            raise ProtocolError(f"{name}: expected float64 bytes, 16 per [x, y]")
+        value = _float_bytes(data, name)
         n = len(value) // 16
         want = rows[0] if expected == SAME else expected
         if want is not None and n != want:
@@ -258,9 +264,7 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
 def _vector(data: dict[str, Any], name: str) -> np.ndarray:
     """One [x, y] float64 pair, checked in Python: the world decodes N of these per tick,
     and two math.isfinite calls cost less than numpy's finiteness check on one row."""
-    value = data.get(name)
-    if not isinstance(value, bytes) or len(value) % 16:
-        raise ProtocolError(f"{name}: expected float64 bytes, 16 per [x, y]")
+    value = _float_bytes(data, name)
     if len(value) != 16:
         raise ProtocolError(f"{name}: expected one [x, y] row, got {len(value) // 16}")
     x, y = _PAIR.unpack(value)

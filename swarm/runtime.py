@@ -570,10 +570,7 @@ class Runtime:
     def _event_of(self, tag: str, a: Any, b: Any, recv_ns: int) -> Event | None:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
         if tag == "data":
-            event = self._decode(a, b, recv_ns)
-            if event is not None and self.injector is not None:
-                return self._inject(event)
-            return event
+            return self._admit(a, b, recv_ns)
         if tag == "presence":
             return Presence(a, b)
         if tag == "query":
@@ -595,14 +592,19 @@ class Runtime:
         if sink is None:  # the loop ended while this callback waited for the lock
             self._inbox.put(("data", key, payload, recv_ns))
             return
-        event = self._decode(key, payload, recv_ns)
-        if event is not None and self.injector is not None:
-            event = self._inject(event)
-            if event is None:
-                self.wake()  # the message it held may be due before the main thread's wait ends
-                return
+        event = self._admit(key, payload, recv_ns)
         if event is not None:
             sink(event)
+        elif self.injector is not None:
+            self.wake()  # a message it held may be due before the main thread's wait ends
+
+    def _admit(self, key: str, payload: bytes, recv_ns: int) -> Inbound | None:
+        """A sample decoded and through the channel model: the event to handle now, or None
+        (rejected, lost, or held for later)."""
+        event = self._decode(key, payload, recv_ns)
+        if event is not None and self.injector is not None:
+            return self._inject(event)
+        return event
 
     def _inject(self, event: Inbound) -> Inbound | None:
         """Apply the channel model to a received message: drop it, or hold it."""
