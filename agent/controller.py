@@ -33,7 +33,7 @@ def repulsion_step(
 
 
 def command_step(
-    rows: np.ndarray,
+    rows: np.ndarray | slice,
     all_p: np.ndarray,
     all_v: np.ndarray,
     target_p: np.ndarray,
@@ -42,7 +42,9 @@ def command_step(
     adaptation: Adaptation,
     ctrl: Controller,
 ) -> np.ndarray:
-    """u for ``rows`` (eq. 8); ``all_p``/``all_v`` are every robot's shared state."""
+    """u for ``rows`` (eq. 8), indices or a slice; ``all_p``/``all_v`` are every robot's
+    shared state. A robot process passes its row as a slice: a view costs it less than the
+    copies that indexing with an array makes."""
     p, v = all_p[rows], all_v[rows]
     f_j = neighbour_force(p, v, rows, all_p, all_v, adaptation.r_alpha, adaptation.k_d, ctrl)
     k_t = target_gain(adaptation.r_k, ctrl)

@@ -31,17 +31,16 @@ class ObstacleForce:
     count: np.ndarray  # sum over o of c_i^o (eq. 11), (n,)
 
 
-def _offsets(p: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectors p_i - q and their lengths, shapes (n, K, 2) and (n, K).
+def _length(diff: np.ndarray) -> np.ndarray:
+    """The length of each [x, y] along the last axis.
 
     Only IEEE-754 basic operations (no hypot, einsum or BLAS), so the bits are the same on
-    every conforming host, not just on this one. The reduction over [x^2, y^2] is one
-    addition whatever numpy's strategy, and one call instead of three: a robot process pays
-    a few microseconds per numpy call, which is most of its controller step.
+    every conforming host, not just on this one. x^2 + y^2 is one addition of two views: a
+    robot process pays for every numpy call, and numpy's reduce over an axis of length 2
+    costs more than the add (docs/performance.md).
     """
-    diff = p[:, None] - points
     square = diff * diff
-    return diff, np.sqrt(np.add.reduce(square, axis=2))
+    return np.sqrt(square[..., 0] + square[..., 1])
 
 
 def _sum_rows(row: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
@@ -76,9 +75,7 @@ def obstacle_force(
     if not row.size:  # nothing sensed, the usual case: eqs. 9, 11 and 12 are empty sums
         return ObstacleForce(np.zeros((n, 2)), np.zeros(n), np.zeros(n))
     diff = p[row] - obstacle_p[col]
-    square = diff * diff
-    distance = np.sqrt(np.add.reduce(square, axis=1))
-    d = np.maximum(distance, MIN_DISTANCE)
+    d = np.maximum(_length(diff), MIN_DISTANCE)
     # Eq. 12's scalar factor; it is >= 0 for d <= r^beta, so it is also ||F_i^o||.
     magnitude = (1.0 / d - 1.0 / ctrl.r_beta) * ctrl.k_ip_o / (d * d) - ctrl.k_ip_delta * (
         d - ctrl.r_beta
@@ -95,18 +92,19 @@ def obstacle_force(
 def neighbour_force(
     p: np.ndarray,
     v: np.ndarray,
-    rows: np.ndarray,
+    rows: np.ndarray | slice,
     all_p: np.ndarray,
     all_v: np.ndarray,
     r_alpha: float,
     k_d: float,
     ctrl: Controller,
 ) -> np.ndarray:
-    """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` (indices into ``all_p``)."""
+    """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` of ``all_p`` (indices or a slice)."""
     n = p.shape[0]
-    offsets, distance = _offsets(p, all_p)
-    linked = distance <= r_alpha  # c_i^j, eqs. 2 and 15
-    linked[np.arange(n), rows] = False  # j != i
+    offsets = p[:, None] - all_p  # p_i - p_j, (n, N, 2)
+    distance = _length(offsets)
+    j = np.arange(all_p.shape[0])
+    linked = (distance <= r_alpha) & (j != j[rows, None])  # c_i^j (eqs. 2 and 15), j != i
     row, col = np.nonzero(linked)
     diff = offsets[row, col]
     d = np.maximum(distance[row, col], MIN_DISTANCE)
@@ -136,12 +134,10 @@ def target_force(
 ) -> np.ndarray:
     """Eqs. 22 and 23: f_i^t, shape (n, 2)."""
     diff = p - target_p
-    square = diff * diff
-    distance = np.sqrt(np.add.reduce(square, axis=1))
-    # Eq. 23's two branches share the direction; only the scale differs.
-    scale = np.where(
-        distance < ctrl.r_tau, k_t / ctrl.r_tau, k_t / np.maximum(distance, MIN_DISTANCE)
-    )
+    distance = _length(diff)
+    # Eq. 23's two branches share the direction, and its scale is k_t / r^tau inside r^tau and
+    # k_t / d outside: k_t / max(d, r^tau), which also never divides by d = 0.
+    scale = k_t / np.maximum(distance, ctrl.r_tau)
     return -scale[:, None] * diff - ctrl.k_iv_t * (v - target_v)
 
 

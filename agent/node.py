@@ -88,7 +88,7 @@ class Agent(Logic):
             robot, keys, config, counts, clock,
         )  # fmt: skip
         self.ctrl = config.scenario.controller
-        self.rows = np.array([robot])
+        self.rows = slice(robot, robot + 1)
         self.state: State | None = None
         self.sensing: Sensing | None = None
         self.rk: Rk | None = None

@@ -88,7 +88,8 @@ def per_robot_path(
     adaptation = Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
     u = np.empty((n, 2))
     for i in range(n):
-        row = command_step(np.array([i]), state.p, state.v, state.target_p, state.target_v,
+        # the agent's own form: its row as a slice (the reference passes index arrays)
+        row = command_step(slice(i, i + 1), state.p, state.v, state.target_p, state.target_v,
                            repulsions[i], adaptation, ctrl)  # fmt: skip
         command = Command(Header(obs.tick, obs.t, f"agent/{i}", 4), i, row[0])
         if wire:
