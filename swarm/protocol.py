@@ -26,6 +26,8 @@ import numpy as np
 SCHEMA_VERSION = 2
 FLOAT64 = np.dtype("<f8")
 _PAIR = struct.Struct("<2d")  # one FLOAT64 [x, y]
+NO_ROBOTS = np.zeros(0, dtype=np.int64)
+NO_ROBOTS.flags.writeable = False
 
 
 class ProtocolError(ValueError):
@@ -235,6 +237,19 @@ def _float_bytes(data: dict[str, Any], name: str) -> bytes:
     return value
 
 
+def _maybe_not_finite(raw: bytes) -> bool:
+    """False when every little-endian float64 in ``raw`` is surely finite.
+
+    A NaN or an infinity has all 11 exponent bits set, so the top byte of its 8 is 0x7f or
+    0xff. No finite value in a valid message comes near 2^1009, where that byte starts, so
+    this byte scan (C-level, no numpy) decides almost every message; a hit is settled by
+    numpy. It replaced numpy's check on every state: a numpy call costs a robot process
+    tens of microseconds when its caches are cold (docs/performance.md).
+    """
+    top = raw[7::8]
+    return b"\x7f" in top or b"\xff" in top
+
+
 def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.ndarray]:
     """The (rows, 2) float64 arrays of ``fields``, each ``(name, expected rows)`` with None
     for any number and SAME for the first field's. One finiteness check covers them all: a
@@ -249,8 +264,9 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
             raise ProtocolError(f"{name}: expected {want} rows, got {n}")
         raw.append(value)
         rows.append(n)
-    floats = np.frombuffer(b"".join(raw), dtype=FLOAT64).reshape(-1, 2)  # read-only
-    if not np.isfinite(floats).all():
+    joined = b"".join(raw)
+    floats = np.frombuffer(joined, dtype=FLOAT64).reshape(-1, 2)  # read-only
+    if _maybe_not_finite(joined) and not np.isfinite(floats).all():
         bad = next(name for (name, _), b in zip(fields, raw, strict=True)
                    if not np.isfinite(np.frombuffer(b, dtype=FLOAT64)).all())  # fmt: skip
         raise ProtocolError(f"{bad}: not finite")
@@ -280,7 +296,7 @@ def _robot_set(data: dict[str, Any], name: str, n: int) -> np.ndarray:
         raise ProtocolError(f"{name}: expected a list of robot indices")
     if value and not (value[0] >= 0 and value[-1] < n and all(map(int.__lt__, value, value[1:]))):
         raise ProtocolError(f"{name}: expected distinct robot indices in 0..{n - 1}, ascending")
-    return np.array(value, dtype=np.int64)
+    return np.array(value, dtype=np.int64) if value else NO_ROBOTS
 
 
 def _header(data: dict[str, Any]) -> Header:

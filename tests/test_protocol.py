@@ -266,6 +266,27 @@ def test_non_finite_numbers(kind: str, bad: float) -> None:
                 assert "not finite" in rejects(kind, pack(data))
 
 
+def test_finiteness_over_random_bit_patterns() -> None:
+    # NaNs with any payload and sign, both infinities, and finite values whose top byte is
+    # 0x7f or 0xff like theirs (|x| >= 2^1009), which the decoder's byte scan hands on to the
+    # exact check: each is accepted exactly when numpy calls it finite.
+    rng = np.random.default_rng(7)
+    patterns = rng.integers(0, 2**64, size=3000, dtype=np.uint64)
+    patterns[::2] |= np.uint64(0x7FF0 << 48)  # every exponent bit set: not finite
+    patterns[1::4] |= np.uint64(0x7F00 << 48)  # top byte 0x7f or 0xff, mostly finite
+    values = patterns.view("<f8")
+    assert 0 < np.isfinite(values[1::4]).sum() < values[1::4].size
+    for value in values:
+        floats = np.frombuffer(wire("state")["p"], "<f8").copy()
+        floats[1] = value
+        data = wire("state")
+        data["p"] = floats.tobytes()
+        if np.isfinite(value):
+            assert decode("state", pack(data)).p[0, 1] == value
+        else:
+            assert "not finite" in rejects("state", pack(data))
+
+
 def test_mismatched_shapes() -> None:
     # v has one row fewer than p: a State or Obstacles for a different N.
     for kind in ("state", "obstacles"):
