@@ -154,7 +154,8 @@ class Agent(Logic):
         self.state = state
         self.started = True
         sensed = state.sensed
-        self.senses = bool(sensed.size) and bool(np.any(sensed == self.robot))
+        # a list's `in`, not numpy's ==: one numpy call instead of two, each costly here
+        self.senses = bool(sensed.size) and self.robot in sensed.tolist()
         if not self.senses and not _older(state, self.sensing):
             # the sensing the state implies for a robot it does not list: no message comes
             self.sensing = Sensing(state.header, self.robot, *self.no_obstacle)

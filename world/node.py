@@ -126,6 +126,8 @@ class World(Logic):
         self.recorder_tally: Tally | None = None
         self.u = np.zeros((self.n, 2))
         self.have = np.zeros(self.n, dtype=bool)
+        # how many of self.have are set, counted so that a command needs no numpy reduction
+        self.commands_held = 0
         # The channel model (docs/latency.md): lockstep, each robot's command as the world
         # holds it (u = 0 until the first arrives). None: the fast path, no model at all.
         network = scenario.network_model()
@@ -203,10 +205,12 @@ class World(Logic):
         else:
             _, self.u[robot] = self.command_in[robot].receive(self.model.tick, message.u)
         self.have[robot] = True
-        if not self.have.all():
+        self.commands_held += 1
+        if self.commands_held < self.n:
             return []
         self.model.advance(self.u.copy())
         self.have[:] = False
+        self.commands_held = 0
         if self.model.tick >= self.total:
             return self.end(True, "complete")
         return self._observe()
