@@ -12,6 +12,7 @@ controller functions are row-wise bit-identical, so grouping never changes a num
 
 from __future__ import annotations
 
+import ctypes
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 
@@ -58,10 +59,34 @@ def close_loop(obs: Observation, scenario: Scenario) -> TickRecord:
     return TickRecord(obs, repulsion, adaptation, u)
 
 
+# glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_HEAP_KEPT_BYTES = 64 << 20
+
+
+def keep_freed_blocks() -> None:
+    """Let glibc reuse the loop's large freed blocks instead of returning them to the kernel.
+
+    At N = 100 a tick's neighbour step builds (N, N, 2) temporaries of 160 KB, and by default
+    glibc hands blocks that size back when they are freed (mmap threshold, heap trimming), so
+    every tick faulted them in again page by page: measured, the all-rows step took 1.5-3x
+    as long that way (docs/performance.md). It changes this process's allocator settings
+    only; a libc without ``mallopt`` is left as it is.
+    """
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError, TypeError):
+        return
+    mallopt(_M_MMAP_THRESHOLD, _HEAP_KEPT_BYTES)
+    mallopt(_M_TRIM_THRESHOLD, 2 * _HEAP_KEPT_BYTES)
+
+
 def simulate(
     scenario: Scenario, n_ticks: int | None = None, should_stop: Callable[[], bool] | None = None
 ) -> Iterator[TickRecord]:
     """Yield one record per tick, ``n_ticks`` of them (the scenario's duration by default)."""
+    keep_freed_blocks()
     model = scenario.network_model()
     if model.active:
         yield from _simulate_network(scenario, model, n_ticks, should_stop)
