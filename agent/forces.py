@@ -43,6 +43,15 @@ def _length(diff: np.ndarray) -> np.ndarray:
     return np.sqrt(square[..., 0] + square[..., 1])
 
 
+def _sum_over_j(terms: np.ndarray) -> np.ndarray:
+    """Sum per-pair vectors (n, N, 2) over j into (n, 2), adding in j order.
+
+    ``np.add.accumulate`` is sequential by definition, whatever the layout or the number of
+    rows, so a row's sum is the same sequence of additions alone or among all rows.
+    """
+    return np.add.accumulate(terms, axis=1)[:, -1]
+
+
 def _sum_rows(row: np.ndarray, terms: np.ndarray, n: int) -> np.ndarray:
     """Sum per-pair vectors (L, 2) into their rows (n, 2), adding in pair order.
 
@@ -99,21 +108,25 @@ def neighbour_force(
     k_d: float,
     ctrl: Controller,
 ) -> np.ndarray:
-    """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` of ``all_p`` (indices or a slice)."""
-    n = p.shape[0]
-    offsets = p[:, None] - all_p  # p_i - p_j, (n, N, 2)
+    """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` of ``all_p`` (indices or a slice).
+
+    Every pair (i, j) is evaluated and an unlinked one adds 0.0 (:func:`_sum_over_j`): for one
+    row that is fewer numpy calls than gathering the linked pairs, and a numpy call is most
+    of what a robot process pays for its step. The (n, N, 2) arrays are column-major
+    (order "F"), so that numpy's inner loops run over robots rather than over [x, y]: for
+    all rows, that is what keeps the dense form as fast as the gathered one.
+    """
+    offsets = np.subtract(p[:, None], all_p, order="F")  # p_i - p_j, (n, N, 2)
     distance = _length(offsets)
     j = np.arange(all_p.shape[0])
     linked = (distance <= r_alpha) & (j != j[rows, None])  # c_i^j (eqs. 2 and 15), j != i
-    row, col = np.nonzero(linked)
-    diff = offsets[row, col]
-    d = np.maximum(distance[row, col], MIN_DISTANCE)
+    d = np.maximum(distance, MIN_DISTANCE)
     k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
     # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md).
     scalar = (k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha)
-    attraction_repulsion = (scalar / d)[:, None] * diff
-    damping = ctrl.k_iv_j * (v[row] - all_v[col])
-    return _sum_rows(row, attraction_repulsion - damping, n)
+    damping = ctrl.k_iv_j * np.subtract(v[:, None], all_v, order="F")
+    terms = (scalar / d)[..., None] * offsets - damping
+    return _sum_over_j(np.where(linked[..., None], terms, 0.0))
 
 
 def target_gain(r_k: float, ctrl: Controller) -> float:
