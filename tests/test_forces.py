@@ -9,10 +9,18 @@ and a positive x component of the force is repulsion, a negative one attraction.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
-from agent.forces import neighbour_force, obstacle_force, target_force, target_gain
+from agent.forces import (
+    MIN_DISTANCE,
+    neighbour_force,
+    obstacle_force,
+    target_force,
+    target_gain,
+)
 from coordinator.adaptation import balance_gain, interaction_range
 from swarm.scenario import Controller
 
@@ -150,6 +158,51 @@ def test_neighbour_force_sums_over_neighbours_for_any_block_of_rows(ctrl: Contro
     f = neighbour_force(all_p[rows], all_v[rows], rows, all_p, all_v, r_alpha, k_d, ctrl)
     assert np.array_equal(f[0], ZERO)
     np.testing.assert_allclose(f[1], [-49.25, 10.36], rtol=1e-12)
+
+
+def _neighbour_sum_pair_by_pair(
+    all_p: np.ndarray, all_v: np.ndarray, i: int, r_alpha: float, k_d: float, ctrl: Controller
+) -> list[float]:
+    """Eq. 14 for robot i as a plain loop over its linked neighbours, in j order from 0.0,
+    with eq. 17's arithmetic in the same order on Python floats (IEEE doubles, as numpy's)."""
+    k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
+    total = [0.0, 0.0]
+    for j in range(len(all_p)):
+        ox, oy = all_p[i, 0] - all_p[j, 0], all_p[i, 1] - all_p[j, 1]
+        distance = math.sqrt(ox * ox + oy * oy)
+        if j == i or not distance <= r_alpha:
+            continue
+        d = max(distance, MIN_DISTANCE)
+        scale = ((k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha)) / d
+        for axis, offset in enumerate((ox, oy)):
+            damping = ctrl.k_iv_j * (all_v[i, axis] - all_v[j, axis])
+            total[axis] += scale * offset - damping
+    return total
+
+
+def test_neighbour_sum_is_the_linked_pairs_sum_exactly(ctrl: Controller) -> None:
+    # Every pair is evaluated and the unlinked ones add 0.0 (agent/forces.py), so the sum
+    # must equal the plain loop over linked neighbours exactly, for all rows at once and for
+    # each row alone (as a robot process passes it): random swarms with a robot exactly at
+    # r^alpha from another and two robots at one point.
+    rng = np.random.default_rng(3)
+    r_alpha, k_d = interaction_range(20.0, ctrl), balance_gain(20.0, ctrl)
+    for n in (2, 7, 40):
+        all_p = rng.uniform(0.0, 80.0, (n, 2)).round()  # whole metres: exact differences
+        all_v = rng.normal(0.0, 1.0, (n, 2))
+        all_p[1] = all_p[0] + (r_alpha, 0.0)  # exactly at r^alpha: linked (eq. 2 uses <=)
+        if n > 2:
+            all_p[2] = all_p[0]  # coincident
+        rows = np.arange(n)
+        block = neighbour_force(all_p, all_v, rows, all_p, all_v, r_alpha, k_d, ctrl)
+        for i in range(n):
+            expected = _neighbour_sum_pair_by_pair(all_p, all_v, i, r_alpha, k_d, ctrl)
+            alone = neighbour_force(
+                all_p[i : i + 1], all_v[i : i + 1], slice(i, i + 1), all_p, all_v, r_alpha,
+                k_d, ctrl,
+            )  # fmt: skip
+            assert block[i].tolist() == expected, (n, i)
+            assert alone[0].tolist() == expected, (n, i)
 
 
 # --- Eqs. 22-24: the target ----------------------------------------------------------------
