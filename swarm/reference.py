@@ -72,7 +72,8 @@ def keep_freed_blocks() -> None:
     glibc hands blocks that size back when they are freed (mmap threshold, heap trimming), so
     every tick faulted them in again page by page: measured, the all-rows step took 1.5-3x
     as long that way (docs/performance.md). It changes this process's allocator settings
-    only; a libc without ``mallopt`` is left as it is.
+    only: the process then keeps up to 128 MiB of freed memory for reuse instead of handing
+    it back. A libc without ``mallopt`` is left as it is.
     """
     try:
         mallopt = ctypes.CDLL(None).mallopt
