@@ -35,9 +35,9 @@ def _length(diff: np.ndarray) -> np.ndarray:
     """The length of each [x, y] along the last axis.
 
     Only IEEE-754 basic operations (no hypot, einsum or BLAS), so the bits are the same on
-    every conforming host, not just on this one. x^2 + y^2 is one addition of two views: a
-    robot process pays for every numpy call, and numpy's reduce over an axis of length 2
-    costs more than the add (docs/performance.md).
+    every conforming host, not just on this one. x^2 + y^2 is one addition of two views
+    rather than numpy's reduce over an axis of length 2, which sets up an iterator for two
+    numbers; a robot process pays for every numpy call.
     """
     square = diff * diff
     return np.sqrt(square[..., 0] + square[..., 1])
@@ -113,8 +113,9 @@ def neighbour_force(
     Every pair (i, j) is evaluated and an unlinked one adds 0.0 (:func:`_sum_over_j`): for one
     row that is fewer numpy calls than gathering the linked pairs, and a numpy call is most
     of what a robot process pays for its step. The (n, N, 2) arrays are column-major
-    (order "F"), so that numpy's inner loops run over robots rather than over [x, y]: for
-    all rows, that is what keeps the dense form as fast as the gathered one.
+    (order "F"), so that numpy's inner loops run over robots rather than over [x, y]; for
+    all rows that, and the reference's allocator setting (``keep_freed_blocks`` in
+    swarm/reference.py), keep the dense form as fast as the gathered one.
     """
     offsets = np.subtract(p[:, None], all_p, order="F")  # p_i - p_j, (n, N, 2)
     distance = _length(offsets)

@@ -243,8 +243,8 @@ def _maybe_not_finite(raw: bytes) -> bool:
     A NaN or an infinity has all 11 exponent bits set, so the top byte of its 8 is 0x7f or
     0xff. No finite value in a valid message comes near 2^1009, where that byte starts, so
     this byte scan (C-level, no numpy) decides almost every message; a hit is settled by
-    numpy. It replaced numpy's check on every state: a numpy call costs a robot process
-    tens of microseconds when its caches are cold (docs/performance.md).
+    numpy. It replaced numpy's check on every state; with the shared empty sensed array it
+    took ~15 us off a robot process's ~90 us decode (measured in place, docs/performance.md).
     """
     top = raw[7::8]
     return b"\x7f" in top or b"\xff" in top

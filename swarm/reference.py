@@ -70,8 +70,8 @@ def keep_freed_blocks() -> None:
 
     At N = 100 a tick's neighbour step builds (N, N, 2) temporaries of 160 KB, and by default
     glibc hands blocks that size back when they are freed (mmap threshold, heap trimming), so
-    every tick faulted them in again page by page: measured, the all-rows step took 1.5-3x
-    as long that way (docs/performance.md). It changes this process's allocator settings
+    every tick faulted them in again page by page: the all-rows step at N = 100 took ~2.9x
+    as long that way (bench/bench_neighbour_step.py). It changes this process's allocator settings
     only: the process then keeps up to 128 MiB of freed memory for reuse instead of handing
     it back. A libc without ``mallopt`` is left as it is.
     """
