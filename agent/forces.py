@@ -11,6 +11,7 @@ Symbols follow the paper; see docs/model.md for the mapping and the interpretati
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,23 @@ def _length(diff: np.ndarray) -> np.ndarray:
     """
     square = diff * diff
     return np.sqrt(square[..., 0] + square[..., 1])
+
+
+@functools.lru_cache(maxsize=64)
+def _not_self_block(start: int, stop: int, n_all: int) -> np.ndarray:
+    j = np.arange(n_all)
+    mask = j != j[start:stop, None]
+    mask.flags.writeable = False
+    return mask
+
+
+def _not_self(rows: np.ndarray | slice, n_all: int) -> np.ndarray:
+    """j != i for the rows (n, N): eq. 15 links a robot to others only. A robot process's
+    row (a slice) gets the same mask every tick, so it is built once."""
+    if isinstance(rows, slice):
+        return _not_self_block(rows.start, rows.stop, n_all)
+    j = np.arange(n_all)
+    return j != j[rows, None]
 
 
 def _sum_over_j(terms: np.ndarray) -> np.ndarray:
@@ -119,12 +137,13 @@ def neighbour_force(
     """
     offsets = np.subtract(p[:, None], all_p, order="F")  # p_i - p_j, (n, N, 2)
     distance = _length(offsets)
-    j = np.arange(all_p.shape[0])
-    linked = (distance <= r_alpha) & (j != j[rows, None])  # c_i^j (eqs. 2 and 15), j != i
+    linked = (distance <= r_alpha) & _not_self(rows, all_p.shape[0])  # c_i^j (eqs. 2, 15)
     d = np.maximum(distance, MIN_DISTANCE)
     k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
-    # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md).
-    scalar = (k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha)
+    # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md):
+    # (k1 / d + k_d) * k1 / d^2 - k2 * (d - r_1^alpha), with k1 / d computed once.
+    a = k1 / d
+    scalar = (a + k_d) * a / d - k2 * (d - ctrl.r1_alpha)
     damping = ctrl.k_iv_j * np.subtract(v[:, None], all_v, order="F")
     terms = (scalar / d)[..., None] * offsets - damping
     return _sum_over_j(np.where(linked[..., None], terms, 0.0))
@@ -147,12 +166,11 @@ def target_force(
     ctrl: Controller,
 ) -> np.ndarray:
     """Eqs. 22 and 23: f_i^t, shape (n, 2)."""
-    diff = p - target_p
-    distance = _length(diff)
+    toward = target_p - p  # -(p_i - p_t): eq. 23's direction, without a negation
     # Eq. 23's two branches share the direction, and its scale is k_t / r^tau inside r^tau and
     # k_t / d outside: k_t / max(d, r^tau), which also never divides by d = 0.
-    scale = k_t / np.maximum(distance, ctrl.r_tau)
-    return -scale[:, None] * diff - ctrl.k_iv_t * (v - target_v)
+    scale = k_t / np.maximum(_length(toward), ctrl.r_tau)
+    return scale[:, None] * toward - ctrl.k_iv_t * (v - target_v)
 
 
 def control(f_o: np.ndarray, f_j: np.ndarray, f_t: np.ndarray) -> np.ndarray:

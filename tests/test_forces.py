@@ -173,7 +173,8 @@ def _neighbour_sum_pair_by_pair(
         if j == i or not distance <= r_alpha:
             continue
         d = max(distance, MIN_DISTANCE)
-        scale = ((k1 / d + k_d) * k1 / (d * d) - k2 * (d - ctrl.r1_alpha)) / d
+        a = k1 / d  # agent/forces.py's order of operations, so that the sums match exactly
+        scale = ((a + k_d) * a / d - k2 * (d - ctrl.r1_alpha)) / d
         for axis, offset in enumerate((ox, oy)):
             damping = ctrl.k_iv_j * (all_v[i, axis] - all_v[j, axis])
             total[axis] += scale * offset - damping
