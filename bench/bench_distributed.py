@@ -1,6 +1,7 @@
 """Distributed lockstep benchmark: prints figures, asserts nothing.
 
-    python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 2000] [--no-full] [--no-dense]
+    python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 2000] [--no-full]
+                                      [--no-dense] [--repeat K]
 
 For each N it starts a router, the world (no recorder), the coordinator and N agent
 processes, and reports: lockstep ticks/s, start-up time (first process spawned -> first
@@ -13,6 +14,8 @@ where no robot senses an obstacle yet. The "dense" rows (--no-dense to skip) set
 1,000 m, so every robot senses every obstacle in every tick and the protocol sends all
 3N + 3 messages: the worst case. The baseline, measured in the same run with the same Zenoh
 runtime settings as the nodes, is the round trip through the router between two clients.
+--repeat K runs every row K times in K rounds (each with its own baseline) and ends with each
+row's median, checked against the issue's targets (N = 4 whole run, N = 100).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import json
 import os
 import re
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -196,27 +200,22 @@ def bench(n: int, ticks: int, extra: list[str]) -> dict[str, float]:
             "cpu_ms_per_tick": per_tick}  # fmt: skip
 
 
+TARGETS = {(4, "sparse"): 1000.0, (100, "sparse"): 50.0}  # ticks/s, issue 3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 16, 64, 100])
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--no-full", action="store_true", help="N = 4: --ticks, not all 60,000")
     parser.add_argument("--no-dense", action="store_true", help="skip the every-robot-senses rows")
+    parser.add_argument("--repeat", type=int, default=1, metavar="K",
+                        help="run every row K times, in K interleaved rounds, and summarise "
+                        "each row by its median: this machine's speed drifts by 10-20 %% "
+                        "within minutes")  # fmt: skip
     args = parser.parse_args()
     # The baseline uses the Zenoh runtime settings every node uses (swarm.runtime).
     use_zenoh_runtime()
-    port = free_port()
-    router = start_router(port)
-    try:
-        rtt = round_trip_us(port)
-    finally:
-        router.terminate()
-        router.wait(10)
-    print(f"baseline: Zenoh round trip through the router (2 client processes): {rtt:.0f} us "
-          f"median; a lockstep tick that nobody senses in is 2 hops = 1 round trip -> at most "
-          f"{1e6 / rtt:,.0f} ticks/s with zero compute", flush=True)  # fmt: skip
-    print(f"{'N':>4} {'case':>7} {'ticks':>6} {'ticks/s':>8} {'start-up s':>11} "
-          f"{'peak RSS MiB':>13} {'private MiB':>12}", flush=True)  # fmt: skip
 
     def ticks_for(n: int) -> int:  # the large runs are slow: a fifth of the ticks
         return args.ticks if n <= 16 else max(100, args.ticks // 5)
@@ -228,12 +227,43 @@ def main() -> None:
     ]
     if not args.no_dense:
         rows += [(n, "dense", ticks_for(n), DENSE) for n in (min(args.robots), max(args.robots))]
-    for n, case, ticks, extra in rows:
-        r = bench(n, ticks, extra)
-        cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())
-        print(f"{r['n']:>4} {case:>7} {ticks:>6} {r['ticks_per_s']:>8,.0f} {r['startup_s']:>11.1f} "
-              f"{r['peak_rss_mib']:>13.1f} {r['private_mib']:>12.1f}   CPU ms/tick: {cpu}",
+    rates: dict[tuple[int, str], list[float]] = {(n, case): [] for n, case, _, _ in rows}
+    trips: list[float] = []
+    for round_ in range(1, max(args.repeat, 1) + 1):
+        port = free_port()
+        router = start_router(port)
+        try:
+            trips.append(round_trip_us(port))
+        finally:
+            router.terminate()
+            router.wait(10)
+        label = f" (round {round_} of {args.repeat})" if args.repeat > 1 else ""
+        print(f"baseline{label}: Zenoh round trip through the router (2 client processes): "
+              f"{trips[-1]:.0f} us median; a lockstep tick that nobody senses in is 2 hops = "
+              f"1 round trip -> at most {1e6 / trips[-1]:,.0f} ticks/s with zero compute",
               flush=True)  # fmt: skip
+        print(f"{'N':>4} {'case':>7} {'ticks':>6} {'ticks/s':>8} {'start-up s':>11} "
+              f"{'peak RSS MiB':>13} {'private MiB':>12}", flush=True)  # fmt: skip
+        for n, case, ticks, extra in rows:
+            r = bench(n, ticks, extra)
+            rates[(n, case)].append(r["ticks_per_s"])
+            cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())
+            print(f"{r['n']:>4} {case:>7} {ticks:>6} {r['ticks_per_s']:>8,.0f} "
+                  f"{r['startup_s']:>11.1f} {r['peak_rss_mib']:>13.1f} "
+                  f"{r['private_mib']:>12.1f}   CPU ms/tick: {cpu}", flush=True)  # fmt: skip
+    if args.repeat > 1:
+        print(
+            f"\nsummary of {args.repeat} rounds (baseline round trip "
+            f"{statistics.median(trips):.0f} us median, {min(trips):.0f}-{max(trips):.0f}):"
+        )
+        for (n, case), values in rates.items():
+            line = (f"{n:>4} {case:>7}  median {statistics.median(values):>7,.0f} ticks/s  "
+                    f"(runs: {', '.join(f'{v:,.0f}' for v in values)})")  # fmt: skip
+            target = TARGETS.get((n, case))
+            if target is not None and (n != 4 or not args.no_full):
+                verdict = "met" if statistics.median(values) >= target else "NOT met"
+                line += f"  target >= {target:,.0f}: {verdict} by the median"
+            print(line, flush=True)
 
 
 if __name__ == "__main__":
