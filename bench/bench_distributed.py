@@ -30,6 +30,7 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Any
 
 from swarm.launcher import start_zygote, stop_zygote
 from swarm.runtime import use_zenoh_runtime
@@ -67,6 +68,24 @@ def start_router(port: int) -> subprocess.Popen[str]:
     return proc
 
 
+def _await_route(pub: Any, sub: Any, timeout: float = 20.0) -> None:
+    """Ping until the echo answers, then drop the extra answers.
+
+    The echo's "ready" says its subscription is declared, not that the router has it yet: a
+    ping sent before that has no route and is dropped, and a blocking receive would wait for
+    its answer forever (it did, in the fourth round of a --repeat run)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pub.put(b"x" * 64)
+        time.sleep(0.02)
+        if sub.try_recv() is not None:
+            time.sleep(0.1)
+            while sub.try_recv() is not None:
+                pass
+            return
+    raise SystemExit(f"baseline: the echo process did not answer within {timeout:g} s")
+
+
 def round_trip_us(port: int, n: int = 2000) -> float:
     import zenoh
 
@@ -81,6 +100,7 @@ def round_trip_us(port: int, n: int = 2000) -> float:
     s = zenoh.open(c)
     pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
     sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(64))
+    _await_route(pub, sub)
     times = []
     for i in range(n + 200):
         t0 = time.perf_counter()
