@@ -45,10 +45,12 @@ def _length(diff: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _not_self_block(start: int, stop: int, n_all: int) -> np.ndarray:
+def _not_self_block(
+    start: int | None, stop: int | None, step: int | None, n_all: int
+) -> np.ndarray:
     j = np.arange(n_all)
-    mask = j != j[start:stop, None]
-    mask.flags.writeable = False
+    mask = j != j[start:stop:step, None]
+    mask.flags.writeable = False  # shared by every call with these rows
     return mask
 
 
@@ -56,7 +58,7 @@ def _not_self(rows: np.ndarray | slice, n_all: int) -> np.ndarray:
     """j != i for the rows (n, N): eq. 15 links a robot to others only. A robot process's
     row (a slice) gets the same mask every tick, so it is built once."""
     if isinstance(rows, slice):
-        return _not_self_block(rows.start, rows.stop, n_all)
+        return _not_self_block(rows.start, rows.stop, rows.step, n_all)
     j = np.arange(n_all)
     return j != j[rows, None]
 

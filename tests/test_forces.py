@@ -206,6 +206,21 @@ def test_neighbour_sum_is_the_linked_pairs_sum_exactly(ctrl: Controller) -> None
             assert alone[0].tolist() == expected, (n, i)
 
 
+def test_neighbour_force_of_a_slice_equals_that_of_its_index_array(ctrl: Controller) -> None:
+    # A slice's j != i mask is cached per (start, stop, step, N): a stepped slice must still
+    # exclude each of its own robots, not those of the contiguous block.
+    rng = np.random.default_rng(5)
+    all_p, all_v = rng.uniform(0.0, 30.0, (9, 2)), rng.normal(0.0, 1.0, (9, 2))
+    r_alpha, k_d = interaction_range(20.0, ctrl), balance_gain(20.0, ctrl)
+    for rows in (slice(1, 8, 3), slice(None), slice(4, 5)):
+        index = np.arange(9)[rows]
+        by_slice = neighbour_force(all_p[rows], all_v[rows], rows, all_p, all_v, r_alpha, k_d,
+                                   ctrl)  # fmt: skip
+        by_index = neighbour_force(all_p[index], all_v[index], index, all_p, all_v, r_alpha,
+                                   k_d, ctrl)  # fmt: skip
+        assert by_slice.tolist() == by_index.tolist(), rows
+
+
 # --- Eqs. 22-24: the target ----------------------------------------------------------------
 
 
