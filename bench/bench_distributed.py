@@ -98,19 +98,24 @@ def round_trip_us(port: int, n: int = 2000) -> float:
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps([endpoint]))
     s = zenoh.open(c)
-    pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
-    sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(64))
-    _await_route(pub, sub)
     times = []
-    for i in range(n + 200):
-        t0 = time.perf_counter()
-        pub.put(b"x" * 64)
-        sub.recv()
-        if i >= 200:
-            times.append(time.perf_counter() - t0)
-    pub.put(b"stop")
-    echo.wait(10)
-    s.close()
+    try:
+        pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK)
+        sub = s.declare_subscriber("bench/pong", zenoh.handlers.FifoChannel(64))
+        _await_route(pub, sub)
+        for i in range(n + 200):
+            t0 = time.perf_counter()
+            pub.put(b"x" * 64)
+            sub.recv()
+            if i >= 200:
+                times.append(time.perf_counter() - t0)
+        pub.put(b"stop")
+        echo.wait(10)
+    finally:  # an echo that never answered would otherwise outlive the benchmark
+        if echo.poll() is None:
+            echo.kill()
+            echo.wait()
+        s.close()
     times.sort()
     return times[len(times) // 2] * 1e6
 
@@ -234,6 +239,8 @@ def main() -> None:
                         "each row by its median: this machine's speed drifts by 10-20 %% "
                         "within minutes")  # fmt: skip
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error(f"--repeat {args.repeat}: expected at least 1 round")
     # The baseline uses the Zenoh runtime settings every node uses (swarm.runtime).
     use_zenoh_runtime()
 
@@ -249,7 +256,7 @@ def main() -> None:
         rows += [(n, "dense", ticks_for(n), DENSE) for n in (min(args.robots), max(args.robots))]
     rates: dict[tuple[int, str], list[float]] = {(n, case): [] for n, case, _, _ in rows}
     trips: list[float] = []
-    for round_ in range(1, max(args.repeat, 1) + 1):
+    for round_ in range(1, args.repeat + 1):
         port = free_port()
         router = start_router(port)
         try:
