@@ -44,23 +44,22 @@ def _length(diff: np.ndarray) -> np.ndarray:
     return np.sqrt(square[..., 0] + square[..., 1])
 
 
-@functools.lru_cache(maxsize=64)
-def _not_self_block(
-    start: int | None, stop: int | None, step: int | None, n_all: int
-) -> np.ndarray:
-    j = np.arange(n_all)
-    mask = j != j[start:stop:step, None]
-    mask.flags.writeable = False  # shared by every call with these rows
-    return mask
-
-
 def _not_self(rows: np.ndarray | slice, n_all: int) -> np.ndarray:
     """j != i for the rows (n, N): eq. 15 links a robot to others only. A robot process's
-    row (a slice) gets the same mask every tick, so it is built once."""
+    row (a slice) gets the same mask every tick, so a slice's is built once."""
     if isinstance(rows, slice):
-        return _not_self_block(rows.start, rows.stop, rows.step, n_all)
+        return _not_self_of_slice(rows.start, rows.stop, rows.step, n_all)
     j = np.arange(n_all)
     return j != j[rows, None]
+
+
+@functools.lru_cache(maxsize=64)
+def _not_self_of_slice(
+    start: int | None, stop: int | None, step: int | None, n_all: int
+) -> np.ndarray:
+    mask = _not_self(np.arange(n_all)[start:stop:step], n_all)
+    mask.flags.writeable = False  # shared by every call with these rows
+    return mask
 
 
 def _sum_over_j(terms: np.ndarray) -> np.ndarray:
