@@ -18,7 +18,7 @@ from agent.forces import (
     target_gain,
 )
 from coordinator.adaptation import Adaptation
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 
 def repulsion_step(

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 # Robots and obstacles are points, so a distance of exactly zero has no direction. Clamping
 # keeps the arithmetic finite; the analysis reports any such approach as a collision.

@@ -3,7 +3,7 @@
 It knows what the paper's robot knows: the shared state and target, the obstacles it senses
 (from the world, on its own key, sent only in ticks where it senses one: the state's
 ``sensed`` list says which) and the coordinator's r_k^alpha (implied by that list when nobody
-senses anything, see ``swarm.tracing.rk_omitted``). Its two steps call
+senses anything, see ``swarm.sim.tracing.rk_omitted``). Its two steps call
 :func:`agent.controller.repulsion_step` and :func:`agent.controller.command_step` on its own
 row, the same functions the reference calls on all rows, so lockstep is bit-identical.
 """
@@ -20,11 +20,10 @@ import numpy as np
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, unsensed
-from swarm.inject import Injector
-from swarm.keys import Keys
-from swarm.network import FIRST_MESSAGE, Inbox, predict_positions
-from swarm.protocol import End, Header, Rk, Sensing, State, Tally
-from swarm.runtime import (
+from swarm.channel.inject import Injector
+from swarm.channel.model import FIRST_MESSAGE, Inbox, predict_positions
+from swarm.sim.tracing import WORLD, agent_name, command_message, repulsion_message, rk_omitted
+from swarm.transport.runtime import (
     EXIT_OK,
     Handler,
     Inbound,
@@ -43,7 +42,8 @@ from swarm.runtime import (
     run_from_args,
     wait_for,
 )
-from swarm.tracing import WORLD, agent_name, command_message, repulsion_message, rk_omitted
+from swarm.wire.keys import Keys
+from swarm.wire.messages import End, Header, Rk, Sensing, State, Tally
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
@@ -309,7 +309,7 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
-    from swarm.errors import UserError
+    from swarm.config.errors import UserError
 
     env = environment()
     if args.id is not None and args.id < 0:

@@ -32,9 +32,9 @@ import sys
 import time
 from typing import Any
 
-from swarm.launcher import start_zygote, stop_zygote
-from swarm.runtime import use_zenoh_runtime
-from swarm.scenario import load_scenario
+from swarm.cli.launcher import start_zygote, stop_zygote
+from swarm.config.scenario import load_scenario
+from swarm.transport.runtime import use_zenoh_runtime
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 ECHO = r"""
@@ -241,7 +241,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.repeat < 1:
         parser.error(f"--repeat {args.repeat}: expected at least 1 round")
-    # The baseline uses the Zenoh runtime settings every node uses (swarm.runtime).
+    # The baseline uses the Zenoh runtime settings every node uses (swarm.transport.runtime).
     use_zenoh_runtime()
 
     def ticks_for(n: int) -> int:  # the large runs are slow: a fifth of the ticks

@@ -1,5 +1,5 @@
 """Eq. 14's step for all rows, with glibc's allocator defaults and with the reference's
-setting (`swarm.reference.keep_freed_blocks`): prints figures, asserts nothing.
+setting (`swarm.sim.reference.keep_freed_blocks`): prints figures, asserts nothing.
 
     python bench/bench_neighbour_step.py
 
@@ -27,8 +27,8 @@ def measure(robots: int, mode: str) -> float:
 
     from agent.forces import neighbour_force
     from coordinator.adaptation import unsensed
-    from swarm.reference import keep_freed_blocks
-    from swarm.scenario import load_scenario
+    from swarm.config.scenario import load_scenario
+    from swarm.sim.reference import keep_freed_blocks
     from world.model import WorldModel
 
     if mode == "keep_freed_blocks":

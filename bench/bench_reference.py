@@ -4,7 +4,7 @@
 
 - baseline: the cost of one small numpy ufunc call on this machine, measured now, so the
   figures below can be read as "numpy calls per tick" on any machine;
-- ticks/s of the closed loop (`swarm.reference.simulate`) at N = 4 (paper-fig5, the full run,
+- ticks/s of the closed loop (`swarm.sim.reference.simulate`) at N = 4 (paper-fig5, the full run,
   obstacles included) and N = 16, 100 (paper-fig5 scaled with --robots);
 - ticks/s of `swarm simulate` end to end, trace writing included, for the same cases.
 """
@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swarm.reference import simulate
-from swarm.scenario import load_scenario, with_network_flags
+from swarm.config.scenario import load_scenario, with_network_flags
+from swarm.sim.reference import simulate
 
 CASES = ((4, None), (16, 3000), (100, 3000))  # (robots, ticks; None = the whole scenario)
 NETWORKS = (  # channel-model cases of docs/latency.md, "Cost"

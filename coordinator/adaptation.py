@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,10 @@ from dataclasses import replace
 import numpy as np
 
 from coordinator.adaptation import adapt
-from swarm.inject import Injector
-from swarm.keys import Keys
-from swarm.network import Inbox
-from swarm.protocol import End, Header, Repulsion, State, Tally
-from swarm.runtime import (
+from swarm.channel.inject import Injector
+from swarm.channel.model import Inbox
+from swarm.sim.tracing import COORDINATOR, WORLD, rk_message, rk_omitted
+from swarm.transport.runtime import (
     EXIT_OK,
     Handler,
     Inbound,
@@ -43,7 +42,8 @@ from swarm.runtime import (
     node_main,
     run_from_args,
 )
-from swarm.tracing import COORDINATOR, WORLD, rk_message, rk_omitted
+from swarm.wire.keys import Keys
+from swarm.wire.messages import End, Header, Repulsion, State, Tally
 
 
 class Coordinator(Logic):

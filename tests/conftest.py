@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 
 @pytest.fixture

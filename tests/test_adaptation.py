@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from coordinator.adaptation import Adaptation, adapt, desired_distance, in_formation
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 
 def test_no_obstacle_sensed_gives_exactly_r0(ctrl: Controller) -> None:

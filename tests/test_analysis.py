@@ -1,4 +1,4 @@
-"""Each metric of swarm.analysis on small hand-built runs with hand-computed answers."""
+"""Each metric of swarm.analysis.metrics on small hand-built runs with hand-computed answers."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.analysis import EXTRA_KEYS, KEYS, analyze, intervals, tick_series
+from swarm.analysis.metrics import EXTRA_KEYS, KEYS, analyze, intervals, tick_series
 from swarm.cli import main
-from swarm.tracereader import RunData
+from swarm.trace.reader import RunData
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "trace-format.md"
 

@@ -4,7 +4,7 @@ The per-robot path is what the distributed nodes do: each agent runs
 :func:`agent.controller.repulsion_step` on its own row with only the obstacles it senses
 (as :func:`world.model.sensed_by` gives them to it), the coordinator runs eq. 19-21 on the
 per-robot sums in robot order, and each agent runs :func:`agent.controller.command_step` on
-``np.array([i])``. The reference is :func:`swarm.reference.close_loop` on all rows at once.
+``np.array([i])``. The reference is :func:`swarm.sim.reference.close_loop` on all rows at once.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import pytest
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
-from swarm.protocol import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
-from swarm.reference import TickRecord, close_loop, simulate
-from swarm.scenario import Scenario, validate_scenario
-from swarm.tracing import sensing_robots
+from swarm.config.scenario import Scenario, validate_scenario
+from swarm.sim.reference import TickRecord, close_loop, simulate
+from swarm.sim.tracing import sensing_robots
+from swarm.wire.messages import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
 from world.model import Observation, sensed_by
 from world.sensing import sense_obstacles
 

@@ -14,7 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from swarm.cli import main
-from swarm.scenario import builtin_names, load_scenario
+from swarm.config.scenario import builtin_names, load_scenario
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
 

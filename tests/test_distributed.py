@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swarm.analysis import analyze
-from swarm.scenario import builtin_names
-from swarm.tracereader import read_run
+from swarm.analysis.metrics import analyze
+from swarm.config.scenario import builtin_names
+from swarm.trace.reader import read_run
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 RUN_TIMEOUT_S = 120

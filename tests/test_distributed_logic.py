@@ -16,10 +16,10 @@ import zenoh
 from agent.node import Agent
 from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
-from swarm.keys import Keys
-from swarm.protocol import SCHEMA_VERSION, Command, End, Header, Repulsion, Tally, decode, encode
-from swarm.reference import simulate
-from swarm.runtime import (
+from swarm.config.scenario import load_scenario, with_network_flags
+from swarm.sim.reference import simulate
+from swarm.sim.tracing import sensing_robots
+from swarm.transport.runtime import (
     Inbound,
     Logic,
     Net,
@@ -30,8 +30,17 @@ from swarm.runtime import (
     Runtime,
     drive,
 )
-from swarm.scenario import load_scenario, with_network_flags
-from swarm.tracing import sensing_robots
+from swarm.wire.keys import Keys
+from swarm.wire.messages import (
+    SCHEMA_VERSION,
+    Command,
+    End,
+    Header,
+    Repulsion,
+    Tally,
+    decode,
+    encode,
+)
 from world.node import RECORDER_GRACE_S, World
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.compare import compare_runs
-from swarm.tracereader import read_run
+from swarm.analysis.compare import compare_runs
+from swarm.trace.reader import read_run
 from tests.test_distributed import gone, node_pids, simulate, swarm_run
 
 FIG5 = ["paper-fig5", "--duration", "3"]

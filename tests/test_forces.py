@@ -22,7 +22,7 @@ from agent.forces import (
     target_gain,
 )
 from coordinator.adaptation import balance_gain, interaction_range
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 
 ZERO = np.zeros(2)
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm.reference import simulate
-from swarm.scenario import load_scenario
+from swarm.config.scenario import load_scenario
+from swarm.sim.reference import simulate
 
 ROBOT_TOLERANCE_M = 0.5  # docs/model.md: 2.5 % of r_0^alpha
 CENTROID_TOLERANCE_M = 0.05

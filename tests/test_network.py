@@ -21,8 +21,7 @@ from mcap.reader import make_reader
 
 from agent.controller import command_step, repulsion_step
 from coordinator.adaptation import Adaptation, adapt
-from swarm.cli import main
-from swarm.network import (
+from swarm.channel.model import (
     CHANNELS,
     FIRST_MESSAGE,
     NO_MESSAGE,
@@ -37,16 +36,17 @@ from swarm.network import (
     predict_positions,
     uniforms,
 )
-from swarm.protocol import Header, Sensing, State, decode, encode
-from swarm.reference import TickRecord, close_loop, simulate
-from swarm.scenario import (
+from swarm.cli import main
+from swarm.config.scenario import (
     Scenario,
     ScenarioError,
     load_scenario,
     validate_scenario,
     with_network_flags,
 )
-from swarm.tracing import sensing_robots
+from swarm.sim.reference import TickRecord, close_loop, simulate
+from swarm.sim.tracing import sensing_robots
+from swarm.wire.messages import Header, Sensing, State, decode, encode
 from world.dynamics import integrate
 from world.model import WorldModel, sensed_by
 

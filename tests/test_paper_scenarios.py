@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from swarm.analysis import analyze
+from swarm.analysis.metrics import analyze
 from swarm.cli import main
-from swarm.scenario import builtin_names, load_scenario
-from swarm.tracereader import read_run
+from swarm.config.scenario import builtin_names, load_scenario
+from swarm.trace.reader import read_run
 
 R0, R1, R_TAU = 20.0, 10.0, 50.0
 PAPER = ("paper-fig5", "paper-fig7", "paper-fig9")

@@ -1,6 +1,6 @@
-"""swarm.protocol: every message round-trips; every malformed payload is a ProtocolError.
+"""swarm.wire.messages: every message round-trips; every malformed payload is a ProtocolError.
 
-And swarm.keys: every key maps back to its kind, foreign keys to None, bad run ids are refused.
+And swarm.wire.keys: every key maps back to its kind, foreign keys to None, bad run ids are refused.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from swarm.keys import Keys, valid_run_id
-from swarm.protocol import (
+from swarm.wire.keys import Keys, valid_run_id
+from swarm.wire.messages import (
     KINDS,
     SCHEMA_VERSION,
     Command,
@@ -399,7 +399,7 @@ def test_fuzz_decode_only_raises_protocol_error() -> None:
     assert 0 < accepted < 3000
 
 
-# --- swarm.keys ---------------------------------------------------------------------------
+# --- swarm.wire.keys ---------------------------------------------------------------------------
 
 
 def test_kind_of_every_key() -> None:

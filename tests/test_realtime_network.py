@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.netstats import latency_stats, net_decisions
-from swarm.network import NetworkModel
-from swarm.tracereader import read_run
+from swarm.analysis.netstats import latency_stats, net_decisions
+from swarm.channel.model import NetworkModel
+from swarm.trace.reader import read_run
 from tests.test_distributed import SWARM, gone, node_pids, simulate, swarm_run
 
 SPEED = 2.0

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from agent.forces import neighbour_force, target_force, target_gain
-from agent.stability import (
+from coordinator.adaptation import balance_gain, interaction_range
+from swarm.analysis.stability import (
     critical_delay,
     hexagon,
     linearise,
@@ -22,8 +23,7 @@ from agent.stability import (
     sampled_spectral_radius,
     undelayed_stable,
 )
-from coordinator.adaptation import balance_gain, interaction_range
-from swarm.scenario import Controller
+from swarm.config.scenario import Controller
 from world.dynamics import integrate
 
 FORMATIONS = {"rhombus": rhombus(20.0), "hexagon": hexagon(20.0)}

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.analysis import EXTRA_KEYS, KEYS
-from swarm.cli import main
-from swarm.netstats import latency_stats
-from swarm.sweep import (
+from swarm.analysis.metrics import EXTRA_KEYS, KEYS
+from swarm.analysis.netstats import latency_stats
+from swarm.analysis.sweep import (
     DelayAxis,
     LossAxis,
     SweepError,
@@ -21,7 +20,8 @@ from swarm.sweep import (
     parse_delay_list,
     parse_loss_list,
 )
-from swarm.sweep_cmd import JSON_KEYS
+from swarm.cli import main
+from swarm.cli.sweep import JSON_KEYS
 
 # Two robots 22 m apart (the equilibrium is 20 m), no obstacles, a far target. The theory's
 # critical state delay for the pair is 0.3371 s, first unstable at 34 ticks (dt = 0.01).

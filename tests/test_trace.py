@@ -18,15 +18,15 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from swarm.cli import main
-from swarm.errors import UserError
-from swarm.keys import Keys
-from swarm.protocol import Header, Rk, State
-from swarm.reference import simulate
-from swarm.scenario import load_scenario
-from swarm.scene import SCENE_UPDATE_JSONSCHEMA
-from swarm.trace import METADATA_NAME, TraceWriter
-from swarm.tracereader import read_run
-from swarm.tracing import sensing_robots, tick_messages
+from swarm.config.errors import UserError
+from swarm.config.scenario import load_scenario
+from swarm.sim.reference import simulate
+from swarm.sim.tracing import sensing_robots, tick_messages
+from swarm.trace.reader import read_run
+from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
+from swarm.trace.writer import METADATA_NAME, TraceWriter
+from swarm.wire.keys import Keys
+from swarm.wire.messages import Header, Rk, State
 
 DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
 RUN_ID = "trace-test"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarm.scenario import Mover, validate_scenario
+from swarm.config.scenario import Mover, validate_scenario
 from world.dynamics import integrate
 from world.model import WorldModel, sensed_by
 from world.motion import Movers

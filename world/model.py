@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.scenario import Scenario
+from swarm.config.scenario import Scenario
 from world.dynamics import integrate
 from world.motion import Movers, target_at
 from world.sensing import sense_obstacles

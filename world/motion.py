@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarm.scenario import Mover
+from swarm.config.scenario import Mover
 
 
 @dataclass(frozen=True)

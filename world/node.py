@@ -17,11 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from swarm.inject import Injector
-from swarm.keys import Keys
-from swarm.network import Inbox
-from swarm.protocol import DATA_KINDS, KINDS, End, Header, Tally
-from swarm.runtime import (
+from swarm.channel.inject import Injector
+from swarm.channel.model import Inbox
+from swarm.sim.tracing import COORDINATOR, RECORDER, WORLD, agent_name, world_messages
+from swarm.transport.runtime import (
     EXIT_FAILED,
     EXIT_OK,
     Handler,
@@ -42,7 +41,8 @@ from swarm.runtime import (
     node_main,
     run_from_args,
 )
-from swarm.tracing import COORDINATOR, RECORDER, WORLD, agent_name, world_messages
+from swarm.wire.keys import Keys
+from swarm.wire.messages import DATA_KINDS, KINDS, End, Header, Tally
 from world.model import WorldModel
 
 RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
@@ -445,8 +445,8 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from swarm.cli import scenario_from_args
-    from swarm.errors import UserError
+    from swarm.cli.main import scenario_from_args
+    from swarm.config.errors import UserError
 
     env = environment()
     loaded = scenario_from_args(args)

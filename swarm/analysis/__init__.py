@@ -1,0 +1,1 @@
+"""analysis layer (docs/architecture.md)."""

@@ -1,0 +1,106 @@
+"""Injected versus measured latency per channel, from a trace (``swarm analyze``'s ``latency``).
+
+Three numbers per channel class (state, rk, repulsion, command), all in wall seconds:
+
+- ``injected_s``: the delay the receiver's channel model held each delivered message
+  (``delay_s / speed``), from the ``net`` decisions (realtime runs with a channel model);
+- ``measured_s``: from the sender's stamp to the release to the receiver's logic, from the
+  same decisions: the injected delay plus the real Zenoh latency and queueing;
+- ``transport_s``: ``log_time - publish_time`` of the data messages in the trace, i.e. the
+  sender-to-recorder latency (the recorder receives every message undelayed).
+
+and ``loss_rate`` = lost / decided. Sensing counts with state: one decision covers the pair.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+
+from swarm.config.errors import UserError
+from swarm.wire.keys import Keys
+from swarm.wire.messages import NET_CHANNELS, Net, ProtocolError, decode
+
+CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repulsion",
+            "command": "command"}  # fmt: skip
+
+
+def _kind(topic: str) -> str | None:
+    parts = topic.split("/")
+    if len(parts) < 3:
+        return None
+    try:
+        return Keys(parts[1]).kind_of(topic)
+    except ValueError:
+        return None
+
+
+def percentiles(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    a = np.asarray(values, dtype=float)
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"n": int(a.size), "p50": round(float(p50), 9), "p99": round(float(p99), 9),
+            "max": round(float(a.max()), 9)}  # fmt: skip
+
+
+def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
+    """The trace's valid net messages, and the transport latency (s) per channel class."""
+    nets: list[Net] = []
+    transport: dict[str, list[float]] = {c: [] for c in NET_CHANNELS}
+    try:
+        with Path(path).open("rb") as f:
+            for _, channel, message in make_reader(f).iter_messages():
+                kind = _kind(channel.topic)
+                if kind == "net":
+                    try:
+                        net = decode("net", message.data)
+                    except ProtocolError:
+                        continue
+                    nets.append(net)  # type: ignore[arg-type]
+                elif kind in CLASS_OF:
+                    latency = (message.log_time - message.publish_time) / 1e9
+                    transport[CLASS_OF[kind]].append(latency)
+    except OSError as exc:
+        raise UserError(f"{path}: {exc.strerror or exc}") from None
+    return nets, transport
+
+
+def latency_stats(path: str | Path) -> dict[str, Any] | None:
+    """``{channel: {decided, lost, loss_rate, injected_s, measured_s, transport_s}}``;
+    None when the trace holds no net decisions (lockstep, or no channel model)."""
+    nets, transport = net_decisions(path)
+    if not nets:
+        return None
+    out: dict[str, Any] = {}
+    for channel in NET_CHANNELS:
+        decided = lost = 0
+        injected: list[float] = []
+        measured: list[float] = []
+        for net in nets:
+            for c, was_lost, inj, meas in zip(
+                net.channels, net.lost, net.injected_s, net.measured_s, strict=True
+            ):
+                if c != channel:
+                    continue
+                decided += 1
+                if was_lost:
+                    lost += 1
+                    continue
+                injected.append(inj)
+                if meas >= 0.0:
+                    measured.append(meas)
+        if not decided:
+            continue
+        out[channel] = {
+            "decided": decided,
+            "lost": lost,
+            "loss_rate": round(lost / decided, 9),
+            "injected_s": percentiles(injected),
+            "measured_s": percentiles(measured),
+            "transport_s": percentiles(transport[channel]),
+        }
+    return out

@@ -1,0 +1,223 @@
+"""The figures of a run, in the manner of the paper's Figs. 5-9.
+
+Figures are built as bare :class:`matplotlib.figure.Figure` objects, never through pyplot, so
+PNGs render with the Agg canvas and no global backend or window state is touched.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+from swarm.analysis.metrics import TickSeries, tick_series
+from swarm.trace.reader import RunData
+from swarm.trace.scene import neighbour_pairs
+
+MAX_POINTS = 4000  # per drawn line; more is invisible at this size and slow for N = 100
+SNAPSHOTS = 6  # formation drawn at this many instants
+DPI = 130
+SHRINK_COLOR = "#f4a261"
+SPLIT_COLOR = "#c1121f"  # clearly apart from the shrink colour
+BROKEN_COLOR = "#6c757d"
+
+
+def _stride(t: int) -> int:
+    return max(1, t // MAX_POINTS)
+
+
+def _snapshot_ticks(run: RunData, analysis: dict[str, Any]) -> list[int]:
+    """Evenly spaced instants plus the closest approach to an obstacle, keeping only those
+    whose formations do not overlap on the plot (the last instant always stays)."""
+    candidates = np.linspace(0, run.n_ticks - 1, SNAPSHOTS).round().astype(int).tolist()
+    when = analysis.get("min_obstacle_distance_time_s")
+    if when is not None:
+        candidates.append(min(run.n_ticks - 1, int(np.searchsorted(run.t, when))))
+    centre = run.p.mean(axis=1)
+    reach = np.linalg.norm(run.p - centre[:, None], axis=-1).max(axis=1)
+
+    def apart(a: int, b: int) -> bool:
+        return float(np.linalg.norm(centre[a] - centre[b])) > 1.1 * (reach[a] + reach[b])
+
+    kept: list[int] = []
+    for k in sorted(set(candidates)):
+        if all(apart(k, other) for other in kept):
+            kept.append(k)
+    last = run.n_ticks - 1
+    if last not in kept:
+        kept = [k for k in kept if apart(k, last)] + [last]
+    return sorted(set(kept))
+
+
+def _extent(run: RunData) -> tuple[float, float, float, float]:
+    """Bounding box of everything drawn on the trajectory plot, r^beta circles included."""
+    ctrl = run.controller
+    points = [run.p.reshape(-1, 2), run.target_p]
+    if run.n_obstacles:
+        o = run.obstacle_p.reshape(-1, 2)
+        o = o[~np.isnan(o).any(axis=1)]
+        points += [o - ctrl["r_beta"], o + ctrl["r_beta"]]
+    points += [run.target_p[-1:] - ctrl["r_tau"], run.target_p[-1:] + ctrl["r_tau"]]
+    allp = np.concatenate(points)
+    (x0, y0), (x1, y1) = allp.min(axis=0), allp.max(axis=0)
+    return float(x0), float(x1), float(y0), float(y1)
+
+
+def _shade(ax: Axes, analysis: dict[str, Any]) -> None:
+    for key, color, label in (
+        ("shrink_intervals", SHRINK_COLOR, "shrunk ($r_1 \\leq r_k < r_0$)"),
+        ("split_intervals", SPLIT_COLOR, "split ($r_k < r_1$)"),
+    ):
+        for n, (a, b) in enumerate(analysis.get(key, [])):
+            ax.axvspan(a, b, color=color, alpha=0.3, lw=0, label=label if n == 0 else None)
+    # The links-broken phase outlasts the split itself: the groups travel apart until they
+    # re-link, so it is drawn as a hatch over the other shading.
+    for n, (a, b) in enumerate(analysis.get("disconnected_intervals", [])):
+        ax.axvspan(
+            a, b, fill=False, hatch="///", edgecolor=BROKEN_COLOR, alpha=0.45, lw=0,
+            label="links broken ($\\alpha$-graph split)" if n == 0 else None,
+        )  # fmt: skip
+
+
+def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
+    ctrl = run.controller
+    x0, x1, y0, y1 = _extent(run)
+    aspect = (y1 - y0) / max(x1 - x0, 1e-9)
+    fig = Figure(figsize=(10, float(np.clip(10 * aspect, 3.5, 10)) + 1.0))
+    ax = fig.subplots()
+    s = _stride(run.n_ticks)
+    colors = colormaps["tab10" if run.n_robots <= 10 else "viridis"](
+        np.linspace(0, 1, run.n_robots) if run.n_robots > 10 else np.arange(run.n_robots) % 10
+    )
+    paths = np.transpose(run.p[::s], (1, 0, 2))  # (N, T', 2)
+    ax.add_collection(LineCollection(paths, colors=colors, linewidths=0.9, alpha=0.8))
+    ax.plot(*run.target_p[::s].T, "--", color="green", lw=1.4, label="target path")
+    ax.plot(*run.target_p[-1], "*", color="green", ms=14, label="target (end)")
+    ax.add_patch(Circle(run.target_p[-1], ctrl["r_tau"], fill=False, ls=":", color="green", lw=1.0))
+    if run.n_obstacles:
+        obstacles = run.obstacle_p[::s]
+        moving = np.nanmax(np.ptp(obstacles, axis=0)) > 1e-9
+        if moving:
+            for o in range(run.n_obstacles):
+                ax.plot(*obstacles[:, o].T, color="firebrick", lw=0.8, alpha=0.6)
+        last = run.obstacle_p[-1]
+        for o, centre in enumerate(last):
+            ax.add_patch(Circle(centre, ctrl["r_beta"], color="firebrick", alpha=0.08, lw=0))
+            ax.add_patch(
+                Circle(centre, ctrl["r_beta"], fill=False, color="firebrick", ls="--", lw=0.8)
+            )
+            ax.plot(
+                *centre,
+                "X",
+                color="firebrick",
+                ms=9,
+                label="obstacle, $r^\\beta$" if o == 0 else None,
+            )
+    crowded = run.n_robots > 20
+    link_width, dot = (0.4, 8) if crowded else (1.1, 22)
+    for k in _snapshot_ticks(run, analysis):
+        p = run.p[k]
+        pairs = neighbour_pairs(p, float(run.r_alpha[k]))
+        if len(pairs):
+            ax.add_collection(LineCollection(p[pairs], colors="black", linewidths=link_width))
+        ax.scatter(*p.T, s=dot, c=colors, edgecolors="black", linewidths=0.4, zorder=3)
+        ax.annotate(
+            f"{run.t[k]:.0f} s",
+            p.max(axis=0),
+            xytext=(4, 4),
+            textcoords="offset points",
+            fontsize=8,
+        )
+    ax.plot([], [], "-o", color="black", ms=4, lw=1.1, label="formation ($\\alpha$-links)")
+    if not crowded:
+        ax.plot(*run.p[0].T, "o", mfc="none", mec="gray", ms=9, label="start")
+    pad = 0.04 * max(x1 - x0, y1 - y0)
+    ax.set_xlim(x0 - pad, x1 + pad)
+    ax.set_ylim(y0 - pad, y1 + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{analysis.get('scenario') or 'run'}: trajectories")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8, framealpha=0.9)
+    return _save(fig, path)
+
+
+def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int]:
+    """A figure for one quantity over sim time: the shrink/split shading, the run's time
+    span, its axis labels; and the tick stride that keeps the lines light."""
+    fig = Figure(figsize=(9, 4.5))
+    ax = fig.subplots()
+    _shade(ax, analysis)
+    ax.set_xlim(run.t[0], run.t[-1])
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("distance (m)")
+    ax.grid(alpha=0.3)
+    return fig, ax, _stride(run.n_ticks)
+
+
+def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
+    ctrl = run.controller
+    fig, ax, s = _time_axes(run, analysis)
+    ax.plot(run.t[::s], series.mean_link_distance[::s], color="tab:blue", lw=1.2,
+            label="mean neighbour distance")  # fmt: skip
+    ax.plot(run.t[::s], run.r_k[::s], color="black", lw=1.2, ls="--", label="$r_k^\\alpha$")
+    ax.axhline(ctrl["r0_alpha"], color="gray", lw=0.8, ls=":", label="$r_0^\\alpha$, $r_1^\\alpha$")
+    ax.axhline(ctrl["r1_alpha"], color="gray", lw=0.8, ls=":")
+    formed = analysis.get("formation_time_s")
+    if formed is not None:
+        ax.axvline(formed, color="tab:green", lw=0.9, label=f"formation ({formed:.0f} s)")
+    low = min(ctrl["r1_alpha"], float(np.nanmin(run.r_k))) * 0.8
+    high = ctrl["r0_alpha"] * 1.5
+    ax.set_ylim(max(0.0, low), high)
+    ax.set_title(f"{analysis.get('scenario') or 'run'}: swarm size")
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    return _save(fig, path)
+
+
+def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
+    ctrl = run.controller
+    fig, ax, s = _time_axes(run, analysis)
+    ax.plot(run.t[::s], series.min_robot_distance[::s], color="tab:blue", lw=1.2,
+            label="min robot-robot")  # fmt: skip
+    if run.n_obstacles:
+        ax.plot(run.t[::s], series.min_obstacle_distance[::s], color="firebrick", lw=1.2,
+                label="min robot-obstacle")  # fmt: skip
+    ax.axhline(ctrl["r1_alpha"], color="gray", lw=0.9, ls="--", label="$r_1^\\alpha$")
+    radius = analysis.get("collision_radius", 0.0)
+    ax.axhline(radius, color="black", lw=0.9, ls=":", label=f"collision radius ({radius:g} m)")
+    ax.set_yscale("log")  # contacts near the radius and ranges of 100s of m on one axis
+    lows = [series.min_robot_distance, series.min_obstacle_distance]
+    lowest = min(float(np.nanmin(x)) for x in lows if np.isfinite(x).any())
+    ax.set_ylim(max(min(lowest, radius if radius > 0 else lowest) * 0.5, 1e-3), None)
+    ax.set_title(
+        f"{analysis.get('scenario') or 'run'}: closest approaches"
+        f" ({analysis.get('collisions', 0)} collisions)"
+    )
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
+    return _save(fig, path)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    return path
+
+
+def write_plots(run: RunData, analysis: dict[str, Any], directory: str | Path) -> list[Path]:
+    """Write trajectories.png, size.png and distances.png into ``directory``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    radius = float(analysis.get("collision_radius", 0.0))
+    series = tick_series(run, radius)
+    return [
+        _trajectories(run, analysis, directory / "trajectories.png"),
+        _size(run, analysis, series, directory / "size.png"),
+        _distances(run, analysis, series, directory / "distances.png"),
+    ]

@@ -1,0 +1,1 @@
+"""channel layer (docs/architecture.md)."""

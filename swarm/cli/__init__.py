@@ -1,0 +1,5 @@
+"""The ``swarm`` command line: ``main(argv)`` and each subcommand's handler."""
+
+from swarm.cli.main import main
+
+__all__ = ["main"]

@@ -1,0 +1,455 @@
+"""``swarm run``: router, world, coordinator, N agents and the recorder as OS processes.
+
+Each node is a ``python -m swarm.cli`` subprocess in its own session (process group), so a
+Ctrl-C in the terminal reaches only the launcher, which then stops the run in order: it sends
+SIGINT to the world, whose end-of-run handshake lets the recorder close a valid trace, and
+only then stops whatever is left (SIGTERM, then SIGKILL). On Linux each node also gets
+SIGTERM if the launcher itself dies (``PR_SET_PDEATHSIG``), so no node outlives it.
+
+One thread multiplexes every node's output: lines are prefixed with the node's name, and the
+world's ``@progress`` lines drive the progress bar (sim time and ticks/s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import gc
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from swarm.config.errors import UserError
+from swarm.transport.runtime import (
+    ENV_CONNECT,
+    ENV_RUN,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+)
+from world.node import PROGRESS_TAG
+
+ROUTER_READY_S = 15.0  # wall seconds for the router to listen
+STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
+KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
+PR_SET_PDEATHSIG = 1
+ROUTER_READY_LINE = "router listening on"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Node:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen[bytes] | None = None
+    buffer: bytes = b""
+    status: int | None = None
+    forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
+
+    @property
+    def pid(self) -> int:
+        if self.proc is None:
+            return self.forked_pid
+        return self.proc.pid
+
+
+@dataclass
+class Launch:
+    nodes: list[Node] = field(default_factory=list)
+    selector: selectors.DefaultSelector = field(default_factory=selectors.DefaultSelector)
+    bar: tqdm | None = None
+    progress_lines: bool = False
+    last_progress: float = 0.0
+    last_tick: int = 0
+    started: float = 0.0
+    total_ticks: int = 0
+    dt: float = 0.01
+    router_ready: bool = False
+    first_tick: int = 0
+    zygote: Zygote | None = None
+
+    def start(self, node: Node, env: dict[str, str]) -> None:
+        node.proc = subprocess.Popen(
+            node.argv,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+        )
+        os.set_blocking(node.proc.stdout.fileno(), False)  # type: ignore[union-attr]
+        self.selector.register(node.proc.stdout, selectors.EVENT_READ, node)  # type: ignore[arg-type]
+        self.nodes.append(node)
+
+    def start_agents(self, n: int, agent_args: list[str], env: dict[str, str]) -> None:
+        """N agent processes forked by one zygote; each agent's output has its own pipe."""
+        pipes = [os.pipe() for _ in range(n)]
+        self.zygote = start_zygote([w for _, w in pipes], agent_args, env)
+        for i, ((r, w), pid) in enumerate(zip(pipes, self.zygote.pids, strict=True)):
+            os.close(w)
+            os.set_blocking(r, False)
+            node = Node(f"agent#{i}", ["swarm", "agent", *agent_args], forked_pid=pid)
+            reader = os.fdopen(r, "rb", buffering=0)
+            self.selector.register(reader, selectors.EVENT_READ, node)
+            self.nodes.append(node)
+        self.selector.register(self.zygote.proc.stdout, selectors.EVENT_READ, ZYGOTE)  # type: ignore[arg-type]
+
+    def _zygote_line(self, line: str) -> None:
+        match line.split():
+            case ["exit", pid, status]:
+                for node in self.nodes:
+                    if node.proc is None and node.forked_pid == int(pid):
+                        node.status = int(status)
+
+    def say(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    def _line(self, node: Node, line: str) -> None:
+        if node.name == "world" and line.startswith(PROGRESS_TAG):
+            parts = line.split()
+            with contextlib.suppress(ValueError, IndexError):
+                self._progress(int(parts[1]), float(parts[2]))
+            return
+        if node.name == "router" and line.startswith(ROUTER_READY_LINE):
+            self.router_ready = True
+        self.say(f"[{node.name}] {line}")
+
+    def _progress(self, tick: int, t: float) -> None:
+        if self.started == 0.0:
+            self.started, self.last_progress = time.monotonic(), time.monotonic()
+            self.first_tick = tick
+        if self.bar is not None:
+            self.bar.update(tick - self.last_tick)
+            self.bar.set_postfix_str(f"t={t:.1f} s", refresh=False)
+        elif self.progress_lines and time.monotonic() - self.last_progress > 2.0:
+            self.last_progress = time.monotonic()
+            wall = max(time.monotonic() - self.started, 1e-9)
+            self.say(
+                f"progress: tick {tick}/{self.total_ticks}, t = {t:.1f} s sim, "
+                f"{(tick - self.first_tick) / wall:,.0f} ticks/s"
+            )
+        self.last_tick = tick
+
+    def pump(self, timeout: float) -> None:
+        """Forward whatever output is ready; reap nodes that exited."""
+        for key, _ in self.selector.select(timeout):
+            if key.data is ZYGOTE:
+                line = key.fileobj.readline()  # type: ignore[union-attr]
+                if not line:
+                    self.selector.unregister(key.fileobj)
+                else:
+                    self._zygote_line(line.decode())
+                continue
+            node: Node = key.data
+            try:
+                chunk = os.read(key.fd, 65536)
+            except BlockingIOError:
+                continue
+            if not chunk:
+                self.selector.unregister(key.fileobj)
+                if node.buffer:
+                    self._line(node, node.buffer.decode(errors="replace"))
+                    node.buffer = b""
+                continue
+            lines = (node.buffer + chunk).split(b"\n")
+            node.buffer = lines.pop()
+            for raw in lines:
+                self._line(node, raw.decode(errors="replace").rstrip("\r"))
+        for node in self.nodes:
+            if node.status is None and node.proc is not None:
+                node.status = node.proc.poll()
+
+    def alive(self, names: set[str] | None = None) -> list[Node]:
+        return [n for n in self.nodes if n.status is None and (names is None or n.name in names)]
+
+    def signal_all(self, signum: int, nodes: list[Node]) -> None:
+        for node in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(node.pid, signum)  # the node's own group: it and anything it spawned
+
+    def wait(self, nodes_left: Callable[[], object], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while nodes_left() and time.monotonic() < deadline:
+            self.pump(0.1)
+        return not nodes_left()
+
+
+# -- the agent zygote -------------------------------------------------------------------------
+#
+# Starting 100 interpreters that each import numpy, pydantic and zenoh costs 0.3-0.5 CPU-s
+# apiece, i.e. most of a minute on 2 cores. The zygote imports them once and forks the agents;
+# each child is still its own OS process (own session, own process group, own Zenoh session)
+# and shares the imported pages copy-on-write. Importing zenoh before fork is safe (measured:
+# children open sessions and publish); only a session opened before fork would hang a child,
+# and the zygote never opens one.
+
+ZYGOTE = object()  # selector tag of the zygote's control pipe
+ZYGOTE_READY_S = 60.0  # wall seconds for the zygote to import and fork every agent
+
+
+@dataclass
+class Zygote:
+    proc: subprocess.Popen[bytes]
+    pids: list[int]
+
+
+def start_zygote(outputs: list[int], agent_args: list[str], env: dict[str, str]) -> Zygote:
+    """Fork ``len(outputs)`` ``swarm agent`` processes; child i writes to fd ``outputs[i]``.
+
+    The zygote prints ``pid I PID`` per child, then ``exit PID STATUS`` as each one ends.
+    """
+    fds = sorted(set(outputs))
+    argv = [sys.executable, "-m", "swarm.cli.launcher", "zygote", ",".join(map(str, outputs)),
+            *agent_args]  # fmt: skip
+    proc = subprocess.Popen(
+        argv,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        env=env,
+        pass_fds=fds,
+        start_new_session=True,
+        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
+    )
+    pids = []
+    deadline = time.monotonic() + ZYGOTE_READY_S
+    while len(pids) < len(outputs) and time.monotonic() < deadline:
+        line = proc.stdout.readline().decode()  # type: ignore[union-attr]
+        if not line:
+            break
+        if line.startswith("pid "):
+            pids.append(int(line.split()[2]))
+    if len(pids) < len(outputs):
+        proc.kill()
+        proc.wait()
+        raise UserError(f"the agent zygote forked {len(pids)} of {len(outputs)} agents")
+    return Zygote(proc, pids)
+
+
+def stop_zygote(zygote: Zygote) -> None:
+    """The zygote exits once its children have; kill it if it is still there."""
+    try:
+        zygote.proc.wait(KILL_GRACE_S)
+    except subprocess.TimeoutExpired:
+        zygote.proc.kill()
+        zygote.proc.wait()
+
+
+def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
+    # The imports a child needs, done once, before any fork and before any Zenoh session.
+    import numpy  # noqa: F401
+    import zenoh  # noqa: F401
+
+    import agent.node  # noqa: F401
+    from swarm.cli.main import main as cli_main
+
+    # The imported modules live for the whole run: out of the collector's sight, its passes
+    # stay short, and the children do not copy the pages the collector would write to.
+    gc.freeze()
+    children: dict[int, int] = {}
+    for i, fd in enumerate(outputs):
+        pid = os.fork()
+        if pid == 0:  # the agent: its own session, output on its own pipe
+            status = EXIT_FAILED
+            try:
+                os.setsid()
+                _die_with_parent()
+                os.dup2(fd, 1)
+                os.dup2(fd, 2)
+                for other in set(outputs):
+                    os.close(other)
+                status = cli_main(["agent", *agent_args])
+            finally:
+                with contextlib.suppress(Exception):
+                    sys.stdout.flush()
+                    sys.stderr.flush()
+                os._exit(status)
+        children[pid] = i
+        print(f"pid {i} {pid}", flush=True)
+    for fd in set(outputs):
+        os.close(fd)
+    while children:
+        try:
+            pid, wstatus = os.wait()
+        except ChildProcessError:
+            break
+        children.pop(pid, None)
+        print(f"exit {pid} {os.waitstatus_to_exitcode(wstatus)}", flush=True)
+    return EXIT_OK
+
+
+def _node_argv(*args: str) -> list[str]:
+    return [sys.executable, "-m", "swarm.cli", *args]
+
+
+def main(args: argparse.Namespace) -> int:
+    from swarm.cli.main import run_id_from_args, scenario_from_args
+
+    # Checked here so a bad flag fails before any process starts; the world applies the same
+    # flags and serves the result to every node inside world/config.
+    loaded = scenario_from_args(args)
+    scenario = loaded.scenario
+    run_id = run_id_from_args(args, loaded)
+    if args.speed <= 0:
+        raise UserError("--speed must be positive")
+    output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
+    n = scenario.n_robots
+    endpoint = args.connect or args.listen or f"tcp/127.0.0.1:{free_port()}"
+
+    env = dict(os.environ)
+    env.update({ENV_CONNECT: endpoint, ENV_RUN: run_id, "PYTHONUNBUFFERED": "1"})
+    # One BLAS thread per node: N agents on few cores gain nothing from more, and each
+    # OpenBLAS thread costs memory.
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    scenario_args = [args.scenario, *(f"--set={s}" for s in args.set)]
+    if args.robots is not None:
+        scenario_args.append(f"--robots={args.robots}")
+    if args.duration is not None:
+        scenario_args.append(f"--duration={args.duration}")
+    world_args = [
+        "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
+        f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
+    ]  # fmt: skip
+    if args.agent_rate:
+        world_args.append(f"--agent-rate={args.agent_rate!r}")
+    if args.coordinator_rate:
+        world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
+    world_args.extend(f"--latency={spec}" for spec in args.latency)
+    if args.seed is not None:
+        world_args.append(f"--seed={args.seed}")
+    timeout = [f"--start-timeout={args.start_timeout!r}"]
+
+    launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)
+    launch.progress_lines = not args.no_progress
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    try:
+        if not args.connect:
+            router = Node("router", _node_argv("router", f"--listen={endpoint}"))
+            launch.start(router, env)
+            deadline = time.monotonic() + ROUTER_READY_S
+            while not launch.router_ready and router.status is None and not stop:
+                if time.monotonic() > deadline:
+                    break
+                launch.pump(0.05)
+            if not launch.router_ready:
+                launch.signal_all(signal.SIGTERM, launch.alive())
+                raise UserError(f"the router did not come up on {endpoint}")
+        launch.start(Node("world", _node_argv(*world_args)), env)
+        launch.start(Node("coordinator", _node_argv("coordinator", *timeout)), env)
+        launch.start(Node("recorder", _node_argv("record", f"--output={output}", *timeout)), env)
+        launch.start_agents(n, timeout, env)
+        names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
+        launch.say(
+            f"swarm run: run {run_id} on {endpoint}: {len(launch.nodes)} node processes "
+            f"(N={n} agents + {len(launch.nodes) - n}): {names}"
+        )
+        show_bar = not args.no_progress and sys.stderr.isatty()
+        if show_bar:
+            tqdm.monitor_interval = 0  # no monitor thread
+            launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
+        status = _supervise(launch, stop, args.peer_timeout)
+    finally:
+        for node in launch.alive():
+            launch.signal_all(signal.SIGKILL, [node])
+        if launch.zygote is not None:
+            stop_zygote(launch.zygote)
+        if launch.bar is not None:
+            launch.bar.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    wall = time.monotonic() - started
+    failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
+    for node in failed:
+        launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
+    if output.exists():
+        launch.say(f"swarm run: trace {output} ({wall:.1f} s wall)")
+        if not args.no_analysis and not stop:
+            _analysis(output)
+    if stop:
+        return EXIT_INTERRUPTED
+    return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
+
+
+def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
+    """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
+    members = {n.name for n in launch.nodes if n.name != "router"}
+    stopping_since: float | None = None
+    terminated_since: float | None = None
+    while launch.alive(members):
+        launch.pump(0.2)
+        now = time.monotonic()
+        world_done = not launch.alive({"world"})
+        if stop and stopping_since is None:
+            stopping_since = now
+            launch.say("swarm run: stopping the run")
+            launch.signal_all(signal.SIGINT, launch.alive({"world"}))
+        overdue = stopping_since is not None and now - stopping_since > STOP_GRACE_S
+        if (len(stop) > 1 or overdue) and terminated_since is None:
+            terminated_since = now
+            launch.signal_all(signal.SIGTERM, launch.alive(members))
+        if world_done and terminated_since is None:
+            # the world has ended the run; the others follow within the peer timeout
+            grace = peer_timeout + 5.0
+            if launch.wait(lambda: launch.alive(members), grace):
+                break
+            launch.say(f"swarm run: nodes still running {grace:g} s after the world ended")
+            terminated_since = time.monotonic()
+            launch.signal_all(signal.SIGTERM, launch.alive(members))
+        if terminated_since is not None and now - terminated_since > KILL_GRACE_S:
+            launch.signal_all(signal.SIGKILL, launch.alive(members))
+    router = launch.alive({"router"})
+    launch.signal_all(signal.SIGTERM, router)
+    if not launch.wait(lambda: launch.alive({"router"}), KILL_GRACE_S):
+        launch.signal_all(signal.SIGKILL, launch.alive({"router"}))
+        launch.wait(lambda: launch.alive({"router"}), KILL_GRACE_S)
+    launch.pump(0)
+    world = next((n for n in launch.nodes if n.name == "world"), None)
+    return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
+
+
+def _analysis(trace: Path) -> None:
+    try:
+        from swarm.analysis.metrics import analyze  # written by another helper; used if present
+        from swarm.cli.analyze import summary_lines
+    except ImportError:
+        return
+    try:
+        print("\n".join(summary_lines(analyze(trace))))
+    except Exception as exc:  # the run itself succeeded; a failing summary is only reported
+        print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
+
+
+if __name__ == "__main__":  # python -m swarm.cli.launcher zygote FD,FD,... [AGENT ARGS]
+    if len(sys.argv) < 3 or sys.argv[1] != "zygote":
+        sys.exit(EXIT_USAGE)
+    sys.exit(zygote_main([int(fd) for fd in sys.argv[2].split(",")], sys.argv[3:]))

@@ -1,0 +1,276 @@
+"""The ``swarm`` command line.
+
+Each subcommand is a small ``add_*`` function that declares its arguments and a handler;
+handlers import their modules lazily so ``swarm --help`` stays fast. Any user error is one
+line on stderr and exit status 2; Ctrl-C is exit status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Callable, Sequence
+
+from swarm.config.errors import UserError
+from swarm.config.scenario import LoadedScenario, ScenarioError
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports it
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is a single line."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
+
+
+def run_with(parser: argparse.ArgumentParser, target: str) -> None:
+    """Make ``target`` (``module:function``, called with the parsed args) the subcommand's
+    handler; the module is imported only when that subcommand runs, so ``swarm --help`` and
+    the light commands start without numpy, zenoh or mcap."""
+    module, _, function = target.partition(":")
+
+    def handler(args: argparse.Namespace) -> int:
+        return getattr(importlib.import_module(module), function)(args)
+
+    parser.set_defaults(handler=handler)
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
+    parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
+    parser.add_argument("--robots", type=int, metavar="N", help="scale the scenario to N robots")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override any scenario value (VALUE is TOML); repeatable",
+    )
+
+
+def add_network_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--latency`` and ``--seed``: the channel model (docs/latency.md), for every command
+    that runs a scenario."""
+    parser.add_argument(
+        "--latency",
+        action="append",
+        default=[],
+        metavar="CHANNEL=SPEC",
+        help=(
+            "delay/jitter/loss on a channel (state, repulsion, rk, command; CHANNEL@N for "
+            "robot N), e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
+            "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
+        ),
+    )
+    parser.add_argument(
+        "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
+    )
+
+
+def scenario_from_args(args: argparse.Namespace) -> LoadedScenario:
+    """The scenario that the flags of :func:`add_scenario_arguments` and
+    :func:`add_network_arguments` describe; raises ScenarioError naming the bad flag."""
+    from swarm.config.scenario import load_scenario, with_network_flags
+
+    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
+    return with_network_flags(loaded, args.latency, args.seed)
+
+
+def run_id_from_args(args: argparse.Namespace, loaded: LoadedScenario) -> str:
+    """``--run-id``, or a fresh one named after the scenario."""
+    from swarm.cli.simulate import default_run_id
+    from swarm.wire.keys import valid_run_id
+
+    run_id = args.run_id or default_run_id(loaded.scenario.meta.name)
+    if not valid_run_id(run_id):
+        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
+    return run_id
+
+
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios",
+        description="List the built-in scenarios, one line each.\n\nexample:\n  swarm scenarios",
+        formatter_class=_formatter,
+    )
+
+    def handler(args: argparse.Namespace) -> int:
+        from swarm.config.scenario import builtin_names, load_scenario
+
+        for name in builtin_names():
+            scenario = load_scenario(name).scenario
+            print(
+                f"{name:<22} {scenario.n_robots:>3} robots  {len(scenario.obstacles):>3} obstacles"
+                f"  {scenario.sim.duration:>6.0f} s  {scenario.meta.description}"
+            )
+        return 0
+
+    parser.set_defaults(handler=handler)
+
+
+def _add_simulate(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "simulate",
+        help="single-process reference run, written as an MCAP trace",
+        description=(
+            "Run the whole swarm in one process: the exact reference the distributed\n"
+            "processes are checked against. Writes an MCAP trace and prints a summary.\n\n"
+            "examples:\n"
+            "  swarm simulate paper-fig5\n"
+            "  swarm simulate paper-fig7 -o fig7.mcap --duration 300\n"
+            "  swarm simulate my.toml --robots 16 --set controller.c=0.5\n"
+            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3"
+        ),
+        formatter_class=_formatter,
+    )
+    add_scenario_arguments(parser)
+    add_network_arguments(parser)
+    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace file (runs/NAME.mcap)")
+    parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    run_with(parser, "swarm.cli.simulate:run_simulate")
+
+
+def _add_distributed(sub: argparse._SubParsersAction) -> None:
+    from swarm.cli.nodes import NODE_COMMANDS
+
+    for add in NODE_COMMANDS:
+        add(sub)
+
+
+def _add_analyze(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "analyze",
+        help="metrics of a trace: formation time, distances, shrink/split, target",
+        description=(
+            "Read an MCAP trace (from swarm simulate or the recorder) and print its metrics:\n"
+            "formation time, minimum distances, collisions, shrink and split intervals,\n"
+            "components, time to target (definitions: docs/trace-format.md).\n\n"
+            "examples:\n"
+            "  swarm analyze runs/paper-fig5.mcap\n"
+            "  swarm analyze runs/paper-fig5.mcap --json\n"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+        ),
+        formatter_class=_formatter,
+    )
+    parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
+    parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    parser.add_argument(
+        "--plots", metavar="DIR", help="write trajectories.png, size.png, distances.png to DIR"
+    )
+
+    run_with(parser, "swarm.cli.analyze:run_analyze")
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "sweep",
+        help="a grid of delays/losses, each run judged, against the predicted critical delay",
+        description=(
+            "Run a scenario over a grid of channel models (delays x losses x seeds), in\n"
+            "parallel, judge every run from its trace (analyze metrics, an oscillation\n"
+            "measure, a verdict) and report the measured critical delay next to the one the\n"
+            "linearised controller predicts (docs/latency.md, 'Sweep results').\n\n"
+            "LIST: comma-separated values; delays take one unit at the end (ms, s, ticks),\n"
+            "losses an optional % at the end. --loss applies Bernoulli loss to the channel of\n"
+            "the first --latency flag (state if there is none) unless it names one.\n\n"
+            "examples:\n"
+            "  swarm sweep paper-fig5 --latency state=0,10,20,24,25,30ticks --plots sweep/\n"
+            "  swarm sweep paper-fig5 --latency rk=0,50,100,200ticks --json\n"
+            "  swarm sweep paper-fig5 --loss state=0,10,20,40% --seeds 3\n"
+            "  swarm sweep paper-fig5 --latency state=0,25,30ticks --set network.compensate=true"
+        ),
+        formatter_class=_formatter,
+    )
+    add_scenario_arguments(parser)
+    parser.add_argument(
+        "--latency",
+        action="append",
+        default=[],
+        metavar="CHANNEL=LIST",
+        help="delays to sweep on a channel, e.g. state=0,5,10,25ticks or rk=0,50,100ms; "
+        "the first flag is the delay axis, more flags add grid dimensions",
+    )
+    parser.add_argument(
+        "--loss", metavar="[CHANNEL=]LIST", help="Bernoulli losses to sweep, e.g. 0,5,10%%"
+    )
+    parser.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds per point (1)")
+    parser.add_argument(
+        "--seed", type=int, metavar="S", help="the first seed (network.seed); then S+1, ..."
+    )
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=float, help="realtime: sim s per wall s (swarm run's)")
+    parser.add_argument(
+        "--window",
+        type=float,
+        metavar="S",
+        help="judge the free-space ticks of the last S seconds (100, at most half the run)",
+    )
+    parser.add_argument("--jobs", type=int, metavar="J", help="parallel runs (CPU count)")
+    parser.add_argument("--out", metavar="DIR", help="keep each point's trace in DIR")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--plots", metavar="DIR|FILE.png", help="write DIR/sweep.png (or FILE.png)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    run_with(parser, "swarm.cli.sweep:run_sweep")
+
+
+# The subcommands, in the order `swarm --help` lists them.
+COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_scenarios,
+    _add_simulate,
+    _add_analyze,
+    _add_sweep,
+    _add_distributed,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="swarm",
+        description=(
+            "Distributed adaptive formation control (Dang & Horn) over Eclipse Zenoh.\n\n"
+            "examples:\n"
+            "  swarm scenarios                  list the built-in scenarios\n"
+            "  swarm simulate paper-fig5        single-process reference run\n"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+        ),
+        formatter_class=_formatter,
+    )
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "handler"):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        status = int(args.handler(args))
+        sys.stdout.flush()  # a closed pipe fails here, inside the handling below
+        return status
+    except (ScenarioError, UserError) as exc:
+        print(f"swarm: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("swarm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # `swarm analyze --json | head`: the reader left; say nothing more and exit quietly.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE

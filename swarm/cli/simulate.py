@@ -1,0 +1,108 @@
+"""``swarm simulate``: the reference loop wired to a trace file and a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import secrets
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from tqdm import tqdm
+
+from swarm.analysis.metrics import analyze
+from swarm.cli.analyze import summary_lines
+from swarm.config.errors import UserError
+from swarm.config.scenario import LoadedScenario
+from swarm.sim.reference import simulate
+from swarm.sim.tracing import rk_omitted, scene_every, write_reference_tick
+from swarm.trace.writer import TraceWriter
+from swarm.wire.keys import Keys
+
+PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
+
+
+def default_run_id(name: str) -> str:
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in name)[:40] or "run"
+    return f"{safe}-{secrets.token_hex(3)}"
+
+
+@contextmanager
+def _stop_between_ticks() -> Iterator[threading.Event]:
+    """SIGINT/SIGTERM set an event instead of raising mid-write.
+
+    A KeyboardInterrupt raised inside the MCAP writer can leave half a record in the file,
+    which the summary written on close then follows: a corrupt trace. The loop checks the
+    event between ticks, so the file always ends with whole ticks and a valid summary.
+    """
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in previous:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
+    """The channel model in the trace's ``swarm.run`` record, so analysis can tell runs apart
+    without parsing the whole config."""
+    network = loaded.scenario.network
+    return {
+        "network": json.dumps(network.model_dump(mode="json"), sort_keys=True),
+        "network_seed": str(network.seed),
+    }
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from swarm.cli.main import run_id_from_args, scenario_from_args
+
+    loaded = scenario_from_args(args)
+    scenario = loaded.scenario
+    keys = Keys(run_id_from_args(args, loaded))
+    output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
+    every = scene_every(scenario)
+    omit_rk = rk_omitted("lockstep", scenario)
+    total = scenario.n_ticks
+    show = not args.no_progress and sys.stderr.isatty()
+    started = time.perf_counter()
+    ticks = 0
+    try:
+        writer = TraceWriter(
+            output, keys, loaded, producer="swarm simulate", extra_metadata=network_metadata(loaded)
+        )
+    except OSError as exc:
+        raise UserError(f"{output}: {exc.strerror or exc}") from None
+    with (
+        _stop_between_ticks() as stop,
+        writer,
+        tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
+    ):
+        for record in simulate(scenario, should_stop=stop.is_set):
+            write_reference_tick(writer, record, scenario, every, omit_rk)
+            ticks += 1
+            if ticks % PROGRESS_EVERY == 0:
+                bar.update(PROGRESS_EVERY)
+        bar.update(ticks % PROGRESS_EVERY)
+    if stop.is_set():
+        print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
+        raise KeyboardInterrupt
+    wall = time.perf_counter() - started
+    print(
+        f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
+        f"({ticks * scenario.sim.dt:.1f} s sim) in {wall:.1f} s wall "
+        f"({ticks / max(wall, 1e-9):,.0f} ticks/s)\ntrace: {output}"
+    )
+    # Reading the closed file back also proves it is a valid, complete trace.
+    print("\n".join(summary_lines(analyze(output))))
+    return 0

@@ -1,0 +1,420 @@
+"""Scenarios: TOML files validated into frozen models.
+
+A scenario is data. Every controller parameter of Table I, every parameter the paper leaves
+open, the robots, obstacles, target, step and integrator live here with documented defaults
+(see docs/model.md). Loading never raises anything but :class:`ScenarioError`, whose message
+is one line naming the file, the field and the reason.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
+
+from swarm.channel.model import NetworkModel, SpecError, parse_latency, parse_link_key, parse_spec
+
+BUILTIN_PACKAGE = "swarm.config.scenarios"
+
+# Strict: a TOML string or boolean is not a number (lax pydantic would read "12" or true as
+# one). Finite: TOML allows inf and nan, which would only fail later, deep in the loop.
+Number = Annotated[float, Strict(), Field(allow_inf_nan=False)]
+Vec2 = tuple[Number, Number]
+Waypoint = tuple[Number, Number, Number]  # (t [s], x [m], y [m])
+NonNegative = Annotated[float, Strict(), Field(ge=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
+
+
+class ScenarioError(Exception):
+    """A scenario that cannot be used; str() is the one-line message for the user."""
+
+    def __init__(self, source: str, field: str, reason: str) -> None:
+        self.source, self.field, self.reason = source, field, reason
+        super().__init__(f"{source}: {field}: {reason}")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class Meta(_Strict):
+    name: str = "unnamed"
+    description: str = ""
+
+
+class Sim(_Strict):
+    dt: Positive = 0.01
+    duration: Positive = 600.0
+    integrator: Literal["zoh", "semi_implicit_euler", "explicit_euler"] = "zoh"
+
+    @model_validator(mode="after")
+    def _countable(self) -> Sim:
+        if not math.isfinite(self.duration / self.dt):
+            raise ValueError(f"duration / dt ({self.duration} / {self.dt}) is not a finite count")
+        return self
+
+
+class Controller(_Strict):
+    """Table I (decimal commas read as points) plus what the paper omits."""
+
+    r1_alpha: Positive = 10.0
+    r0_alpha: Positive = 20.0
+    k_iv_j: NonNegative = 1.0
+    k_ip_1j: Positive = 50.0
+    k_ip_2j: Positive = 1.2
+    r_beta: Positive = 30.0
+    k_ip_o: NonNegative = 100.0
+    k_ip_delta: NonNegative = 1.0
+    r_tau: Positive = 50.0
+    k_ip_t: NonNegative = 1.6
+    k_iv_t: NonNegative = 0.9
+    # Not in the paper: see docs/model.md.
+    k_iv_o: NonNegative = 1.0
+    c: NonNegative = 1.0
+    target_gain: Literal["scaled", "literal"] = "scaled"
+
+    @model_validator(mode="after")
+    def _ranges_ordered(self) -> Controller:
+        if self.r1_alpha >= self.r0_alpha:
+            raise ValueError(
+                f"r1_alpha ({self.r1_alpha}) must be smaller than r0_alpha ({self.r0_alpha})"
+            )
+        return self
+
+
+class Robots(_Strict):
+    mass: Positive = 1.0
+    positions: list[Vec2]
+    velocities: list[Vec2] | None = None
+
+    @model_validator(mode="after")
+    def _shapes(self) -> Robots:
+        if len(self.positions) < 2:
+            raise ValueError(f"need at least 2 robots, got {len(self.positions)}")
+        if self.velocities is not None and len(self.velocities) != len(self.positions):
+            raise ValueError(
+                f"{len(self.velocities)} velocities for {len(self.positions)} positions"
+            )
+        return self
+
+
+class Mover(_Strict):
+    """A point that is stationary, moves with constant velocity, or follows waypoints.
+
+    With ``waypoints`` ([t, x, y] rows, t strictly increasing) the point is held at the
+    first waypoint before its time, moves piecewise linearly, and stops at the last one.
+    """
+
+    position: Vec2 | None = None
+    velocity: Vec2 = (0.0, 0.0)
+    waypoints: list[Waypoint] | None = None
+
+    @model_validator(mode="after")
+    def _one_motion(self) -> Mover:
+        if self.waypoints is None:
+            if self.position is None:
+                raise ValueError("needs a position or waypoints")
+            return self
+        if self.position is not None or self.velocity != (0.0, 0.0):
+            raise ValueError("give either position/velocity or waypoints, not both")
+        if len(self.waypoints) < 2:
+            raise ValueError("waypoints need at least 2 rows of [t, x, y]")
+        times = [w[0] for w in self.waypoints]
+        if any(b <= a for a, b in itertools.pairwise(times)):
+            raise ValueError("waypoint times must be strictly increasing")
+        return self
+
+
+class World(_Strict):
+    # Robots and obstacles are points in the paper; this is the distance below which the
+    # analysis counts a collision and below which a start position is refused.
+    collision_radius: NonNegative = 1.0
+
+
+class Trace(_Strict):
+    # Period of the foxglove.SceneUpdate channel; the data channels carry every tick.
+    scene_period: Positive = 0.5
+
+
+class Network(BaseModel):
+    """The ``[network]`` table: the channel model (swarm/network.py, docs/latency.md).
+
+    Besides ``seed`` and ``compensate``, every key is a link: ``CHANNEL`` (all robots) or
+    ``"CHANNEL@N"`` (robot N only, replacing the channel's spec for it), with a spec string
+    in the grammar of ``--latency``, e.g. ``state = "50ms+-10ms,loss=2%"``.
+    """
+
+    # Link keys are not fixed names ("state@3"), so they are extras, each checked below.
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**64)] = 0
+    compensate: Annotated[bool, Strict()] = False
+
+    @model_validator(mode="after")
+    def _links_parse(self) -> Network:
+        for key, value in (self.model_extra or {}).items():
+            try:
+                parse_link_key(key)
+            except SpecError:
+                raise ValueError(
+                    f"{key}: unknown key (expected seed, compensate, or a link: "
+                    "state, repulsion, rk, command, or CHANNEL@N)"
+                ) from None
+            if not isinstance(value, str):
+                raise ValueError(f"{key}: expected a spec string, got {type(value).__name__}")
+            try:
+                parse_spec(value)
+            except SpecError as exc:
+                raise ValueError(f"{key} = {value!r}: {exc}") from None
+        return self
+
+    @property
+    def links(self) -> dict[str, str]:
+        return dict(sorted((self.model_extra or {}).items()))
+
+
+class Scenario(_Strict):
+    meta: Meta = Meta()
+    sim: Sim = Sim()
+    controller: Controller = Controller()
+    world: World = World()
+    trace: Trace = Trace()
+    robots: Robots
+    obstacles: list[Mover] = []
+    target: Mover
+    network: Network = Network()
+
+    @model_validator(mode="after")
+    def _network_robots(self) -> Scenario:
+        for key in self.network.links:
+            robot = parse_link_key(key)[1]
+            if robot is not None and robot >= self.n_robots:
+                raise ValueError(
+                    f"network.{key}: robot {robot} is not in this run of {self.n_robots} robots"
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _starts_clear(self) -> Scenario:
+        radius = self.world.collision_radius
+        starts = self.robots.positions
+        for o, obstacle in enumerate(self.obstacles):
+            op = obstacle.position if obstacle.waypoints is None else obstacle.waypoints[0][1:]
+            for i, p in enumerate(starts):
+                if math.dist(p, op) <= radius:
+                    raise ValueError(
+                        f"robot {i} starts {math.dist(p, op):.3g} m from obstacle {o}, "
+                        f"within the collision radius {radius}"
+                    )
+        for i, p in enumerate(starts):
+            for j in range(i):
+                if math.dist(p, starts[j]) <= radius:
+                    raise ValueError(
+                        f"robots {j} and {i} start within the collision radius {radius}"
+                    )
+        return self
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.robots.positions)
+
+    @property
+    def n_ticks(self) -> int:
+        return round(self.sim.duration / self.sim.dt)
+
+    def network_model(self) -> NetworkModel:
+        net = self.network
+        return NetworkModel.build(net.links, self.n_robots, self.sim.dt, net.seed, net.compensate)
+
+
+@dataclass(frozen=True)
+class LoadedScenario:
+    """A validated scenario together with where it came from (for the trace attachment)."""
+
+    scenario: Scenario
+    source: str
+    text: str
+
+
+def builtin_names() -> list[str]:
+    files = resources.files(BUILTIN_PACKAGE).iterdir()
+    return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
+
+
+def _read_source(name_or_path: str) -> tuple[str, str]:
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        try:
+            return str(path), path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ScenarioError(str(path), "file", exc.strerror or str(exc)) from None
+    if name_or_path in builtin_names():
+        res = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
+        return name_or_path, res.read_text(encoding="utf-8")
+    known = ", ".join(builtin_names())
+    raise ScenarioError(name_or_path, "scenario", f"no such file or built-in (built-ins: {known})")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``SECTION.KEY=VALUE``; VALUE is TOML, and a bare word is taken as a string."""
+    if "=" not in text:
+        raise ScenarioError("--set", text, "expected SECTION.KEY=VALUE")
+    dotted, raw = text.split("=", 1)
+    path = [part.strip() for part in dotted.split(".")]
+    if len(path) < 2 or not all(path):
+        raise ScenarioError("--set", dotted, "expected SECTION.KEY")
+    try:
+        value = tomllib.loads(f"value = {raw}")["value"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path, value
+
+
+def _apply_override(data: dict[str, Any], path: list[str], value: Any) -> None:
+    node: Any = data
+    for i, part in enumerate(path[:-1]):
+        if isinstance(node, list):
+            try:
+                node = node[int(part)]
+            except (ValueError, IndexError):
+                raise ScenarioError("--set", ".".join(path[: i + 1]), "no such entry") from None
+            continue
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict | list):
+            raise ScenarioError("--set", ".".join(path[: i + 1]), "is not a table")
+    if isinstance(node, list):
+        raise ScenarioError("--set", ".".join(path), "cannot set a whole list entry")
+    node[path[-1]] = value
+
+
+def _format_location(loc: tuple[Any, ...]) -> str:
+    return ".".join(str(part) for part in loc) or "scenario"
+
+
+def scaled_positions(
+    positions: list[Vec2], n: int, spacing: float, keep_clear: list[Vec2], clearance: float
+) -> list[Vec2]:
+    """Deterministic start positions for ``n`` robots near the original start.
+
+    The first ``min(n, len(positions))`` robots keep their places. Extra robots go on a
+    Vogel (sunflower) spiral around the original centroid, skipping points closer than
+    ``spacing`` to another robot or ``clearance`` to an obstacle, so the start stays valid.
+    """
+    kept = [tuple(map(float, p)) for p in positions[:n]]
+    if n <= len(kept):
+        return kept  # type: ignore[return-value]
+    cx = sum(p[0] for p in positions) / len(positions)
+    cy = sum(p[1] for p in positions) / len(positions)
+    golden_angle = math.pi * (3.0 - math.sqrt(5.0))
+    k = 0
+    while len(kept) < n:
+        if k > 100 * n + 10_000:  # e.g. a clearance so large that no spiral point clears it
+            raise ScenarioError(
+                "--robots", "robots", f"cannot place {n} robots clear of the obstacles"
+            )
+        radius = spacing * math.sqrt(k + 0.5)
+        point = (cx + radius * math.cos(k * golden_angle), cy + radius * math.sin(k * golden_angle))
+        k += 1
+        if any(math.dist(point, q) < spacing for q in kept):
+            continue
+        if any(math.dist(point, q) <= clearance for q in keep_clear):
+            continue
+        kept.append(point)
+    return kept  # type: ignore[return-value]
+
+
+def _scale_robots(data: dict[str, Any], n: int) -> None:
+    robots = data.get("robots")
+    if not isinstance(robots, dict) or not isinstance(robots.get("positions"), list):
+        return  # validation reports the missing robots
+    if n < 2:
+        raise ScenarioError("--robots", "robots", f"need at least 2 robots, got {n}")
+    controller = data.get("controller", {})
+    spacing = float(controller.get("r1_alpha", Controller().r1_alpha))
+    obstacle_points: list[Vec2] = []
+    for obstacle in data.get("obstacles", []):
+        if isinstance(obstacle, dict):
+            point = obstacle.get("position") or (obstacle.get("waypoints") or [[0, 0, 0]])[0][1:]
+            obstacle_points.append(tuple(point))  # type: ignore[arg-type]
+    clearance = float(controller.get("r_beta", Controller().r_beta))
+    given = len(robots["positions"])
+    robots["positions"] = scaled_positions(
+        robots["positions"], n, spacing, obstacle_points, clearance
+    )
+    velocities = robots.get("velocities")
+    # Only a consistent list is resized; otherwise validation reports the file's mismatch.
+    if isinstance(velocities, list) and len(velocities) == given:
+        robots["velocities"] = (velocities + [[0.0, 0.0]] * n)[:n]
+
+
+def load_scenario(
+    name_or_path: str,
+    overrides: list[str] | tuple[str, ...] = (),
+    robots: int | None = None,
+    duration: float | None = None,
+) -> LoadedScenario:
+    """Load, override, scale and validate a scenario. Raises only ScenarioError."""
+    source, text = _read_source(name_or_path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "toml", str(exc)) from None
+    for override in overrides:
+        path, value = parse_override(override)
+        _apply_override(data, path, value)
+    if duration is not None:
+        _apply_override(data, ["sim", "duration"], duration)
+    if robots is not None:
+        try:
+            _scale_robots(data, robots)
+        except (TypeError, ValueError, IndexError, AttributeError):
+            # Scaling reads robots, controller and obstacles before validation; if they are
+            # malformed, validation names the field (and if it does not, this is a bug).
+            validate_scenario(data, source)
+            raise
+    return LoadedScenario(validate_scenario(data, source), source, text)
+
+
+def with_network_flags(
+    loaded: LoadedScenario, latency: list[str] | tuple[str, ...] = (), seed: int | None = None
+) -> LoadedScenario:
+    """Apply ``--latency CHANNEL[@N]=SPEC`` (each replaces that key of ``[network]``) and
+    ``--seed S``. A bad flag is a ScenarioError naming the flag, the spec and the reason."""
+    if not latency and seed is None:
+        return loaded
+    scenario = loaded.scenario
+    data = scenario.network.model_dump(mode="json")
+    for text in latency:
+        try:
+            key, _ = parse_latency(text)
+            robot = parse_link_key(key)[1]
+            if robot is not None and robot >= scenario.n_robots:
+                raise SpecError(f"robot {robot} is not in this run of {scenario.n_robots} robots")
+        except SpecError as exc:
+            raise ScenarioError("--latency", text, str(exc)) from None
+        data[key] = text.partition("=")[2].strip()
+    if seed is not None:
+        if not 0 <= seed < 2**64:
+            raise ScenarioError("--seed", str(seed), "expected an integer in 0..2**64-1")
+        data["seed"] = seed
+    network = Network.model_validate(data)  # every part was checked above
+    return LoadedScenario(scenario.model_copy(update={"network": network}), loaded.source,
+                          loaded.text)  # fmt: skip
+
+
+def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenario:
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        field = _format_location(error["loc"])
+        reason = error["msg"].removeprefix("Value error, ")
+        if error["type"] == "extra_forbidden":
+            reason = "unknown key"
+        raise ScenarioError(source, field, reason) from None

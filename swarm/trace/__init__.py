@@ -1,0 +1,1 @@
+"""trace layer (docs/architecture.md)."""

@@ -1,0 +1,410 @@
+"""Read a run trace (docs/trace-format.md) back into numpy arrays over ticks.
+
+Messages are aligned by the ``tick`` in their header, never by their order in the file: a
+distributed recorder receives the channels interleaved. Every payload goes through
+:func:`swarm.wire.messages.decode`, the one validation layer; a payload that fails it is skipped
+and counted, as a node would.
+
+Speed: paper-fig5 is 60,000 ticks x 14 messages. The ``mcap`` package builds an object for
+every record, message indexes included, at several microseconds each, so the file is walked
+here with :mod:`struct` (the record framing of the MCAP spec), the indexes are skipped, and
+only the channels asked for are decoded (``commands=False`` skips the N command channels).
+The ``mcap`` package still parses the few structured records (chunks, channels, metadata)
+and decompresses.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Metadata
+from mcap.stream_reader import get_chunk_data_stream
+
+from coordinator.adaptation import unsensed
+from swarm.config.errors import UserError
+from swarm.config.scenario import Controller
+from swarm.trace.writer import METADATA_NAME
+from swarm.wire.keys import Keys
+from swarm.wire.messages import SCHEMA_VERSION, ProtocolError, decode
+
+MAGIC = b"\x89MCAP0\r\n"
+# Record opcodes of the MCAP spec that this reader looks at; all others are skipped.
+OP_FOOTER, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA = 0x02, 0x04, 0x05, 0x06, 0x0C
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log_time, publish_time
+DECODED_KINDS = ("state", "obstacles", "sensing", "rk", "command")
+
+
+@dataclass(frozen=True)
+class RunData:
+    """One run over its complete ticks (those with a state and their r_k).
+
+    A tick's r_k is its rk message, or, in a trace whose metadata says ``implied_rk``, eq. 19
+    with an empty sum when the state lists no robot that senses anything (the protocol sends
+    no rk then). A robot the state does not list in ``sensed`` sensed 0 obstacles.
+
+    Arrays are indexed by position in ``tick`` (sorted, unique). A kept tick that lacks an
+    obstacles, sensing or command message has NaN there (-1 in ``sensed_count``) and is
+    counted in ``missing``.
+    """
+
+    tick: np.ndarray  # (T,) int64
+    t: np.ndarray  # (T,) s, sim time from the state header
+    p: np.ndarray  # (T, N, 2) m
+    v: np.ndarray  # (T, N, 2) m/s
+    target_p: np.ndarray  # (T, 2) m
+    target_v: np.ndarray  # (T, 2) m/s
+    obstacle_p: np.ndarray  # (T, M, 2) m
+    r_k: np.ndarray  # (T,) m, r_k^alpha (eq. 19)
+    r_alpha: np.ndarray  # (T,) m, interaction range r^alpha (eq. 20)
+    k_d: np.ndarray  # (T,) eq. 21
+    u: np.ndarray | None  # (T, N, 2) N; None if read with commands=False
+    sensed_count: np.ndarray | None  # (T, N) obstacles each robot sensed; None if sensing=False
+    metadata: dict[str, str]  # the swarm.run metadata record
+    config: dict[str, Any]  # json.loads(metadata["config"]): the resolved scenario
+    channel_counts: dict[str, int]  # messages per topic in the file, every channel
+    incomplete_ticks: int = 0  # ticks seen on some decoded channel without state or rk: dropped
+    missing: dict[str, int] = field(default_factory=dict)  # kept ticks lacking a kind, per kind
+    invalid_messages: int = 0  # payloads swarm.wire.messages.decode refused (skipped)
+    duplicate_messages: int = 0  # another message for a (channel, tick) already read: skipped
+
+    @property
+    def n_ticks(self) -> int:
+        return int(self.tick.shape[0])
+
+    @property
+    def n_robots(self) -> int:
+        return int(self.p.shape[1])
+
+    @property
+    def n_obstacles(self) -> int:
+        return int(self.obstacle_p.shape[1])
+
+    @property
+    def dt(self) -> float:
+        return float(self.config["sim"]["dt"])
+
+    @property
+    def controller(self) -> dict[str, Any]:
+        return self.config["controller"]
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    return f"{exc.__class__.__name__}: {text}"[:120] if text else exc.__class__.__name__
+
+
+class _Truncated(Exception):
+    pass
+
+
+def _read(f: BinaryIO, n: int) -> bytes:
+    data = f.read(n)
+    if len(data) != n:
+        raise _Truncated
+    return data
+
+
+def _records(f: BinaryIO) -> Iterator[tuple[int, bytes]]:
+    """(opcode, content) of the top-level records this reader uses, up to the footer."""
+    size = os.fstat(f.fileno()).st_size
+    if f.read(len(MAGIC)) != MAGIC:
+        raise McapError("no MCAP magic at the start")
+    while True:
+        head = f.read(_RECORD_HEAD.size)
+        if len(head) != _RECORD_HEAD.size:
+            raise _Truncated
+        opcode, length = _RECORD_HEAD.unpack(head)
+        if f.tell() + length > size:
+            # Past the end: a cut file, or a garbled length (e.g. half a record followed by
+            # more records); never try to allocate it.
+            raise McapError(
+                f"record 0x{opcode:02x} of {length} bytes runs past the end of the file"
+            )
+        if opcode in (OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_FOOTER):
+            yield opcode, _read(f, length)
+            if opcode == OP_FOOTER:
+                return
+        else:
+            f.seek(length, 1)
+
+
+def _stream(content: bytes) -> ReadDataStream:
+    return ReadDataStream(BytesIO(content))
+
+
+class _Columns:
+    """Decoded values per channel and tick; the first message per (channel, tick) wins."""
+
+    def __init__(self, wanted: set[str]) -> None:
+        self.wanted = wanted
+        self.channels: dict[int, Channel] = {}
+        self.kind_of: dict[int, str | None] = {}
+        self.values: dict[int, dict[int, Any]] = {}
+        self.counts: dict[int, int] = {}
+        self.metadata: dict[str, str] | None = None
+        self.invalid = 0
+        self.duplicates = 0
+
+    def channel(self, channel: Channel) -> None:
+        self.channels[channel.id] = channel
+        # The run id is in the topic (swarm/<run>/...), so the kind is known even before the
+        # metadata record; foreign runs are dropped once the metadata is known.
+        parts = channel.topic.split("/")
+        kind = None
+        if len(parts) > 2:
+            try:
+                kind = Keys(parts[1]).kind_of(channel.topic)
+            except ValueError:
+                kind = None
+        self.kind_of[channel.id] = kind if kind in self.wanted else None
+        self.values.setdefault(channel.id, {})
+
+    def message(self, channel_id: int, payload: bytes) -> None:
+        self.counts[channel_id] = self.counts.get(channel_id, 0) + 1
+        kind = self.kind_of.get(channel_id)
+        if kind is None:
+            return
+        try:
+            msg = decode(kind, payload)
+        except ProtocolError:
+            self.invalid += 1
+            return
+        column = self.values[channel_id]
+        tick = msg.header.tick
+        if tick in column:
+            self.duplicates += 1
+            return
+        if kind == "state":
+            column[tick] = (msg.header.t, msg.p, msg.v, msg.target_p, msg.target_v, msg.sensed)
+        elif kind == "rk":
+            column[tick] = (msg.r_k, msg.r_alpha, msg.k_d)
+        elif kind == "obstacles":
+            column[tick] = msg.p
+        elif kind == "sensing":
+            column[tick] = (msg.robot, msg.ids.shape[0])
+        else:
+            column[tick] = (msg.robot, msg.u)
+
+    def chunk(self, content: bytes) -> None:
+        chunk = Chunk.read(_stream(content))
+        stream, size = get_chunk_data_stream(chunk)
+        buf = stream.read(size)
+        end, offset = len(buf), 0
+        while offset < end:
+            opcode, length = _RECORD_HEAD.unpack_from(buf, offset)
+            start = offset + _RECORD_HEAD.size
+            offset = start + length
+            if offset > end:
+                raise McapError("a record runs past the end of its chunk")
+            if opcode == OP_MESSAGE:
+                channel_id = _MESSAGE_HEAD.unpack_from(buf, start)[0]
+                self.message(channel_id, buf[start + _MESSAGE_HEAD.size : offset])
+            elif opcode == OP_CHANNEL:
+                self.channel(Channel.read(_stream(buf[start:offset])))
+
+
+def _scan(path: Path, wanted: set[str]) -> _Columns:
+    """One sequential pass over the file; anything unreadable is a UserError."""
+    columns = _Columns(wanted)
+    try:
+        f = path.open("rb")
+    except OSError as exc:
+        raise UserError(f"{path}: {exc.strerror or exc}") from None
+    with f:
+        try:
+            for opcode, content in _records(f):
+                if opcode == OP_CHUNK:
+                    columns.chunk(content)
+                elif opcode == OP_MESSAGE:
+                    head = _MESSAGE_HEAD.unpack_from(content, 0)
+                    columns.message(head[0], content[_MESSAGE_HEAD.size :])
+                elif opcode == OP_CHANNEL:
+                    columns.channel(Channel.read(_stream(content)))
+                elif opcode == OP_METADATA:
+                    record = Metadata.read(_stream(content))
+                    if record.name == METADATA_NAME:
+                        columns.metadata = dict(record.metadata)
+        except _Truncated:
+            raise UserError(
+                f"{path}: truncated MCAP file (ends before its footer; was the writer killed?)"
+            ) from None
+        # The mcap package raises its own errors, struct and Unicode errors on a cut or
+        # garbled record, and zstandard/lz4 errors on a corrupt chunk: all mean the same.
+        except (McapError, struct.error, EOFError, ValueError, OSError, OverflowError) as exc:
+            raise UserError(f"{path}: not a readable MCAP file ({_reason(exc)})") from None
+        except Exception as exc:  # zstandard.ZstdError and lz4 errors share no base class
+            if type(exc).__module__.split(".")[0] not in {"zstandard", "lz4", "_lz4"}:
+                raise
+            raise UserError(f"{path}: corrupt MCAP chunk ({_reason(exc)})") from None
+    if columns.metadata is None:
+        raise UserError(f"{path}: not a swarm trace (no {METADATA_NAME!r} metadata record)")
+    return columns
+
+
+def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -> RunData:
+    """Read a trace into a :class:`RunData`; unreadable input raises UserError (one line).
+
+    ``commands=False`` / ``sensing=False`` skip decoding those N channels each (``u`` /
+    ``sensed_count`` are then None); :func:`swarm.analysis.metrics.analyze` needs no commands.
+    """
+    path = Path(path)
+    wanted = {"state", "obstacles", "rk"}
+    wanted |= {"sensing"} if sensing else set()
+    wanted |= {"command"} if commands else set()
+    # Decoding makes ~10^6 small objects with no reference cycles; the cyclic collector's
+    # passes over them cost about a third of the read, so it is paused for the scan.
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        cols = _scan(path, wanted)
+    finally:
+        if was_enabled:
+            gc.enable()
+    metadata = cols.metadata or {}
+    version = metadata.get("schema_version")
+    if version != str(SCHEMA_VERSION):
+        # Schema 1 sent vectors as lists and every message in every tick; nothing of it would
+        # decode, and "no complete tick" would not say why.
+        raise UserError(
+            f"{path}: written with message schema {version}; this swarm reads schema "
+            f"{SCHEMA_VERSION} (run the scenario again to get a trace it can read)"
+        )
+    try:
+        config = json.loads(metadata["config"])
+        keys = Keys(metadata["run_id"])
+        n = int(metadata["robots"])
+        config["sim"]["dt"]
+        ctrl = Controller.model_validate(config["controller"])
+        implied_rk = json.loads(metadata.get("implied_rk", "false")) is True
+    except (KeyError, ValueError, TypeError) as exc:  # pydantic's error is a ValueError
+        raise UserError(f"{path}: bad {METADATA_NAME!r} metadata ({_reason(exc)})") from None
+
+    by_kind: dict[str, list[dict[int, Any]]] = {kind: [] for kind in DECODED_KINDS}
+    for cid, kind in cols.kind_of.items():
+        if kind is not None and keys.kind_of(cols.channels[cid].topic) == kind:
+            by_kind[kind].append(cols.values[cid])
+    states = _merge(by_kind["state"])
+    rks = _merge(by_kind["rk"])
+    if implied_rk:
+        nothing = unsensed(ctrl)
+        implied = (nothing.r_k, nothing.r_alpha, nothing.k_d)
+        for tick, state in states.items():
+            if not state[5].size:
+                rks.setdefault(tick, implied)
+    seen = set(states) | set(rks)
+    for kind in ("obstacles", "sensing", "command"):
+        for column in by_kind[kind]:
+            seen.update(column)
+    # A state with the wrong robot count is as unusable as a missing one.
+    kept = sorted(k for k in set(states) & set(rks) if states[k][1].shape[0] == n)
+    if not kept:
+        raise UserError(f"{path}: no tick has both a world state and an rk message")
+    ticks = np.array(kept, dtype=np.int64)
+    index = {k: i for i, k in enumerate(kept)}
+    state_rows = [states[k] for k in kept]
+    rk_rows = np.array([rks[k] for k in kept], dtype=float).reshape(-1, 3)
+    missing: dict[str, int] = {}
+    channel_counts = {
+        cols.channels[cid].topic: count
+        for cid, count in sorted(cols.counts.items())
+        if cid in cols.channels
+    }
+    return RunData(
+        tick=ticks,
+        t=np.array([s[0] for s in state_rows], dtype=float),
+        p=np.stack([s[1] for s in state_rows]),
+        v=np.stack([s[2] for s in state_rows]),
+        target_p=np.stack([s[3] for s in state_rows]),
+        target_v=np.stack([s[4] for s in state_rows]),
+        obstacle_p=_obstacles(_merge(by_kind["obstacles"]), index, missing),
+        r_k=rk_rows[:, 0].copy(),
+        r_alpha=rk_rows[:, 1].copy(),
+        k_d=rk_rows[:, 2].copy(),
+        u=_per_robot(by_kind["command"], index, n, "command", missing) if commands else None,
+        sensed_count=(
+            _per_robot(by_kind["sensing"], index, n, "sensing", missing, [s[5] for s in state_rows])
+            if sensing
+            else None
+        ),
+        metadata=metadata,
+        config=config,
+        channel_counts=channel_counts,
+        incomplete_ticks=len(seen) - len(kept),
+        missing=missing,
+        invalid_messages=cols.invalid,
+        duplicate_messages=cols.duplicates,
+    )
+
+
+def _merge(columns: list[dict[int, Any]]) -> dict[int, Any]:
+    """One kind's channels as one tick -> value map (the first channel wins a clash)."""
+    if len(columns) == 1:
+        return columns[0]
+    out: dict[int, Any] = {}
+    for column in columns:
+        for tick, value in column.items():
+            out.setdefault(tick, value)
+    return out
+
+
+def _obstacles(found: dict[int, np.ndarray], index: dict[int, int], missing: dict[str, int]):
+    m = max((p.shape[0] for p in found.values()), default=0)
+    out = np.full((len(index), m, 2), np.nan)
+    filled = 0
+    for tick, p in found.items():
+        row = index.get(tick)
+        if row is not None and p.shape[0] == m:
+            out[row] = p
+            filled += 1
+    if m and filled < len(index):
+        missing["obstacles"] = len(index) - filled
+    return out
+
+
+def _per_robot(
+    columns: list[dict[int, Any]],
+    index: dict[int, int],
+    n: int,
+    kind: str,
+    missing: dict,
+    sensed: list[np.ndarray] | None = None,
+) -> np.ndarray:
+    """sensing: (T, N) counts, -1 where missing; command: (T, N, 2) u, NaN where missing.
+
+    ``sensed``: each kept tick's State.sensed; a robot not in it sensed 0, without a message.
+    """
+    sensing = kind == "sensing"
+    out = (
+        np.full((len(index), n), -1, dtype=np.int64)
+        if sensing
+        else np.full((len(index), n, 2), np.nan)
+    )
+    filled = np.zeros((len(index), n), dtype=bool)
+    if sensed is not None:
+        filled[:] = True
+        for row, robots in enumerate(sensed):
+            filled[row, robots[robots < n]] = False
+        out[filled] = 0
+    for column in columns:
+        for tick, (robot, value) in column.items():
+            row = index.get(tick)
+            if row is None or not 0 <= robot < n or filled[row, robot]:
+                continue
+            filled[row, robot] = True
+            out[row, robot] = value
+    lacking = int(np.count_nonzero(~filled.all(axis=1)))
+    if lacking:
+        missing[kind] = lacking
+    return out

@@ -1,0 +1,221 @@
+"""``swarm record``: subscribes to a run's keys and writes its MCAP trace.
+
+Payloads are written as received (after validation), with the sender's ``stamp_ns`` as
+publish time and the receive time as log time, so a realtime trace shows each message's
+latency. The foxglove scene is drawn every ``trace.scene_period`` from the state, obstacles
+and r_k it has received, as ``swarm simulate`` draws it.
+
+End-of-run handshake (docs/protocol.md): the world publishes its tally and ``world/end``; each
+agent and the coordinator answer ``end`` with their tally. The recorder finishes once every
+member that is still alive has sent its tally and every tallied channel holds exactly as many
+messages as were sent; it then publishes its own tally, which the world waits for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+from coordinator.adaptation import unsensed
+from swarm.cli.simulate import network_metadata
+from swarm.config.errors import UserError
+from swarm.sim.tracing import COORDINATOR, RECORDER, WORLD, agent_name, rk_omitted
+from swarm.trace.scene import scene_update
+from swarm.trace.writer import TraceWriter
+from swarm.transport.runtime import (
+    EXIT_FAILED,
+    EXIT_OK,
+    Handler,
+    Inbound,
+    Logic,
+    NodeFailure,
+    Out,
+    Presence,
+    RunConfig,
+    Runtime,
+    drive,
+    environment,
+    fetch_config,
+    log,
+    net_from_args,
+    node_main,
+    run_from_args,
+)
+from swarm.wire.keys import Keys
+from swarm.wire.messages import DATA_KINDS, End, Header, Obstacles, Rk, State, Tally
+
+
+class Recorder(Logic):
+    def __init__(self, keys: Keys, config: RunConfig, writer: TraceWriter, clock=time.time_ns):
+        super().__init__()
+        self.keys, self.config, self.writer, self.clock = keys, config, writer, clock
+        scenario = config.scenario
+        self.members = [WORLD, COORDINATOR, *(agent_name(i) for i in range(scenario.n_robots))]
+        self.alive: set[str] = set()
+        self.tallies: dict[str, Tally] = {}
+        self.end: End | None = None
+        self.end_seen_at = 0.0
+        self.state: State | None = None
+        self.obstacles: Obstacles | None = None
+        self.rk: Rk | None = None
+        self.lockstep = config.mode == "lockstep"
+        self.omit_rk = rk_omitted(config.mode, scenario)
+        self.unsensed_r_alpha = unsensed(scenario.controller).r_alpha
+        self.scene_tick = -1  # lockstep: the last tick drawn
+        self.scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
+        self.next_scene_t = 0.0
+        self.scenes = 0
+        self.problem: str | None = None
+
+    def handlers(self) -> dict[str, Handler]:
+        handlers: dict[str, Handler] = {kind: self.on_data for kind in DATA_KINDS}
+        handlers["end"] = self.on_end
+        handlers["tally"] = self.on_tally
+        return handlers
+
+    # -- data
+    def on_data(self, event: Inbound) -> list[Out]:
+        message = event.message
+        self.writer.write_raw(event.key, event.payload, message.header.stamp_ns, event.recv_ns)
+        if isinstance(message, State):
+            self.state = message
+            if not self.lockstep and message.header.t >= self.next_scene_t:
+                rk = self.rk
+                self._scene(message, self.unsensed_r_alpha if rk is None else rk.r_alpha)
+        elif isinstance(message, Obstacles):
+            self.obstacles = message
+        elif isinstance(message, Rk):
+            self.rk = message
+        if self.lockstep and isinstance(message, State | Obstacles | Rk):
+            self._lockstep_scene()
+        return self._check()
+
+    def _lockstep_scene(self) -> None:
+        """The scene of tick k needs its state, obstacles and r_k, in whatever order."""
+        state, rk = self.state, self.rk
+        if state is None:
+            return
+        tick = state.header.tick
+        if tick % self.scene_every or tick == self.scene_tick:
+            return
+        if rk is not None and rk.header.tick == tick:
+            r_alpha = rk.r_alpha
+        elif self.omit_rk and not state.sensed.size:
+            r_alpha = self.unsensed_r_alpha  # no rk is sent for this tick
+        else:
+            return  # r_k of this tick is on its way
+        if self._scene(state, r_alpha):
+            self.scene_tick = tick
+
+    def _scene(self, state: State, r_alpha: float) -> bool:
+        obstacles, ctrl = self.obstacles, self.config.scenario.controller
+        if obstacles is None or (self.lockstep and obstacles.header.tick != state.header.tick):
+            return False
+        scene = scene_update(
+            state.header.t, state.p, r_alpha, obstacles.p, ctrl.r_beta, state.target_p, ctrl.r_tau
+        )
+        self.writer.write_scene(scene, state.header.stamp_ns)
+        self.scenes += 1
+        self.next_scene_t = state.header.t + self.config.scenario.trace.scene_period - 1e-9
+        return True
+
+    # -- the end-of-run handshake
+    def on_end(self, event: Inbound) -> list[Out]:
+        self.end = event.message
+        self.end_seen_at = time.monotonic()
+        return self._check()
+
+    def on_tally(self, event: Inbound) -> list[Out]:
+        sender = event.message.header.sender
+        if sender != RECORDER:
+            self.tallies[sender] = event.message
+        return self._check()
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        if presence.alive:
+            self.alive.add(presence.member)
+        else:
+            self.alive.discard(presence.member)
+            if presence.member == WORLD and self.end is None and self.writer.counts:
+                raise NodeFailure("the world left the run without ending it")
+        return self._check()
+
+    def shortfall(self) -> list[str]:
+        """What the recorder still lacks: tallies of live members, then messages."""
+        if self.end is None:
+            return ["world/end"]
+        out = [f"tally of {m}" for m in self.members if m not in self.tallies and m in self.alive]
+        for tally in self.tallies.values():
+            for key, sent in sorted(tally.counts.items()):
+                if self.keys.kind_of(key) in DATA_KINDS:
+                    got = self.writer.counts.get(key, 0)
+                    if got != sent:
+                        out.append(f"{key}: sent {sent}, recorded {got}")
+        return out
+
+    def _check(self) -> list[Out]:
+        if self.finished or self.end is None or self.shortfall():
+            return []
+        return self._finish()
+
+    def _finish(self) -> list[Out]:
+        self.finished = True
+        end = self.end
+        tick, t = (end.header.tick, end.header.t) if end else (0, 0.0)
+        header = Header(tick, t, RECORDER, self.clock())
+        data = {k: n for k, n in self.writer.counts.items() if self.keys.kind_of(k) in DATA_KINDS}
+        return [(self.keys.tally(RECORDER), Tally(header, data))]
+
+    def stalled(self, idle: float) -> str | None:
+        if self.end is not None and time.monotonic() - self.end_seen_at > self.config.peer_timeout:
+            return "after the end of the run still missing: " + "; ".join(self.shortfall()[:8])
+        return None
+
+
+def summary(counts: dict[str, int], keys: Keys) -> str:
+    by_kind: Counter[str] = Counter()
+    channels: Counter[str] = Counter()
+    for key, n in counts.items():
+        kind = keys.kind_of(key) or "unknown"
+        by_kind[kind] += n
+        channels[kind] += 1
+    parts = ", ".join(
+        f"{kind} {by_kind[kind]}" + (f" ({channels[kind]} channels)" if channels[kind] > 1 else "")
+        for kind in sorted(by_kind)
+    )
+    return f"recorded {sum(counts.values())} messages on {len(counts)} channels: {parts}"
+
+
+def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
+    rt.subscribe(rt.keys.all())
+    rt.watch_members()
+    config = fetch_config(rt, start_timeout)
+    path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
+    extra = {"mode": config.mode, "speed": repr(config.speed), **network_metadata(config.loaded)}
+    try:
+        writer = TraceWriter(path, rt.keys, config.loaded, "swarm record", extra)
+    except OSError as exc:
+        raise UserError(f"{path}: {exc.strerror or exc}") from None
+    with writer:
+        recorder = Recorder(rt.keys, config, writer)
+        rt.announce()
+        log(RECORDER, f"recording run {rt.keys.run} to {path}")
+        try:
+            drive(rt, recorder)
+        finally:
+            log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
+    complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
+    log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))
+    return EXIT_OK if complete else EXIT_FAILED
+
+
+def main(args: argparse.Namespace) -> int:
+    env = environment()
+    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
+    keys = run_from_args(args, env)
+    output = Path(args.output) if args.output else None
+    with Runtime(net, keys, RECORDER) as rt:
+        return node_main(RECORDER, lambda: run_recorder(rt, output, args.start_timeout))

@@ -1,0 +1,148 @@
+"""The run trace: one MCAP file per run, the same layout for every producer.
+
+Layout (docs/trace-format.md):
+- one channel per Zenoh key, topic = the key, message encoding ``msgpack``, no schema;
+- ``log_time``: wall-clock ns when the recorder wrote the message;
+- ``publish_time``: the sender's ``stamp_ns`` (wall-clock ns at send);
+- a Metadata record ``swarm.run`` with the resolved configuration;
+- the scenario file and its resolved form as Attachments;
+- a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel.
+
+Writing streams through MCAP chunks, so memory stays bounded, and :meth:`TraceWriter.close`
+(also on Ctrl-C, via the context manager) writes the summary so the file is valid.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from swarm import __version__
+from swarm.config.scenario import LoadedScenario
+from swarm.sim.tracing import rk_omitted
+from swarm.wire.keys import Keys
+from swarm.wire.messages import SCHEMA_VERSION, Message, encode
+
+METADATA_NAME = "swarm.run"
+MESSAGE_ENCODING = "msgpack"
+SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
+TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
+
+
+def run_metadata(
+    keys: Keys, loaded: LoadedScenario, producer: str, extra: dict[str, str] | None = None
+) -> dict[str, str]:
+    scenario = loaded.scenario
+    mode = (extra or {}).get("mode", "lockstep")  # the reference run is a lockstep run
+    data = {
+        "run_id": keys.run,
+        "producer": producer,
+        "trace_format": str(TRACE_FORMAT_VERSION),
+        "schema_version": str(SCHEMA_VERSION),
+        "swarm_version": __version__,
+        "scenario": scenario.meta.name,
+        "scenario_source": loaded.source,
+        "robots": str(scenario.n_robots),
+        "obstacles": str(len(scenario.obstacles)),
+        "dt": repr(scenario.sim.dt),
+        "config": json.dumps(scenario.model_dump(mode="json"), sort_keys=True),
+        # "true": a tick with no rk message and an empty State.sensed has the r_k of eq. 19
+        # with an empty sum (swarm.sim.tracing.rk_omitted); readers fill it in
+        "implied_rk": json.dumps(rk_omitted(mode, scenario)),
+    }
+    data.update(extra or {})
+    return data
+
+
+class TraceWriter:
+    """Streams messages into an MCAP file; channels are registered on first use."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        keys: Keys,
+        loaded: LoadedScenario,
+        producer: str,
+        extra_metadata: dict[str, str] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.keys = keys
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = self.path.open("wb")
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=f"swarm-formation/{__version__}")
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self._scene_schema = self._writer.register_schema(
+            name=SCENE_SCHEMA_NAME, encoding="jsonschema", data=_scene_jsonschema()
+        )
+        self._closed = False
+        now = time.time_ns()
+        self._writer.add_metadata(
+            METADATA_NAME, run_metadata(keys, loaded, producer, extra_metadata)
+        )
+        self._writer.add_attachment(
+            now, now, "scenario.toml", "application/toml", loaded.text.encode("utf-8")
+        )
+        resolved = json.dumps(loaded.scenario.model_dump(mode="json"), indent=2).encode()
+        self._writer.add_attachment(
+            now, now, "scenario.resolved.json", "application/json", resolved
+        )
+
+    def _channel(self, key: str) -> int:
+        channel = self._channels.get(key)
+        if channel is None:
+            if key == self.keys.scene():
+                channel = self._writer.register_channel(key, "json", self._scene_schema)
+            else:
+                kind = self.keys.kind_of(key) or "unknown"
+                channel = self._writer.register_channel(key, MESSAGE_ENCODING, 0, {"kind": kind})
+            self._channels[key] = channel
+            self._sequence[key] = 0
+            self.counts[key] = 0
+        return channel
+
+    def write_raw(
+        self, key: str, payload: bytes, publish_ns: int, log_ns: int | None = None
+    ) -> None:
+        """Write an already-encoded payload (the recorder's path: bytes as received)."""
+        channel = self._channel(key)
+        sequence = self._sequence[key] = self._sequence[key] + 1
+        self.counts[key] += 1
+        self._writer.add_message(
+            channel,
+            log_time=time.time_ns() if log_ns is None else log_ns,
+            data=payload,
+            publish_time=publish_ns,
+            sequence=sequence,
+        )
+
+    def write(self, key: str, message: Message, log_ns: int | None = None) -> None:
+        self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
+
+    def write_scene(self, scene: dict[str, Any], publish_ns: int) -> None:
+        payload = json.dumps(scene, separators=(",", ":")).encode()
+        self.write_raw(self.keys.scene(), payload, publish_ns)
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+    def __enter__(self) -> TraceWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _scene_jsonschema() -> bytes:
+    from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
+
+    return json.dumps(SCENE_UPDATE_JSONSCHEMA).encode()
