@@ -134,7 +134,7 @@ def neighbour_force(
     of what a robot process pays for its step. The (n, N, 2) arrays are column-major
     (order "F"), so that numpy's inner loops run over robots rather than over [x, y]; for
     all rows that, and the reference's allocator setting (``keep_freed_blocks`` in
-    swarm/reference.py), keep the dense form as fast as the gathered one.
+    swarm/sim/reference.py), keep the dense form as fast as the gathered one.
     """
     offsets = np.subtract(p[:, None], all_p, order="F")  # p_i - p_j, (n, N, 2)
     distance = _length(offsets)

@@ -1,51 +1,34 @@
-"""``swarm agent``: one robot's controller (eqs. 8-24) as its own process.
+"""One robot's controller (eqs. 8-24) as node logic; ``swarm agent`` runs it as its own process.
 
 It knows what the paper's robot knows: the shared state and target, the obstacles it senses
 (from the world, on its own key, sent only in ticks where it senses one: the state's
 ``sensed`` list says which) and the coordinator's r_k^alpha (implied by that list when nobody
-senses anything, see ``swarm.sim.tracing.rk_omitted``). Its two steps call
+senses anything, see ``swarm.channel.model.rk_omitted``). Its two steps call
 :func:`agent.controller.repulsion_step` and :func:`agent.controller.command_step` on its own
 row, the same functions the reference calls on all rows, so lockstep is bit-identical.
 """
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import Counter
-from dataclasses import dataclass, replace
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
+from agent.messages import command_message, repulsion_message
 from coordinator.adaptation import Adaptation, unsensed
-from swarm.channel.inject import Injector
-from swarm.channel.model import FIRST_MESSAGE, Inbox, predict_positions
-from swarm.sim.tracing import WORLD, agent_name, command_message, repulsion_message, rk_omitted
-from swarm.transport.runtime import (
-    EXIT_OK,
-    Handler,
-    Inbound,
-    Logic,
-    NodeFailure,
-    Out,
-    Presence,
-    RunConfig,
-    Runtime,
-    drive,
-    environment,
-    fetch_config,
-    log,
-    net_from_args,
-    node_main,
-    run_from_args,
-    wait_for,
-)
+from swarm.channel.model import FIRST_MESSAGE, Inbox, network_model, predict_positions, rk_omitted
+from swarm.config.run import RunConfig
+from swarm.transport.events import Presence
+from swarm.transport.loop import Logic, NodeFailure
+from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
-from swarm.wire.messages import End, Header, Rk, Sensing, State, Tally
-
-CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
+from swarm.wire.members import WORLD, agent_name
+from swarm.wire.messages import Command, End, Header, Net, Out, Repulsion, Rk, Sensing, State, Tally
 
 
 @dataclass(frozen=True)
@@ -62,7 +45,7 @@ class View:
 
 
 def view_of(state: State, sensing: Sensing, tick: int, dt: float, compensate: bool) -> View:
-    """As ``delayed_view`` in swarm/reference.py does for all robots, on this robot's data."""
+    """As ``delayed_view`` in swarm/sim/reference.py does for all robots, on this robot's data."""
     p, sensed_p, target_p = state.p, sensing.p, state.target_p
     if compensate:
         age = (tick - state.header.tick) * dt
@@ -76,13 +59,37 @@ def _older(message: State | Sensing | Rk, held: State | Sensing | Rk | None) -> 
     return held is not None and message.header.tick < held.header.tick
 
 
+WIRING = Wiring(
+    member="agent/<i>",
+    inputs=(
+        Input(Key("state"), State, "on_state"),
+        Input(Key("rk"), Rk, "on_rk"),
+        Input(Key("end"), End, "on_end"),
+        Input(Key("sensing", "robot"), Sensing, "on_sensing"),
+    ),
+    outputs=(
+        Output(Key("repulsion", "robot"), Repulsion),
+        Output(Key("command", "robot"), Command),
+        Output(Key("tally", "member"), Tally),
+        Output(Key("net", "member"), Net),
+    ),
+)
+
+
 class Agent(Logic):
     """Robot ``robot``'s controller. Lockstep: repulsion on (state, sensing) of tick k, then
     the command on r_k of tick k. Realtime: both on a timer, from the latest data."""
 
+    wiring = WIRING
+
     def __init__(
-        self, robot: int, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns
-    ):
+        self,
+        robot: int,
+        keys: Keys,
+        config: RunConfig,
+        counts: Counter[str],
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
         super().__init__()
         self.robot, self.keys, self.config, self.counts, self.clock = (
             robot, keys, config, counts, clock,
@@ -104,7 +111,7 @@ class Agent(Logic):
         self.started = False
         # The channel model (docs/latency.md), lockstep only: this robot's receiving ends of
         # the state (with its sensing) and r_k links. None: the fast path, no model at all.
-        network = config.scenario.network_model()
+        network = network_model(config.scenario)
         self.state_in: Inbox | None = None
         self.rk_in: Inbox | None = None
         self.compensate = network.compensate
@@ -120,14 +127,6 @@ class Agent(Logic):
         if network.active and not self.realtime:
             self.state_in = network.inbox("state", robot, FIRST_MESSAGE)
             self.rk_in = network.inbox("rk", robot, self.unsensed)
-
-    def handlers(self) -> dict[str, Handler]:
-        return {
-            "state": self.on_state,
-            "sensing": self.on_sensing,
-            "rk": self.on_rk,
-            "end": self.on_end,
-        }
 
     # -- the two steps, on this robot's row of what it holds (a View)
     def _repulse(self, view: View) -> ObstacleForce:
@@ -147,8 +146,7 @@ class Agent(Logic):
         return u[0]
 
     # -- handlers
-    def on_state(self, event: Inbound) -> list[Out]:
-        state: State = event.message
+    def on_state(self, state: State) -> list[Out]:
         if self.realtime and _older(state, self.state):
             return []  # jitter released an older state after a newer one: keep the newer
         self.state = state
@@ -161,10 +159,10 @@ class Agent(Logic):
             self.sensing = Sensing(state.header, self.robot, *self.no_obstacle)
         return [] if self.realtime else self._lockstep_repulsion()
 
-    def on_sensing(self, event: Inbound) -> list[Out]:
-        if self.realtime and _older(event.message, self.sensing):
+    def on_sensing(self, sensing: Sensing) -> list[Out]:
+        if self.realtime and _older(sensing, self.sensing):
             return []
-        self.sensing = event.message
+        self.sensing = sensing
         return [] if self.realtime else self._lockstep_repulsion()
 
     def _lockstep_repulsion(self) -> list[Out]:
@@ -199,10 +197,9 @@ class Agent(Logic):
     def _adaptation(rk: Rk) -> Adaptation:
         return Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
 
-    def on_rk(self, event: Inbound) -> list[Out]:
-        if self.realtime and _older(event.message, self.rk):
+    def on_rk(self, rk: Rk) -> list[Out]:
+        if self.realtime and _older(rk, self.rk):
             return []
-        rk: Rk = event.message
         self.rk = rk
         if self.realtime:
             return []
@@ -250,8 +247,7 @@ class Agent(Logic):
         ]
 
     # -- the end of the run
-    def on_end(self, event: Inbound) -> list[Out]:
-        end: End = event.message
+    def on_end(self, end: End) -> list[Out]:
         self.finished = True
         header = Header(end.header.tick, end.header.t, agent_name(self.robot), self.clock())
         return [(self.keys.tally(agent_name(self.robot)), Tally(header, dict(self.counts)))]
@@ -270,52 +266,3 @@ class Agent(Logic):
         if self.started and idle > self.config.peer_timeout:
             return f"no data from the world or the coordinator for {self.config.peer_timeout:g} s"
         return None
-
-
-def claim_slot(rt: Runtime, wanted: int | None, timeout: float) -> int:
-    # The session id makes a repeated claim (after a late answer) return the same slot.
-    body = {"robot": wanted, "claimant": str(rt.session.info.zid())}
-    answer = wait_for(
-        rt, lambda: rt.query(rt.keys.slots(), body, CLAIM_QUERY_S), timeout, "the slot claim"
-    )
-    robot = answer.get("robot")
-    if isinstance(robot, bool) or not isinstance(robot, int) or robot < 0:
-        raise NodeFailure(f"the world answered the slot claim with {answer!r}")
-    return robot
-
-
-def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
-    # Shared keys first, so the subscriptions are in place before the token says "up".
-    rt.subscribe(rt.keys.state())
-    rt.subscribe(rt.keys.rk())
-    rt.subscribe(rt.keys.end())
-    rt.watch_members()
-    config = fetch_config(rt, start_timeout)
-    robot = claim_slot(rt, wanted, start_timeout)
-    if robot >= config.scenario.n_robots:
-        raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
-    rt.member = agent_name(robot)
-    rt.subscribe(rt.keys.sensing(robot))
-    network = config.scenario.network_model()
-    if config.mode == "realtime" and network.active:
-        channels = frozenset({"state", "rk"})
-        rt.injector = Injector(rt.keys, rt.member, network, config.speed, channels, robot)
-    rt.announce()
-    log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}")
-    agent = Agent(robot, rt.keys, config, rt.counters.sent)
-    drive(rt, agent)
-    log(rt.member, f"done; {rt.rejected_summary()}")
-    return EXIT_OK
-
-
-def main(args: argparse.Namespace) -> int:
-    from swarm.config.errors import UserError
-
-    env = environment()
-    if args.id is not None and args.id < 0:
-        raise UserError(f"--id {args.id}: robot ids start at 0")
-    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
-    keys = run_from_args(args, env)
-    member = "agent" if args.id is None else agent_name(args.id)
-    with Runtime(net, keys, member) as rt:
-        return node_main(member, lambda: run_agent(rt, args.id, args.start_timeout))

@@ -34,7 +34,7 @@ from typing import Any
 
 from swarm.cli.launcher import start_zygote, stop_zygote
 from swarm.config.scenario import load_scenario
-from swarm.transport.runtime import use_zenoh_runtime
+from swarm.transport.session import use_zenoh_runtime
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 ECHO = r"""

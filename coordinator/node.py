@@ -12,42 +12,55 @@ heard from yet).
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import Counter
-from dataclasses import replace
+from collections.abc import Callable
 
 import numpy as np
 
 from coordinator.adaptation import adapt
-from swarm.channel.inject import Injector
-from swarm.channel.model import Inbox
-from swarm.sim.tracing import COORDINATOR, WORLD, rk_message, rk_omitted
-from swarm.transport.runtime import (
-    EXIT_OK,
-    Handler,
-    Inbound,
-    Logic,
-    NodeFailure,
-    Out,
-    Presence,
-    Rejected,
-    RunConfig,
-    Runtime,
-    drive,
-    environment,
-    fetch_config,
-    log,
-    net_from_args,
-    node_main,
-    run_from_args,
-)
+from coordinator.messages import rk_message
+from swarm.channel.model import Inbox, network_model, rk_omitted
+from swarm.config.run import RunConfig
+from swarm.transport.events import Presence
+from swarm.transport.loop import Logic, NodeFailure, Rejected
+from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
-from swarm.wire.messages import End, Header, Repulsion, State, Tally
+from swarm.wire.members import COORDINATOR, WORLD
+from swarm.wire.messages import End, Header, Net, Out, Repulsion, Rk, State, Tally
+
+
+def _reads_state(config: RunConfig) -> bool:
+    """Lockstep with r_k every tick: the state's ``sensed`` says whose repulsion tick k waits
+    for (without it, a tick in which nobody senses has no r_k at all)."""
+    return config.mode == "lockstep" and not rk_omitted(config.mode, config.scenario)
+
+
+WIRING = Wiring(
+    member=COORDINATOR,
+    inputs=(
+        Input(Key("repulsions"), Repulsion, "on_repulsion"),
+        Input(Key("end"), End, "on_end"),
+        Input(Key("state"), State, "on_state", when=_reads_state),
+    ),
+    outputs=(
+        Output(Key("rk"), Rk),
+        Output(Key("tally", "member"), Tally),
+        Output(Key("net", "member"), Net),
+    ),
+)
 
 
 class Coordinator(Logic):
-    def __init__(self, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns):
+    wiring = WIRING
+
+    def __init__(
+        self,
+        keys: Keys,
+        config: RunConfig,
+        counts: Counter[str],
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
         self.ctrl = config.scenario.controller
@@ -65,7 +78,7 @@ class Coordinator(Logic):
         self.expected_count: int | None = None
         self.have = np.zeros(self.n, dtype=bool)
         self.omit_rk = rk_omitted(config.mode, config.scenario)
-        self.reads_state = config.mode == "lockstep" and not self.omit_rk
+        self.reads_state = _reads_state(config)
         # realtime: the tick of the latest repulsion, overall and per robot
         self.latest_tick = -1
         self.repulsion_tick = np.zeros(self.n, dtype=np.int64)
@@ -74,16 +87,12 @@ class Coordinator(Logic):
         self.started = False
         # The channel model (docs/latency.md), lockstep only: each robot's (magnitude sum,
         # count) as the coordinator holds it, (0, 0) until the first arrives. None: fast path.
-        network = config.scenario.network_model()
+        network = network_model(config.scenario)
         self.repulsion_in: list[Inbox] | None = None
         if network.active and not self.realtime:
             self.repulsion_in = [network.inbox("repulsion", i, (0.0, 0.0)) for i in range(self.n)]
 
-    def handlers(self) -> dict[str, Handler]:
-        return {"state": self.on_state, "repulsion": self.on_repulsion, "end": self.on_end}
-
-    def on_state(self, event: Inbound) -> list[Out]:
-        state: State = event.message
+    def on_state(self, state: State) -> list[Out]:
         self.started = True
         tick = state.header.tick
         if not self.reads_state:
@@ -100,8 +109,7 @@ class Coordinator(Logic):
         self.expected, self.t = expected, state.header.t
         return self._lockstep_rk()
 
-    def on_repulsion(self, event: Inbound) -> list[Out]:
-        message: Repulsion = event.message
+    def on_repulsion(self, message: Repulsion) -> list[Out]:
         self.started = True
         robot, tick = message.robot, message.header.tick
         if robot >= self.n:
@@ -183,8 +191,7 @@ class Coordinator(Logic):
         header = Header(tick, t, COORDINATOR, self.clock())
         return [(self.keys.tally(COORDINATOR), Tally(header, dict(self.counts)))]
 
-    def on_end(self, event: Inbound) -> list[Out]:
-        end: End = event.message
+    def on_end(self, end: End) -> list[Out]:
         self.finished = True
         return self._tally(end.header.tick, end.header.t)
 
@@ -206,29 +213,3 @@ class Coordinator(Logic):
         if self.started and idle > self.config.peer_timeout:
             return f"no repulsion from the agents for {self.config.peer_timeout:g} s"
         return None
-
-
-def run_coordinator(rt: Runtime, start_timeout: float) -> int:
-    rt.subscribe(f"{rt.keys.prefix}/agent/*/repulsion")
-    rt.subscribe(rt.keys.end())
-    rt.watch_members()
-    config = fetch_config(rt, start_timeout)
-    if config.mode == "lockstep" and not rk_omitted(config.mode, config.scenario):
-        rt.subscribe(rt.keys.state())  # its `sensed` says whose repulsion tick k waits for
-    network = config.scenario.network_model()
-    if config.mode == "realtime" and network.active:
-        channels = frozenset({"repulsion"})
-        rt.injector = Injector(rt.keys, COORDINATOR, network, config.speed, channels)
-    rt.announce()
-    log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode})")
-    drive(rt, Coordinator(rt.keys, config, rt.counters.sent))
-    log(COORDINATOR, f"done; {rt.rejected_summary()}")
-    return EXIT_OK
-
-
-def main(args: argparse.Namespace) -> int:
-    env = environment()
-    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
-    keys = run_from_args(args, env)
-    with Runtime(net, keys, COORDINATOR) as rt:
-        return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

@@ -5,7 +5,7 @@ p + a v. Linearised, u = -K (x + a v) - C v, all n ticks old: the stiffness is u
 the damping becomes C + a K. This prints, per delay n, the spectral radius of the lockstep
 loop (swarm.analysis.stability.sampled_spectral_radius) with and without that extra damping.
 
-    python bench/compensation_margin.py
+    python scripts/compensation_margin.py
 """
 
 from __future__ import annotations

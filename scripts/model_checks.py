@@ -1,6 +1,6 @@
 """Evidence for the model choices in docs/model.md; prints figures, asserts nothing.
 
-    python bench/model_checks.py            # all checks on paper-fig5 (about a minute)
+    python scripts/model_checks.py            # all checks on paper-fig5 (about a minute)
 
 1. dt convergence: the paper-fig5 trajectory at dt and dt/2, compared at common instants.
 2. Integrators: zoh against the Euler variants at the default dt.

@@ -17,8 +17,8 @@ from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
 from swarm.config.scenario import Scenario, validate_scenario
 from swarm.sim.reference import TickRecord, close_loop, simulate
-from swarm.sim.tracing import sensing_robots
 from swarm.wire.messages import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
+from world.messages import sensing_robots
 from world.model import Observation, sensed_by
 from world.sensing import sense_obstacles
 

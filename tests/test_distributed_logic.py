@@ -16,20 +16,14 @@ import zenoh
 from agent.node import Agent
 from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
+from swarm.config.run import RunConfig
 from swarm.config.scenario import load_scenario, with_network_flags
 from swarm.sim.reference import simulate
-from swarm.sim.tracing import sensing_robots
-from swarm.transport.runtime import (
-    Inbound,
-    Logic,
-    Net,
-    NodeFailure,
-    Presence,
-    Rejected,
-    RunConfig,
-    Runtime,
-    drive,
-)
+from swarm.transport.endpoints import Endpoints as Net
+from swarm.transport.events import Inbound, Presence
+from swarm.transport.loop import Logic, NodeFailure, Rejected, drive
+from swarm.transport.runtime import Runtime
+from swarm.transport.wiring import subscribes
 from swarm.wire.keys import Keys
 from swarm.wire.messages import (
     SCHEMA_VERSION,
@@ -41,12 +35,18 @@ from swarm.wire.messages import (
     decode,
     encode,
 )
+from world.messages import sensing_robots
 from world.node import RECORDER_GRACE_S, World
 
 
 def _through_codec(key: str, message, keys: Keys) -> Inbound:
     payload = encode(message)
     return Inbound(key, decode(keys.kind_of(key), payload), payload, time.time_ns())
+
+
+def _decoded(key: str, message, keys: Keys):
+    """What a typed handler receives: the message after the wire's codec."""
+    return _through_codec(key, message, keys).message
 
 
 @pytest.mark.parametrize(
@@ -64,13 +64,17 @@ def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> No
     world = World(keys, config, Counter())
     coordinator = Coordinator(keys, config, Counter())
     agents = [Agent(i, keys, config, Counter()) for i in range(4)]
-    # Who subscribes to what, as the nodes declare it (docs/protocol.md).
-    receivers = {
-        "state": [*(a.on_state for a in agents), coordinator.on_state],
-        "repulsion": [coordinator.on_repulsion],
-        "rk": [a.on_rk for a in agents],
-        "command": [world.on_command],
-    }
+    # Who subscribes to what, as the nodes declare it in their wiring (docs/protocol.md).
+    nodes = [(world, None), (coordinator, None), *((a, a.robot) for a in agents)]
+
+    def receivers(key: str) -> list:
+        kind = keys.kind_of(key)
+        return [
+            node.handlers()[kind]
+            for node, robot in nodes
+            if node.wiring is not None and subscribes(node.wiring, keys, config, robot, key)
+        ]
+
     pending = world.start(time.monotonic())
     for record in simulate(loaded.scenario):
         sent: list[tuple[str, object]] = []
@@ -78,10 +82,7 @@ def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> No
             key, msg = pending.pop(0)
             sent.append((key, msg))
             kind = keys.kind_of(key)
-            handlers = receivers.get(kind, [])
-            if kind == "sensing":
-                handlers = [agents[msg.robot].on_sensing]
-            for handler in handlers:
+            for handler in receivers(key):
                 pending += handler(_through_codec(key, msg, keys))
             if kind == "state" and msg.header.tick == record.obs.tick + 1:
                 break
@@ -108,9 +109,9 @@ def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> Non
     keys = Keys("logic")
     coordinator = Coordinator(keys, config, Counter())
 
-    def repulsion(robot: int, sensing: int) -> Inbound:
+    def repulsion(robot: int, sensing: int) -> Repulsion:
         header = Header(0, 0.0, f"agent/{robot}", 1)
-        return _through_codec(keys.repulsion(robot), Repulsion(header, robot, 2.5, 1.0, sensing),
+        return _decoded(keys.repulsion(robot), Repulsion(header, robot, 2.5, 1.0, sensing),
                               keys)  # fmt: skip
 
     with pytest.raises(Rejected, match="says 0 robots sense"):
@@ -127,7 +128,7 @@ def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> Non
     # nobody sensed in ticks 1-4, so nothing came for them: tick 5 is the next one gathered
     header = Header(5, 0.05, "agent/3", 1)
     late = Repulsion(header, 3, 2.5, 1.0, 1)
-    [(_, rk)] = coordinator.on_repulsion(_through_codec(keys.repulsion(3), late, keys))
+    [(_, rk)] = coordinator.on_repulsion(_decoded(keys.repulsion(3), late, keys))
     assert rk.header.tick == 5
 
 
@@ -292,7 +293,7 @@ def test_the_recorder_tally_may_arrive_after_its_token_is_gone() -> None:
     assert not world.finished  # the tally may still be on its way
     assert world.stalled(0.0) is None and not world.finished  # within the grace
     tally = Tally(Header(0, 0.0, "recorder", time.time_ns()), {})
-    world.on_tally(_through_codec(keys.tally("recorder"), tally, keys))
+    world.on_tally(_decoded(keys.tally("recorder"), tally, keys))
     assert world.finished and world.recorder_tally is not None
 
 

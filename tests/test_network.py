@@ -1,4 +1,4 @@
-"""The channel model (swarm/network.py) and the reference run under it (swarm/reference.py).
+"""The channel model (swarm/channel/model.py) and the reference under it (swarm/sim/reference.py).
 
 Layers: the spec parser (and its errors through the real CLI), the counter-based draws and
 the delay lines as pure functions, the reference under delay and loss pinned against
@@ -22,21 +22,24 @@ from mcap.reader import make_reader
 from agent.controller import command_step, repulsion_step
 from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
-    CHANNELS,
     FIRST_MESSAGE,
     NO_MESSAGE,
-    Bernoulli,
-    GilbertElliott,
-    LinkSpec,
     NetworkModel,
-    Quantity,
-    SpecError,
-    parse_latency,
-    parse_spec,
+    network_model,
     predict_positions,
     uniforms,
 )
 from swarm.cli import main
+from swarm.config.channel import (
+    CHANNELS,
+    Bernoulli,
+    GilbertElliott,
+    LinkSpec,
+    Quantity,
+    SpecError,
+    parse_latency,
+    parse_spec,
+)
 from swarm.config.scenario import (
     Scenario,
     ScenarioError,
@@ -45,9 +48,9 @@ from swarm.config.scenario import (
     with_network_flags,
 )
 from swarm.sim.reference import TickRecord, close_loop, simulate
-from swarm.sim.tracing import sensing_robots
 from swarm.wire.messages import Header, Sensing, State, decode, encode
 from world.dynamics import integrate
+from world.messages import sensing_robots
 from world.model import WorldModel, sensed_by
 
 # Six robots near three obstacles (one moving): they sense, shrink and link within 100 ticks.
@@ -201,7 +204,7 @@ def test_bad_network_flags_are_one_line_naming_the_flag(
 
 
 def test_a_network_table_in_toml_loads_and_round_trips(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[1] / "swarm/scenarios/paper-fig5.toml").read_text()
+    text = (Path(__file__).parents[1] / "swarm/config/scenarios/paper-fig5.toml").read_text()
     path = tmp_path / "net.toml"
     path.write_text(
         text + '\n[network]\nseed = 7\ncompensate = true\nstate = "50ms+-10ms,loss=2%"\n'
@@ -212,7 +215,7 @@ def test_a_network_table_in_toml_loads_and_round_trips(tmp_path: Path) -> None:
     assert scenario.network.links == {
         "rk": "loss=ge:0.05/0.5", "state": "50ms+-10ms,loss=2%", "state@3": "5ticks",
     }  # fmt: skip
-    model = scenario.network_model()
+    model = network_model(scenario)
     assert model.specs["state"][3] == LinkSpec(Quantity(5.0, "ticks"))  # replaces the channel's
     assert model.specs["state"][0].loss == Bernoulli(0.02)
     assert model.specs["command"] == (LinkSpec(),) * 4
@@ -225,7 +228,7 @@ def test_a_network_table_in_toml_loads_and_round_trips(tmp_path: Path) -> None:
 
 
 def test_a_bad_network_table_names_the_file_and_the_key(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[1] / "swarm/scenarios/paper-fig5.toml").read_text()
+    text = (Path(__file__).parents[1] / "swarm/config/scenarios/paper-fig5.toml").read_text()
     path = tmp_path / "bad.toml"
     path.write_text(text + '\n[network]\n"state@9" = "1tick"\n')
     with pytest.raises(ScenarioError, match=r"bad\.toml: .*state@9: robot 9 is not in this run"):
@@ -408,13 +411,13 @@ def _old_reference(scenario: Scenario, ticks: int) -> list[TickRecord]:
 
 def test_no_network_is_the_old_reference_bit_for_bit() -> None:
     scenario = scenario_with()
-    assert not scenario.network_model().active
+    assert not network_model(scenario).active
     records = _records(scenario, 100)
     assert all(r.held is None for r in records)  # the fast path
     assert same_records(records, _old_reference(scenario, 100))
     # A network that never delays or drops takes the per-link path and changes no bit.
     lossless = scenario_with({c: "loss=0%" for c in CHANNELS} | {"seed": 3})
-    assert lossless.network_model().active
+    assert network_model(lossless).active
     records = _records(lossless, 100)
     assert all(r.held is not None for r in records)
     assert same_records(records, _old_reference(scenario, 100))
@@ -507,7 +510,7 @@ def _wire(message):
 def per_node_run(scenario: Scenario, ticks: int) -> list[tuple[np.ndarray, float, np.ndarray]]:
     """The nodes' logic, one robot at a time, each receiver with its own Inbox (the wiring
     the distributed nodes follow), messages through msgpack. Returns (p, r_k, u) per tick."""
-    model = scenario.network_model()
+    model = network_model(scenario)
     ctrl, dt, n = scenario.controller, scenario.sim.dt, scenario.n_robots
     world = WorldModel(scenario)
     state_in = [model.inbox("state", i, FIRST_MESSAGE) for i in range(n)]

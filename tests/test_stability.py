@@ -1,4 +1,4 @@
-"""agent/stability.py: the linearisation against the real forces, and the critical delay
+"""swarm/analysis/stability.py: the linearisation against the real forces, and the critical delay
 against closed forms and against methods that share none of the frequency sweep's algebra.
 
 Table I: k1 = 50, k2 = 1.2, r1 = 10, r_k = r0 = 20, k_iv^j = 1, k_iv^t = 0.9, k_t = 1.6.

@@ -21,12 +21,13 @@ from swarm.cli import main
 from swarm.config.errors import UserError
 from swarm.config.scenario import load_scenario
 from swarm.sim.reference import simulate
-from swarm.sim.tracing import sensing_robots, tick_messages
+from swarm.sim.tracing import tick_messages
 from swarm.trace.reader import read_run
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.trace.writer import METADATA_NAME, TraceWriter
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Header, Rk, State
+from world.messages import sensing_robots
 
 DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
 RUN_ID = "trace-test"

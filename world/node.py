@@ -9,41 +9,52 @@ barrier, and ends the run with the end-of-run handshake (docs/protocol.md).
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from swarm.channel.inject import Injector
-from swarm.channel.model import Inbox
-from swarm.sim.tracing import COORDINATOR, RECORDER, WORLD, agent_name, world_messages
-from swarm.transport.runtime import (
-    EXIT_FAILED,
-    EXIT_OK,
-    Handler,
-    Inbound,
-    Interrupted,
-    Logic,
-    NodeFailure,
-    Out,
-    Presence,
-    Rejected,
-    Request,
-    RunConfig,
-    Runtime,
-    drive,
-    environment,
-    log,
-    net_from_args,
-    node_main,
-    run_from_args,
-)
+from swarm.channel.model import Inbox, network_model
+from swarm.config.run import RunConfig
+from swarm.transport.events import Inbound, Presence, Request
+from swarm.transport.loop import Logic, NodeFailure, Rejected
+from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
 from swarm.wire.keys import Keys
-from swarm.wire.messages import DATA_KINDS, KINDS, End, Header, Tally
+from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
+from swarm.wire.messages import (
+    KINDS,
+    Command,
+    End,
+    Header,
+    Net,
+    Obstacles,
+    Out,
+    Sensing,
+    State,
+    Tally,
+)
+from world.messages import world_messages
 from world.model import WorldModel
+
+WIRING = Wiring(
+    member=WORLD,
+    inputs=(
+        Input(Key("commands"), Command, "on_command"),
+        Input(Key("tally", "member", RECORDER), Tally, "on_tally"),
+    ),
+    outputs=(
+        Output(Key("state"), State),
+        Output(Key("sensing", "robot"), Sensing),
+        Output(Key("obstacles"), Obstacles),
+        Output(Key("end"), End),
+        Output(Key("tally", "member"), Tally),
+        Output(Key("net", "member"), Net),
+    ),
+    serves=(Key("config"), Key("slots")),
+)
 
 RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
@@ -113,7 +124,15 @@ class Slots:
 class World(Logic):
     """Lockstep and realtime world logic; no Zenoh in here."""
 
-    def __init__(self, keys: Keys, config: RunConfig, counts: Counter[str], clock=time.time_ns):
+    wiring = WIRING
+
+    def __init__(
+        self,
+        keys: Keys,
+        config: RunConfig,
+        counts: Counter[str],
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
         scenario = config.scenario
@@ -130,7 +149,7 @@ class World(Logic):
         self.commands_held = 0
         # The channel model (docs/latency.md): lockstep, each robot's command as the world
         # holds it (u = 0 until the first arrives). None: the fast path, no model at all.
-        network = scenario.network_model()
+        network = network_model(scenario)
         self.command_in: list[Inbox] | None = None
         if network.active and config.mode == "lockstep":
             self.command_in = [network.inbox("command", i, np.zeros(2)) for i in range(self.n)]
@@ -181,11 +200,7 @@ class World(Logic):
         return world_messages(self.keys, self.model.observe(), self.clock(), truth)
 
     # -- lockstep: advance k -> k+1 only with every robot's command of tick k
-    def handlers(self) -> dict[str, Handler]:
-        return {"command": self.on_command, "tally": self.on_tally}
-
-    def on_command(self, event: Inbound) -> list[Out]:
-        message = event.message
+    def on_command(self, message: Command) -> list[Out]:
         if self.ended is not None:
             return []
         robot = message.robot
@@ -267,9 +282,9 @@ class World(Logic):
             self.finished = True
         return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
 
-    def on_tally(self, event: Inbound) -> list[Out]:
-        if event.message.header.sender == RECORDER:
-            self.recorder_tally = event.message
+    def on_tally(self, tally: Tally) -> list[Out]:
+        if tally.header.sender == RECORDER:
+            self.recorder_tally = tally
             self.finished = self.ended is not None
         return []
 
@@ -325,10 +340,10 @@ class RecorderConfirmation(Logic):
         self.finished = not world.config.recorder or world.recorder_tally is not None
 
     def handlers(self) -> dict[str, Handler]:
-        return {"tally": self.on_tally}
+        return {"tally": handlers_of(self, WIRING)["tally"]}  # of the world's, only this one
 
-    def on_tally(self, event: Inbound) -> list[Out]:
-        self.world.on_tally(event)
+    def on_tally(self, tally: Tally) -> list[Out]:
+        self.world.on_tally(tally)
         self.finished = self.world.recorder_tally is not None
         return []
 
@@ -338,135 +353,3 @@ class RecorderConfirmation(Logic):
     def on_timer(self, now: float) -> list[Out]:
         self.finished = True
         return []
-
-
-def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
-    world = World(rt.keys, config, rt.counters.sent)
-    network = config.scenario.network_model()
-    if config.mode == "realtime" and network.active:
-        rt.injector = Injector(rt.keys, WORLD, network, config.speed, frozenset({"command"}))
-    rt.subscribe(f"{rt.keys.prefix}/agent/*/command")
-    rt.subscribe(rt.keys.tally(RECORDER))
-    rt.serve(rt.keys.config())
-    rt.serve(rt.keys.slots())
-    rt.watch_members()
-    rt.announce()
-    n = config.scenario.n_robots
-    log(WORLD, f"run {rt.keys.run}: waiting for {n} agents, the coordinator"
-        + (" and the recorder" if config.recorder else ""))  # fmt: skip
-    drive(rt, StartBarrier(world, start_timeout))
-    started = time.monotonic()
-    log(
-        WORLD, f"all {n + 1 + config.recorder} members up; {config.mode} run of {world.total} ticks"
-    )
-    rt.publish_all(world.start(time.monotonic()))
-    progress = _with_progress(world)
-    try:
-        drive(rt, progress)
-    except Interrupted:
-        # the End went out in on_stop; wait briefly for the recorder to confirm (a second
-        # signal stops that wait too)
-        drive(rt, RecorderConfirmation(world))
-        raise
-    wall = time.monotonic() - started
-    ticks = world.model.tick
-    print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
-    log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
-        + rt.rejected_summary())  # fmt: skip
-    if config.recorder and world.recorder_tally is None:
-        log(WORLD, "error: the recorder left without confirming the end of the run")
-        return EXIT_FAILED
-    if world.recorder_tally is not None:
-        missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
-        if missing:
-            log(WORLD, f"the recorder is missing world messages: {missing}")
-            return EXIT_FAILED
-    if world.failure is not None:
-        log(WORLD, f"error: {world.failure}")
-        return EXIT_FAILED
-    return EXIT_OK
-
-
-def _unrecorded(keys: Keys, sent: Counter[str], recorded: dict[str, int]) -> str:
-    short = {
-        k: (n, recorded.get(k, 0))
-        for k, n in sent.items()
-        if keys.kind_of(k) in DATA_KINDS and recorded.get(k, 0) != n
-    }
-    return ", ".join(f"{k}: sent {a}, recorded {b}" for k, (a, b) in sorted(short.items()))
-
-
-def _with_progress(world: World) -> World:
-    """Progress lines ride on the world's own handlers, so no extra thread is needed."""
-    command, timer = world.on_command, world.on_timer
-
-    def on_command(event: Inbound) -> list[Out]:
-        out = command(event)
-        if out:
-            world.progress(time.monotonic())
-        return out
-
-    def on_timer(now: float) -> list[Out]:
-        out = timer(now)
-        world.progress(now)
-        return out
-
-    world.on_command = on_command  # type: ignore[method-assign]
-    world.on_timer = on_timer  # type: ignore[method-assign]
-    return world
-
-
-def add_world_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--mode", choices=("lockstep", "realtime"), default="lockstep", help="time mode"
-    )
-    parser.add_argument(
-        "--speed", type=float, default=1.0, help="realtime: sim seconds per wall second"
-    )
-    parser.add_argument(
-        "--agent-rate", type=float, metavar="HZ", help="realtime: agent rate, Hz of sim time (1/dt)"
-    )
-    parser.add_argument(
-        "--coordinator-rate", type=float, metavar="HZ", help="realtime: coordinator rate (1/dt)"
-    )
-    parser.add_argument(
-        "--start-timeout", type=float, default=60.0, metavar="S",
-        help="seconds to wait for every member at the start (60)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--peer-timeout", type=float, default=10.0, metavar="S",
-        help="seconds a running node waits for a silent peer before it stops the run (10)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--no-recorder",
-        action="store_true",
-        help="do not wait for a recorder, and send no obstacles' truth (benchmarks)",
-    )
-
-
-def main(args: argparse.Namespace) -> int:
-    from swarm.cli.main import scenario_from_args
-    from swarm.config.errors import UserError
-
-    env = environment()
-    loaded = scenario_from_args(args)
-    if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
-        raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
-    rate = 1.0 / loaded.scenario.sim.dt
-    for name in ("agent_rate", "coordinator_rate"):
-        value = getattr(args, name)
-        if value is not None and value <= 0:
-            raise UserError(f"--{name.replace('_', '-')} must be positive")
-    config = RunConfig(
-        loaded,
-        args.mode,
-        args.speed,
-        args.agent_rate or rate,
-        args.coordinator_rate or rate,
-        args.peer_timeout,
-        not args.no_recorder,
-    )
-    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
-    keys = run_from_args(args, env)
-    with Runtime(net, keys, WORLD) as rt:
-        return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))

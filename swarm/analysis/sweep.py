@@ -4,10 +4,11 @@
 
 - :func:`parse_delay_list` / :func:`parse_loss_list`: ``state=0,5,10ticks`` and ``0,5,10%``;
 - :func:`grid`: the points (delays x losses x seeds), each a set of ``--latency`` flags;
-- :func:`run_point`: one point, in a worker process: run, write the trace, judge it;
+- :func:`point_result`: one point's row, judged from its trace (swarm/cli/sweep_points.py runs it);
 - :func:`judge`: the oscillation measure and the verdict of one run (docs/latency.md,
   "Sweep results");
-- :func:`predicted_critical_delay` (agent/stability.py) and :func:`measured_critical_delay`.
+- :func:`predicted_critical_delay` (swarm/analysis/stability.py) and
+  :func:`measured_critical_delay`.
 
 The judgement looks at the *final window*: the last ``window_s`` seconds of the run, and of
 those only the free-space ticks (no robot senses an obstacle and r_k^alpha = r_0^alpha), so
@@ -18,8 +19,6 @@ from __future__ import annotations
 
 import math
 import re
-import subprocess
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +27,9 @@ from typing import Any, Literal
 import numpy as np
 
 from swarm.analysis.metrics import analyze, tick_series
+from swarm.analysis.stability import critical_delay, hexagon, rhombus
 from swarm.channel.model import CHANNELS, ROUNDING_SLACK
-from swarm.trace.reader import RunData, read_run
+from swarm.trace.reader import RunData
 
 Mode = Literal["lockstep", "realtime"]
 
@@ -267,71 +267,8 @@ def judge(run: RunData, analysis: dict[str, Any], window_s: float) -> dict[str, 
     }
 
 
-def _write_lockstep_trace(config: SweepConfig, point: GridPoint, path: Path, run_id: str) -> None:
-    """The reference run of one point, written as ``swarm simulate`` writes it."""
-    from swarm.cli.simulate import network_metadata
-    from swarm.sim.reference import simulate
-    from swarm.sim.tracing import rk_omitted, scene_every, write_reference_tick
-    from swarm.trace.writer import TraceWriter
-    from swarm.wire.keys import Keys
-
-    loaded = load_point(config, point)
-    scenario = loaded.scenario
-    extra = network_metadata(loaded)
-    every = scene_every(scenario)
-    omit_rk = rk_omitted("lockstep", scenario)
-    with TraceWriter(
-        path, Keys(run_id), loaded, producer="swarm sweep", extra_metadata=extra
-    ) as writer:
-        for record in simulate(scenario):
-            write_reference_tick(writer, record, scenario, every, omit_rk)
-
-
-def load_point(config: SweepConfig, point: GridPoint):  # -> LoadedScenario
-    from swarm.config.scenario import load_scenario, with_network_flags
-
-    loaded = load_scenario(config.scenario, config.overrides, config.robots, config.duration)
-    return with_network_flags(loaded, point.latency_flags(), point.seed)
-
-
-def realtime_command(config: SweepConfig, point: GridPoint, path: Path, run_id: str) -> list[str]:
-    """The ``swarm run --mode realtime`` command line of one point."""
-    command = [sys.executable, "-m", "swarm.cli", "run", config.scenario, "--mode", "realtime"]
-    if config.speed is not None:
-        command += ["--speed", repr(config.speed)]
-    if config.duration is not None:
-        command += ["--duration", repr(config.duration)]
-    if config.robots is not None:
-        command += ["--robots", str(config.robots)]
-    for override in config.overrides:
-        command += ["--set", override]
-    for flag in point.latency_flags():
-        command += ["--latency", flag]
-    command += ["--seed", str(point.seed), "-o", str(path), "--run-id", run_id]
-    return [*command, "--no-progress", "--no-analysis"]
-
-
-def run_point(config: SweepConfig, point: GridPoint, directory: str) -> dict[str, Any]:
-    """Run one point, write its trace into ``directory``, and judge it from the trace.
-
-    Runs in a worker process (spawned): everything it needs comes in its arguments.
-    """
-    path = Path(directory) / f"{point.label()}.mcap"
-    run_id = f"sweep-{point.index:03d}"
-    if config.mode == "lockstep":
-        _write_lockstep_trace(config, point, path, run_id)
-    else:
-        done = subprocess.run(
-            realtime_command(config, point, path, run_id),
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        if done.returncode != 0:
-            lines = (done.stderr or done.stdout).strip().splitlines() or ["(no output)"]
-            raise SweepError(f"point {point.label()}: swarm run exited {done.returncode}: "
-                             f"{lines[-1]}")  # fmt: skip
-    run = read_run(path, commands=False)
+def point_result(config: SweepConfig, point: GridPoint, path: Path, run: RunData) -> dict[str, Any]:
+    """One point's row of the sweep: its channel model, its metrics and its verdict."""
     analysis = analyze(run)
     dt = run.dt
     delays = {a.channel: a.seconds(v, dt) for a, v in point.delays}
@@ -358,7 +295,7 @@ def _round(x: float) -> float:
 
 
 def _ticks(seconds: float, dt: float) -> int:
-    """A delay in whole ticks, rounded as the channel model rounds (swarm/network.py)."""
+    """A delay in whole ticks, rounded as the channel model rounds (swarm/channel/model.py)."""
     return math.floor(seconds / dt + 0.5 + ROUNDING_SLACK)
 
 
@@ -367,8 +304,6 @@ def _ticks(seconds: float, dt: float) -> int:
 
 def reference_formation(n_robots: int, r_k: float) -> tuple[str, np.ndarray] | None:
     """The equilibrium a free formation of ``n_robots`` settles in, where we know it."""
-    from swarm.analysis.stability import hexagon, rhombus
-
     if n_robots == 2:
         return "pair", np.array([[0.0, 0.0], [r_k, 0.0]])
     if n_robots == 3:
@@ -382,15 +317,13 @@ def reference_formation(n_robots: int, r_k: float) -> tuple[str, np.ndarray] | N
 
 
 def predicted_critical_delay(scenario: Any, channel: str | None) -> dict[str, Any]:
-    """swarm.analysis.stability.critical_delay for the swept channel, at r_k = r_0^alpha, far target.
+    """:func:`~swarm.analysis.stability.critical_delay` of the swept channel (r_0^alpha, far).
 
     Keys: ``channel``, ``formation``, ``r_k``, ``seconds`` (continuous tau_c), ``ticks``
     (tau_c / dt), ``sampled_ticks`` (the lockstep loop's margin, a real number),
     ``first_unstable_tick`` (lockstep), ``omega`` (rad/s), ``note``. Numbers are None when
     there is no prediction (the note says why) or no critical delay (rk, repulsion).
     """
-    from swarm.analysis.stability import critical_delay
-
     ctrl, dt, n = scenario.controller, scenario.sim.dt, scenario.n_robots
     r_k = ctrl.r0_alpha
     out: dict[str, Any] = {

@@ -29,15 +29,13 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from swarm.config.errors import UserError
-from swarm.transport.runtime import (
-    ENV_CONNECT,
-    ENV_RUN,
-    EXIT_FAILED,
-    EXIT_INTERRUPTED,
-    EXIT_OK,
-    EXIT_USAGE,
-)
+import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
+from swarm.analysis.metrics import analyze
+from swarm.analysis.summary import summary_lines
+from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
+from swarm.cli.main import main as cli_main
+from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
+from swarm.transport.endpoints import ENV_CONNECT, ENV_RUN
 from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
@@ -260,13 +258,8 @@ def stop_zygote(zygote: Zygote) -> None:
 
 
 def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
-    # The imports a child needs, done once, before any fork and before any Zenoh session.
-    import numpy  # noqa: F401
-    import zenoh  # noqa: F401
-
-    import agent.node  # noqa: F401
-    from swarm.cli.main import main as cli_main
-
+    # What a child needs is imported at the top of this module, once, before any fork and
+    # before any Zenoh session: numpy and zenoh come with swarm.cli.node_agent.
     # The imported modules live for the whole run: out of the collector's sight, its passes
     # stay short, and the children do not copy the pages the collector would write to.
     gc.freeze()
@@ -302,13 +295,7 @@ def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
     return EXIT_OK
 
 
-def _node_argv(*args: str) -> list[str]:
-    return [sys.executable, "-m", "swarm.cli", *args]
-
-
 def main(args: argparse.Namespace) -> int:
-    from swarm.cli.main import run_id_from_args, scenario_from_args
-
     # Checked here so a bad flag fails before any process starts; the world applies the same
     # flags and serves the result to every node inside world/config.
     loaded = scenario_from_args(args)
@@ -325,11 +312,9 @@ def main(args: argparse.Namespace) -> int:
     # One BLAS thread per node: N agents on few cores gain nothing from more, and each
     # OpenBLAS thread costs memory.
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
-    scenario_args = [args.scenario, *(f"--set={s}" for s in args.set)]
-    if args.robots is not None:
-        scenario_args.append(f"--robots={args.robots}")
-    if args.duration is not None:
-        scenario_args.append(f"--duration={args.duration}")
+    scenario_args = scenario_argv(
+        args.scenario, args.set, args.robots, args.duration, args.latency, args.seed
+    )
     world_args = [
         "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
         f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
@@ -338,9 +323,6 @@ def main(args: argparse.Namespace) -> int:
         world_args.append(f"--agent-rate={args.agent_rate!r}")
     if args.coordinator_rate:
         world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
-    world_args.extend(f"--latency={spec}" for spec in args.latency)
-    if args.seed is not None:
-        world_args.append(f"--seed={args.seed}")
     timeout = [f"--start-timeout={args.start_timeout!r}"]
 
     launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)
@@ -354,7 +336,7 @@ def main(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         if not args.connect:
-            router = Node("router", _node_argv("router", f"--listen={endpoint}"))
+            router = Node("router", node_argv("router", f"--listen={endpoint}"))
             launch.start(router, env)
             deadline = time.monotonic() + ROUTER_READY_S
             while not launch.router_ready and router.status is None and not stop:
@@ -364,9 +346,9 @@ def main(args: argparse.Namespace) -> int:
             if not launch.router_ready:
                 launch.signal_all(signal.SIGTERM, launch.alive())
                 raise UserError(f"the router did not come up on {endpoint}")
-        launch.start(Node("world", _node_argv(*world_args)), env)
-        launch.start(Node("coordinator", _node_argv("coordinator", *timeout)), env)
-        launch.start(Node("recorder", _node_argv("record", f"--output={output}", *timeout)), env)
+        launch.start(Node("world", node_argv(*world_args)), env)
+        launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
+        launch.start(Node("recorder", node_argv("record", f"--output={output}", *timeout)), env)
         launch.start_agents(n, timeout, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.say(
@@ -438,11 +420,6 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
 
 
 def _analysis(trace: Path) -> None:
-    try:
-        from swarm.analysis.metrics import analyze  # written by another helper; used if present
-        from swarm.cli.analyze import summary_lines
-    except ImportError:
-        return
     try:
         print("\n".join(summary_lines(analyze(trace))))
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported

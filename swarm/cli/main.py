@@ -8,17 +8,14 @@ line on stderr and exit status 2; Ctrl-C is exit status 130.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 from collections.abc import Callable, Sequence
 
-from swarm.config.errors import UserError
-from swarm.config.scenario import LoadedScenario, ScenarioError
-
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
-EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports it
+from swarm.cli.args import add_network_arguments, add_scenario_arguments, formatter, run_with
+from swarm.cli.nodes import NODE_COMMANDS
+from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
+from swarm.config.scenario import ScenarioError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -28,80 +25,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
 
 
-def _formatter(prog: str) -> argparse.HelpFormatter:
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
-
-
-def run_with(parser: argparse.ArgumentParser, target: str) -> None:
-    """Make ``target`` (``module:function``, called with the parsed args) the subcommand's
-    handler; the module is imported only when that subcommand runs, so ``swarm --help`` and
-    the light commands start without numpy, zenoh or mcap."""
-    module, _, function = target.partition(":")
-
-    def handler(args: argparse.Namespace) -> int:
-        return getattr(importlib.import_module(module), function)(args)
-
-    parser.set_defaults(handler=handler)
-
-
-def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
-    parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
-    parser.add_argument("--robots", type=int, metavar="N", help="scale the scenario to N robots")
-    parser.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override any scenario value (VALUE is TOML); repeatable",
-    )
-
-
-def add_network_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--latency`` and ``--seed``: the channel model (docs/latency.md), for every command
-    that runs a scenario."""
-    parser.add_argument(
-        "--latency",
-        action="append",
-        default=[],
-        metavar="CHANNEL=SPEC",
-        help=(
-            "delay/jitter/loss on a channel (state, repulsion, rk, command; CHANNEL@N for "
-            "robot N), e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
-            "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
-        ),
-    )
-    parser.add_argument(
-        "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
-    )
-
-
-def scenario_from_args(args: argparse.Namespace) -> LoadedScenario:
-    """The scenario that the flags of :func:`add_scenario_arguments` and
-    :func:`add_network_arguments` describe; raises ScenarioError naming the bad flag."""
-    from swarm.config.scenario import load_scenario, with_network_flags
-
-    loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
-    return with_network_flags(loaded, args.latency, args.seed)
-
-
-def run_id_from_args(args: argparse.Namespace, loaded: LoadedScenario) -> str:
-    """``--run-id``, or a fresh one named after the scenario."""
-    from swarm.cli.simulate import default_run_id
-    from swarm.wire.keys import valid_run_id
-
-    run_id = args.run_id or default_run_id(loaded.scenario.meta.name)
-    if not valid_run_id(run_id):
-        raise UserError(f"--run-id {run_id!r}: use 1-64 characters of [A-Za-z0-9_-]")
-    return run_id
-
-
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "scenarios",
         help="list the built-in scenarios",
         description="List the built-in scenarios, one line each.\n\nexample:\n  swarm scenarios",
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
 
     def handler(args: argparse.Namespace) -> int:
@@ -131,7 +60,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
             "  swarm simulate my.toml --robots 16 --set controller.c=0.5\n"
             "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
@@ -143,8 +72,6 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_distributed(sub: argparse._SubParsersAction) -> None:
-    from swarm.cli.nodes import NODE_COMMANDS
-
     for add in NODE_COMMANDS:
         add(sub)
 
@@ -162,7 +89,7 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
             "  swarm analyze runs/paper-fig5.mcap --json\n"
             "  swarm analyze runs/paper-fig5.mcap --plots plots/"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -191,7 +118,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
             "  swarm sweep paper-fig5 --loss state=0,10,20,40% --seeds 3\n"
             "  swarm sweep paper-fig5 --latency state=0,25,30ticks --set network.compensate=true"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_scenario_arguments(parser)
     parser.add_argument(
@@ -246,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
             "  swarm simulate paper-fig5        single-process reference run\n"
             "  swarm analyze runs/paper-fig5.mcap --plots plots/"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:

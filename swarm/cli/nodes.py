@@ -10,21 +10,15 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from swarm.cli.main import add_network_arguments, add_scenario_arguments, run_with
-from swarm.transport.runtime import add_net_arguments
-
-START_TIMEOUT_S = 60.0
-
-
-def _formatter(prog: str) -> argparse.HelpFormatter:
-    return argparse.RawDescriptionHelpFormatter(prog, max_help_position=32)
-
-
-def _start_timeout(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--start-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
-        help=f"seconds to wait for the world at the start ({START_TIMEOUT_S:g})",
-    )  # fmt: skip
+from swarm.cli.args import (
+    add_net_arguments,
+    add_network_arguments,
+    add_scenario_arguments,
+    add_start_timeout,
+    add_timing_arguments,
+    formatter,
+    run_with,
+)
 
 
 def _add_router(sub: argparse._SubParsersAction) -> None:
@@ -35,7 +29,7 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
             "Run a Zenoh router in a Python session; nodes connect to it as clients.\n\n"
             "examples:\n  swarm router\n  swarm router --listen tcp/0.0.0.0:7447"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_net_arguments(parser, run=False)
 
@@ -54,16 +48,19 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
             "  swarm world paper-fig5 --run demo --connect tcp/HOST:7447\n"
             "  SWARM_RUN=demo swarm world paper-fig5 --mode realtime --speed 10"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
     add_net_arguments(parser)
-    from world.node import add_world_arguments
+    add_timing_arguments(parser)
+    parser.add_argument(
+        "--no-recorder",
+        action="store_true",
+        help="do not wait for a recorder, and send no obstacles' truth (benchmarks)",
+    )
 
-    add_world_arguments(parser)
-
-    run_with(parser, "world.node:main")
+    run_with(parser, "swarm.cli.node_world:main")
 
 
 def _add_agent(sub: argparse._SubParsersAction) -> None:
@@ -75,13 +72,13 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
             "from the world, so N identical replicas work.\n\n"
             "examples:\n  swarm agent --run demo\n  swarm agent --run demo --id 3"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     parser.add_argument("--id", type=int, metavar="I", help="robot slot to claim")
     add_net_arguments(parser)
-    _start_timeout(parser)
+    add_start_timeout(parser)
 
-    run_with(parser, "agent.node:main")
+    run_with(parser, "swarm.cli.node_agent:main")
 
 
 def _add_coordinator(sub: argparse._SubParsersAction) -> None:
@@ -89,12 +86,12 @@ def _add_coordinator(sub: argparse._SubParsersAction) -> None:
         "coordinator",
         help="computes r_k^alpha from every robot's repulsion (eq. 19)",
         description="The coordinator (eqs. 19-21).\n\nexample:\n  swarm coordinator --run demo",
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_net_arguments(parser)
-    _start_timeout(parser)
+    add_start_timeout(parser)
 
-    run_with(parser, "coordinator.node:main")
+    run_with(parser, "swarm.cli.node_coordinator:main")
 
 
 def _add_record(sub: argparse._SubParsersAction) -> None:
@@ -105,13 +102,13 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
             "Subscribe to swarm/<run>/** and write the trace (readable by swarm analyze).\n\n"
             "example:\n  swarm record --run demo -o runs/demo.mcap"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
     add_net_arguments(parser)
-    _start_timeout(parser)
+    add_start_timeout(parser)
 
-    run_with(parser, "swarm.trace.recorder:main")
+    run_with(parser, "swarm.cli.node_record:main")
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -128,17 +125,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
             "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--speed", type=float, default=1.0, help="realtime: sim s per wall s")
-    parser.add_argument("--agent-rate", type=float, metavar="HZ", help="realtime agent rate")
-    parser.add_argument(
-        "--coordinator-rate", type=float, metavar="HZ", help="realtime coordinator rate"
-    )
+    add_timing_arguments(parser)
     parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
     parser.add_argument(
         "--connect", metavar="ENDPOINT",
@@ -148,8 +140,6 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--listen", metavar="ENDPOINT",
         help="where the started router listens (tcp/127.0.0.1:<free port>)",
     )  # fmt: skip
-    parser.add_argument("--start-timeout", type=float, default=60.0, metavar="S")
-    parser.add_argument("--peer-timeout", type=float, default=10.0, metavar="S")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
 
@@ -165,7 +155,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
             "Exit status 0 if no deviation exceeds --tolerance, 1 otherwise.\n\n"
             "example:\n  swarm compare runs/a.mcap runs/b.mcap --json"
         ),
-        formatter_class=_formatter,
+        formatter_class=formatter,
     )
     parser.add_argument("a", metavar="A.mcap")
     parser.add_argument("b", metavar="B.mcap")

@@ -6,13 +6,15 @@ import argparse
 import signal
 import sys
 
-from swarm.transport.runtime import EXIT_INTERRUPTED, environment, net_from_args, open_session
+from swarm.cli.args import endpoints_from_args, environment
+from swarm.config.errors import EXIT_INTERRUPTED
+from swarm.transport.session import open_session
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
 
 
 def main(args: argparse.Namespace) -> int:
-    net = net_from_args(args, environment(), mode="router")
+    net = endpoints_from_args(args, environment(), mode="router")
     if not net.listen:
         net = type(net)(net.mode, net.connect, (DEFAULT_LISTEN,), net.lowlatency)
     received: list[int] = []

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import secrets
 import signal
 import sys
 import threading
@@ -16,20 +14,16 @@ from pathlib import Path
 from tqdm import tqdm
 
 from swarm.analysis.metrics import analyze
-from swarm.cli.analyze import summary_lines
+from swarm.analysis.summary import summary_lines
+from swarm.channel.model import rk_omitted
+from swarm.cli.args import run_id_from_args, scenario_from_args
 from swarm.config.errors import UserError
-from swarm.config.scenario import LoadedScenario
 from swarm.sim.reference import simulate
-from swarm.sim.tracing import rk_omitted, scene_every, write_reference_tick
-from swarm.trace.writer import TraceWriter
+from swarm.sim.tracing import scene_every, write_reference_tick
+from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
-
-
-def default_run_id(name: str) -> str:
-    safe = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in name)[:40] or "run"
-    return f"{safe}-{secrets.token_hex(3)}"
 
 
 @contextmanager
@@ -54,19 +48,7 @@ def _stop_between_ticks() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
-def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
-    """The channel model in the trace's ``swarm.run`` record, so analysis can tell runs apart
-    without parsing the whole config."""
-    network = loaded.scenario.network
-    return {
-        "network": json.dumps(network.model_dump(mode="json"), sort_keys=True),
-        "network_seed": str(network.seed),
-    }
-
-
 def run_simulate(args: argparse.Namespace) -> int:
-    from swarm.cli.main import run_id_from_args, scenario_from_args
-
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     keys = Keys(run_id_from_args(args, loaded))

@@ -32,8 +32,9 @@ from swarm.analysis.sweep import (
     parse_delay_list,
     parse_loss_list,
     predicted_critical_delay,
-    run_point,
 )
+from swarm.analysis.sweep_plots import write_sweep_plots
+from swarm.cli.sweep_points import run_point
 from swarm.config.errors import UserError
 from swarm.config.scenario import load_scenario, with_network_flags
 
@@ -212,8 +213,6 @@ def table_lines(result: dict[str, Any]) -> list[str]:
 def run_sweep(args: argparse.Namespace) -> int:
     result = sweep(args)
     if args.plots:
-        from swarm.analysis.sweep_plots import write_sweep_plots
-
         try:
             written = write_sweep_plots(result, args.plots)
         except OSError as exc:

@@ -18,7 +18,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
-from swarm.channel.model import NetworkModel, SpecError, parse_latency, parse_link_key, parse_spec
+from swarm.config.channel import SpecError, parse_latency, parse_link_key, parse_spec
 
 BUILTIN_PACKAGE = "swarm.config.scenarios"
 
@@ -143,7 +143,7 @@ class Trace(_Strict):
 
 
 class Network(BaseModel):
-    """The ``[network]`` table: the channel model (swarm/network.py, docs/latency.md).
+    """The ``[network]`` table: the channel model (swarm/channel/model.py, docs/latency.md).
 
     Besides ``seed`` and ``compensate``, every key is a link: ``CHANNEL`` (all robots) or
     ``"CHANNEL@N"`` (robot N only, replacing the channel's spec for it), with a spec string
@@ -227,10 +227,6 @@ class Scenario(_Strict):
     @property
     def n_ticks(self) -> int:
         return round(self.sim.duration / self.sim.dt)
-
-    def network_model(self) -> NetworkModel:
-        net = self.network
-        return NetworkModel.build(net.links, self.n_robots, self.sim.dt, net.seed, net.compensate)
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 It is the oracle the distributed processes are checked against, so it calls exactly the
 functions they call, in the same order, on the same data.
 
-With a channel model (``[network]``, swarm/network.py) every receiver works from what it
+With a channel model (``[network]``, swarm/channel/model.py) every receiver works from what it
 holds: robot i from its delayed copy of the state (its own position included) and of r_k,
 the coordinator from each robot's delayed repulsion, the world from each robot's delayed
 command. Robots holding the same (state tick, r_k tick) are computed in one call; the
@@ -21,7 +21,14 @@ import numpy as np
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
-from swarm.channel.model import CHANNELS, NO_MESSAGE, DelayLine, NetworkModel, predict_positions
+from swarm.channel.model import (
+    CHANNELS,
+    NO_MESSAGE,
+    DelayLine,
+    NetworkModel,
+    network_model,
+    predict_positions,
+)
 from swarm.config.scenario import Scenario
 from world.model import Observation, WorldModel
 
@@ -88,7 +95,7 @@ def simulate(
 ) -> Iterator[TickRecord]:
     """Yield one record per tick, ``n_ticks`` of them (the scenario's duration by default)."""
     keep_freed_blocks()
-    model = scenario.network_model()
+    model = network_model(scenario)
     if model.active:
         yield from _simulate_network(scenario, model, n_ticks, should_stop)
         return

@@ -1,99 +1,24 @@
-"""The messages of one closed-loop tick, built in one place for every producer.
+"""The reference's ticks written as the lockstep nodes send them.
 
-The world, agent and coordinator nodes publish messages made by these builders, and the
-reference run writes the same messages into its trace, so both traces have one layout and
-one sender naming ("world", "coordinator", "agent/<i>").
+Each node's messages are built by its owner's builders (``world.messages``,
+``agent.messages``, ``coordinator.messages``); the reference calls the same ones, so a
+``swarm simulate`` trace and a recorded ``swarm run`` trace have one layout and one sender
+naming ("world", "coordinator", "agent/<i>").
 """
 
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
-import numpy as np
-
-from agent.forces import ObstacleForce
-from coordinator.adaptation import Adaptation
+from agent.messages import command_message, repulsion_message
+from coordinator.messages import rk_message
 from swarm.config.scenario import Scenario
 from swarm.sim.reference import TickRecord
 from swarm.trace.scene import scene_update
+from swarm.trace.writer import TraceWriter
 from swarm.wire.keys import Keys
-from swarm.wire.messages import Command, Header, Message, Obstacles, Repulsion, Rk, Sensing, State
-from world.model import Observation, sensed_by
-
-if TYPE_CHECKING:
-    from swarm.trace.writer import TraceWriter
-
-WORLD = "world"
-COORDINATOR = "coordinator"
-RECORDER = "recorder"
-
-Out = tuple[str, Message]
-
-
-def agent_name(robot: int) -> str:
-    return f"agent/{robot}"
-
-
-def sensing_robots(obs: Observation) -> np.ndarray:
-    """The robots that sense at least one obstacle: ``State.sensed``, ascending."""
-    return np.flatnonzero(obs.sensed.any(axis=1))
-
-
-def rk_omitted(mode: str, scenario: Scenario) -> bool:
-    """Whether the coordinator leaves out r_k for a tick in which no robot senses anything.
-
-    Lockstep without a channel model: r_k is then eq. 19 with an empty sum
-    (:func:`coordinator.adaptation.unsensed`), and the state message already says so. With a
-    channel model the coordinator's held repulsion can be older than the tick, so r_k goes
-    every tick; in realtime it goes on the coordinator's timer."""
-    return mode == "lockstep" and not scenario.network_model().active
-
-
-def world_messages(keys: Keys, obs: Observation, stamp_ns: int, truth: bool = True) -> list[Out]:
-    """State, the sensing of each robot that senses something, and (``truth``) the
-    obstacles, in send order: the robots' inputs first, the recorder's ground truth last,
-    off the tick's critical path. Without a recorder nobody takes the truth."""
-    header = Header(obs.tick, obs.t, WORLD, stamp_ns)
-    sensed = sensing_robots(obs)
-    out: list[Out] = [
-        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed))
-    ]
-    for i in sensed.tolist():
-        ids, p, v = sensed_by(obs, i)
-        out.append((keys.sensing(i), Sensing(header, i, ids, p, v)))
-    if truth:
-        out.append((keys.obstacles(), Obstacles(header, obs.obstacle_p, obs.obstacle_v)))
-    return out
-
-
-def repulsion_message(
-    keys: Keys,
-    tick: int,
-    t: float,
-    robot: int,
-    repulsion: ObstacleForce,
-    row: int,
-    sensing: int,
-    stamp_ns: int,
-) -> Out:
-    """Robot ``robot``'s eq. 19 inputs, taken from row ``row`` of ``repulsion``; ``sensing``
-    robots sense an obstacle in this tick."""
-    header = Header(tick, t, agent_name(robot), stamp_ns)
-    magnitude, count = float(repulsion.magnitude_sum[row]), float(repulsion.count[row])
-    return keys.repulsion(robot), Repulsion(header, robot, magnitude, count, sensing)
-
-
-def rk_message(keys: Keys, tick: int, t: float, adaptation: Adaptation, stamp_ns: int) -> Out:
-    header = Header(tick, t, COORDINATOR, stamp_ns)
-    return keys.rk(), Rk(header, adaptation.r_k, adaptation.r_alpha, adaptation.k_d)
-
-
-def command_message(
-    keys: Keys, tick: int, t: float, robot: int, u: np.ndarray, stamp_ns: int
-) -> Out:
-    """Robot ``robot``'s u_i; ``u`` is its (2,) row."""
-    return keys.command(robot), Command(Header(tick, t, agent_name(robot), stamp_ns), robot, u)
+from swarm.wire.messages import Out, State
+from world.messages import world_messages
 
 
 def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int, omit_rk: bool) -> list[Out]:

@@ -13,43 +13,44 @@ messages as were sent; it then publishes its own tally, which the world waits fo
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections import Counter
-from dataclasses import replace
-from pathlib import Path
+from collections.abc import Callable
 
 from coordinator.adaptation import unsensed
-from swarm.cli.simulate import network_metadata
-from swarm.config.errors import UserError
-from swarm.sim.tracing import COORDINATOR, RECORDER, WORLD, agent_name, rk_omitted
+from swarm.channel.model import rk_omitted
+from swarm.config.run import RunConfig
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter
-from swarm.transport.runtime import (
-    EXIT_FAILED,
-    EXIT_OK,
-    Handler,
-    Inbound,
-    Logic,
-    NodeFailure,
-    Out,
-    Presence,
-    RunConfig,
-    Runtime,
-    drive,
-    environment,
-    fetch_config,
-    log,
-    net_from_args,
-    node_main,
-    run_from_args,
-)
+from swarm.transport.events import Inbound, Presence
+from swarm.transport.loop import Logic, NodeFailure
+from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
-from swarm.wire.messages import DATA_KINDS, End, Header, Obstacles, Rk, State, Tally
+from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
+from swarm.wire.messages import DATA_KINDS, End, Header, Obstacles, Out, Rk, State, Tally
+
+WIRING = Wiring(
+    member=RECORDER,
+    inputs=(
+        Input(Key("all"), None, "on_data", whole=True),
+        # delivered by the subscription above; dispatched to their own handlers
+        Input(Key("end"), End, "on_end", subscribe=False),
+        Input(Key("all"), Tally, "on_tally", subscribe=False),
+    ),
+    outputs=(Output(Key("tally", "member"), Tally),),
+)
 
 
 class Recorder(Logic):
-    def __init__(self, keys: Keys, config: RunConfig, writer: TraceWriter, clock=time.time_ns):
+    wiring = WIRING
+
+    def __init__(
+        self,
+        keys: Keys,
+        config: RunConfig,
+        writer: TraceWriter,
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
         super().__init__()
         self.keys, self.config, self.writer, self.clock = keys, config, writer, clock
         scenario = config.scenario
@@ -69,12 +70,6 @@ class Recorder(Logic):
         self.next_scene_t = 0.0
         self.scenes = 0
         self.problem: str | None = None
-
-    def handlers(self) -> dict[str, Handler]:
-        handlers: dict[str, Handler] = {kind: self.on_data for kind in DATA_KINDS}
-        handlers["end"] = self.on_end
-        handlers["tally"] = self.on_tally
-        return handlers
 
     # -- data
     def on_data(self, event: Inbound) -> list[Out]:
@@ -123,15 +118,15 @@ class Recorder(Logic):
         return True
 
     # -- the end-of-run handshake
-    def on_end(self, event: Inbound) -> list[Out]:
-        self.end = event.message
+    def on_end(self, end: End) -> list[Out]:
+        self.end = end
         self.end_seen_at = time.monotonic()
         return self._check()
 
-    def on_tally(self, event: Inbound) -> list[Out]:
-        sender = event.message.header.sender
+    def on_tally(self, tally: Tally) -> list[Out]:
+        sender = tally.header.sender
         if sender != RECORDER:
-            self.tallies[sender] = event.message
+            self.tallies[sender] = tally
         return self._check()
 
     def on_presence(self, presence: Presence) -> list[Out]:
@@ -187,35 +182,3 @@ def summary(counts: dict[str, int], keys: Keys) -> str:
         for kind in sorted(by_kind)
     )
     return f"recorded {sum(counts.values())} messages on {len(counts)} channels: {parts}"
-
-
-def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
-    rt.subscribe(rt.keys.all())
-    rt.watch_members()
-    config = fetch_config(rt, start_timeout)
-    path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
-    extra = {"mode": config.mode, "speed": repr(config.speed), **network_metadata(config.loaded)}
-    try:
-        writer = TraceWriter(path, rt.keys, config.loaded, "swarm record", extra)
-    except OSError as exc:
-        raise UserError(f"{path}: {exc.strerror or exc}") from None
-    with writer:
-        recorder = Recorder(rt.keys, config, writer)
-        rt.announce()
-        log(RECORDER, f"recording run {rt.keys.run} to {path}")
-        try:
-            drive(rt, recorder)
-        finally:
-            log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
-    complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
-    log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))
-    return EXIT_OK if complete else EXIT_FAILED
-
-
-def main(args: argparse.Namespace) -> int:
-    env = environment()
-    net = replace(net_from_args(args, env), connect_timeout=args.start_timeout)
-    keys = run_from_args(args, env)
-    output = Path(args.output) if args.output else None
-    with Runtime(net, keys, RECORDER) as rt:
-        return node_main(RECORDER, lambda: run_recorder(rt, output, args.start_timeout))

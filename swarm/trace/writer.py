@@ -22,8 +22,9 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from swarm import __version__
+from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
-from swarm.sim.tracing import rk_omitted
+from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.wire.keys import Keys
 from swarm.wire.messages import SCHEMA_VERSION, Message, encode
 
@@ -143,6 +144,14 @@ class TraceWriter:
 
 
 def _scene_jsonschema() -> bytes:
-    from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
-
     return json.dumps(SCENE_UPDATE_JSONSCHEMA).encode()
+
+
+def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
+    """The channel model in the trace's ``swarm.run`` record, so analysis can tell runs apart
+    without parsing the whole config."""
+    network = loaded.scenario.network
+    return {
+        "network": json.dumps(network.model_dump(mode="json"), sort_keys=True),
+        "network_seed": str(network.seed),
+    }

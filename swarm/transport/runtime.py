@@ -20,266 +20,64 @@ included) selects the low-latency transport, see docs/protocol.md for the measur
 
 from __future__ import annotations
 
-import argparse
 import ctypes
-import gc
 import heapq
-import json
-import os
 import queue
 import signal
 import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import msgpack
 import zenoh
 
-from swarm.config.errors import UserError
-from swarm.config.scenario import LoadedScenario, Scenario, ScenarioError, validate_scenario
-from swarm.wire.keys import Keys, valid_run_id
+from swarm.channel.inject import Decision, Injector
+from swarm.transport.endpoints import Endpoints
+from swarm.transport.events import Event, Inbound, Presence, Request, Stop
+from swarm.transport.session import open_session
+from swarm.wire.control import pack, unpack
+from swarm.wire.keys import Keys
 from swarm.wire.messages import Message, ProtocolError, Tally, decode, encode
 
-ENV_CONNECT = "SWARM_CONNECT"
-ENV_LISTEN = "SWARM_LISTEN"
-ENV_RUN = "SWARM_RUN"
-ENV_LOWLATENCY = "SWARM_LOWLATENCY"
-DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-CONTROL_VERSION = 1  # version of the config/slot query payloads (docs/protocol.md)
 POLL_S = 0.5  # longest a node blocks before it re-checks its deadlines
 ZENOH_TIMEOUT = "Timeout"  # the error payload zenoh-python 1.x yields for a query that timed out
 
 
-# -- configuration ------------------------------------------------------------------------
+# -- what waits in the inbox for the main thread ------------------------------------------
 
 
 @dataclass(frozen=True)
-class Net:
-    """Where a session connects and listens; read from flags, then the environment."""
+class _Data:
+    """A sample that arrived while no handler ran on Zenoh's thread."""
 
-    mode: str = "client"  # "client" for nodes, "router" for `swarm router`
-    connect: tuple[str, ...] = ()
-    listen: tuple[str, ...] = ()
-    lowlatency: bool = False
-    # how long a client tries to reach its router; the nodes started by `swarm run` use their
-    # --start-timeout, since 100 interpreters starting on 2 cores can take longer than 5 s
-    connect_timeout: float = 5.0
-
-
-def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> None:
-    parser.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"router endpoint, e.g. tcp/HOST:7447 (env {ENV_CONNECT}, comma-separated; "
-        f"default {DEFAULT_ROUTER}); repeatable",
-    )
-    parser.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help=f"endpoint to listen on (env {ENV_LISTEN}); repeatable",
-    )
-    parser.add_argument(
-        "--lowlatency",
-        action="store_true",
-        help="Zenoh's low-latency transport; every node of a run must agree "
-        f"(env {ENV_LOWLATENCY}=1)",
-    )
-    if run:
-        parser.add_argument("--run", metavar="RUN_ID", help=f"run id (env {ENV_RUN})")
-
-
-def _split(value: str | None) -> tuple[str, ...]:
-    return tuple(part.strip() for part in (value or "").split(",") if part.strip())
-
-
-def net_from_args(args: argparse.Namespace, env: Mapping[str, str], mode: str = "client") -> Net:
-    connect = tuple(args.connect or ()) or _split(env.get(ENV_CONNECT))
-    listen = tuple(args.listen or ()) or _split(env.get(ENV_LISTEN))
-    if mode == "client" and not connect:
-        connect = (DEFAULT_ROUTER,)
-    # Off by default: it cannot fragment, so a message over one 64 KiB batch (a large realtime
-    # net report) would be lost; measurements in docs/protocol.md, "QoS".
-    lowlatency = args.lowlatency or env.get(ENV_LOWLATENCY, "0") in ("1", "true")
-    for endpoint in connect + listen:
-        if "/" not in endpoint:
-            raise UserError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/HOST:7447")
-    return Net(mode, connect, listen, lowlatency)
-
-
-def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:
-    run = args.run or env.get(ENV_RUN)
-    if not run:
-        raise UserError(f"no run id: pass --run RUN_ID or set {ENV_RUN}")
-    if not valid_run_id(run):
-        raise UserError(f"run id {run!r}: use 1-64 characters of [A-Za-z0-9_-]")
-    return Keys(run)
-
-
-def zenoh_config(net: Net) -> zenoh.Config:
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(net.mode))
-    # Explicit endpoints only: multicast scouting would join strangers' runs on the LAN.
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
-    config.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
-    # Zenoh sends a payload of 3 KiB or more through shared memory when both ends share a
-    # host, such as the 100-robot state: every process then runs a watchdog thread, and at
-    # N = 100 the run measured 13-15 % faster without it (docs/performance.md). Across
-    # hosts it is never used.
-    config.insert_json5("transport/shared_memory/enabled", "false")
-    if net.lowlatency:
-        # Measured on loopback: 174 us round trip through a router instead of 317 us.
-        config.insert_json5("transport/unicast/lowlatency", "true")
-        config.insert_json5("transport/unicast/qos/enabled", "false")
-    if net.mode == "client":
-        # A client that cannot reach its router fails fast with a clear message.
-        config.insert_json5("connect/timeout_ms", str(int(net.connect_timeout * 1000)))
-    return config
-
-
-# Zenoh's runtimes (rx, tx, acceptor, net, app) each start their own worker threads, and on
-# loopback a message crosses several of them before it reaches Python. Handing all of them to
-# the app runtime cut the round trip through the router from ~416 to ~255 us and a node's CPU
-# per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when the
-# first session of the process opens; a ZENOH_RUNTIME set by the user wins. (Two app workers
-# measured slower at N = 100.)
-ENV_ZENOH_RUNTIME = "ZENOH_RUNTIME"
-ZENOH_RUNTIME = (
-    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
-    " app: (worker_threads: 1))"
-)
-
-
-def use_zenoh_runtime() -> None:
-    """This process's Zenoh thread settings, unless the environment gives its own; call it
-    before the first ``zenoh.open``."""
-    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME)
-
-
-def open_session(net: Net) -> zenoh.Session:
-    use_zenoh_runtime()
-    try:
-        return zenoh.open(zenoh_config(net))
-    except zenoh.ZError as exc:
-        where = ", ".join(net.connect or net.listen) or "(no endpoint)"
-        raise UserError(f"cannot open a Zenoh session ({net.mode}) at {where}: {exc}") from None
-
-
-# -- the run's configuration, served by the world ------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """What every node must agree on; the world serves it on ``world/config``."""
-
-    loaded: LoadedScenario
-    mode: str  # "lockstep" | "realtime"
-    speed: float  # realtime: sim seconds per wall second
-    agent_rate: float  # realtime: agent control rate, Hz of sim time
-    coordinator_rate: float  # realtime: coordinator rate, Hz of sim time
-    peer_timeout: float  # wall seconds a running node waits for a peer before it gives up
-    recorder: bool  # whether the world waits for a recorder
-
-    @property
-    def scenario(self) -> Scenario:
-        return self.loaded.scenario
-
-    def to_body(self) -> dict[str, Any]:
-        return {
-            "scenario": self.scenario.model_dump(mode="json"),
-            "source": self.loaded.source,
-            "text": self.loaded.text,
-            "mode": self.mode,
-            "speed": self.speed,
-            "agent_rate": self.agent_rate,
-            "coordinator_rate": self.coordinator_rate,
-            "peer_timeout": self.peer_timeout,
-            "recorder": self.recorder,
-        }
-
-    @staticmethod
-    def from_body(body: dict[str, Any]) -> RunConfig:
-        try:
-            scenario = validate_scenario(body["scenario"], "world/config")
-            loaded = LoadedScenario(scenario, str(body["source"]), str(body["text"]))
-            config = RunConfig(
-                loaded,
-                str(body["mode"]),
-                float(body["speed"]),
-                float(body["agent_rate"]),
-                float(body["coordinator_rate"]),
-                float(body["peer_timeout"]),
-                bool(body["recorder"]),
-            )
-        except (KeyError, TypeError, ValueError, ScenarioError) as exc:
-            raise ProtocolError(f"bad run configuration from the world: {exc}") from None
-        if config.mode not in MODES:
-            raise ProtocolError(f"bad run configuration: mode {config.mode!r}")
-        return config
-
-
-MODES = ("lockstep", "realtime")
-
-
-# -- what a node receives -------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Inbound:
     key: str
-    message: Message
     payload: bytes
     recv_ns: int
 
 
 @dataclass(frozen=True)
-class Presence:
-    member: str  # "world", "coordinator", "recorder", "agent/<i>"
-    alive: bool
-
-
-@dataclass(frozen=True)
-class Request:
-    """A query on one of the node's queryables; answer with :meth:`Runtime.reply`."""
-
+class _Query:
     key: str
-    body: dict[str, Any]
+    payload: bytes
     query: zenoh.Query
 
 
 @dataclass(frozen=True)
-class Stop:
-    signal: int
+class _Failure:
+    """What a handler raised on Zenoh's thread, re-raised on the main thread."""
+
+    error: Exception
 
 
-Event = Inbound | Presence | Request | Stop
+class _Wake:
+    """Makes :meth:`Runtime.next` return so the main thread re-checks its state."""
 
 
-def owner_of(keys: Keys, key: str) -> str | None:
-    """The only sender allowed to publish on ``key`` (the ACL of docs/protocol.md)."""
-    rest = key[len(keys.prefix) + 1 :].split("/")
-    if rest[0] in ("world", "coordinator", "recorder"):
-        return rest[0]
-    if rest[0] == "agent" and len(rest) > 1:
-        return f"agent/{rest[1]}"
-    return None
-
-
-def robot_of(keys: Keys, key: str) -> int | None:
-    """The robot a per-robot key belongs to (agent/<i>/..., world/sensing/<i>)."""
-    match key[len(keys.prefix) + 1 :].split("/"):
-        case ["agent", robot, *_] if robot.isdigit():
-            return int(robot)
-        case ["world", "sensing", robot] if robot.isdigit():
-            return int(robot)
-    return None
+_WAKE = _Wake()
+_Item = _Data | _Query | _Failure | _Wake | Presence | Stop
 
 
 @dataclass(frozen=True)
@@ -292,21 +90,6 @@ class Route:
 
 
 MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow it further
-
-
-def pack(body: dict[str, Any]) -> bytes:
-    return msgpack.packb({"ver": CONTROL_VERSION, **body}, use_bin_type=True)
-
-
-def unpack(payload: bytes) -> dict[str, Any]:
-    """A control payload (config, slot claim); raises ProtocolError."""
-    try:
-        body = msgpack.unpackb(payload, raw=False) if payload else {"ver": CONTROL_VERSION}
-    except Exception as exc:  # msgpack raises several unrelated types on garbage
-        raise ProtocolError(f"not msgpack: {exc.__class__.__name__}") from None
-    if not isinstance(body, dict) or body.get("ver") != CONTROL_VERSION:
-        raise ProtocolError(f"expected a map with ver={CONTROL_VERSION}")
-    return body
 
 
 def log(member: str, text: str) -> None:
@@ -347,23 +130,26 @@ class Counters:
 class Runtime:
     """One Zenoh session for one node, with a single inbox and the node's liveliness token."""
 
-    def __init__(self, net: Net, keys: Keys, member: str, clock: Callable[[], int] = time.time_ns):
+    def __init__(
+        self, net: Endpoints, keys: Keys, member: str, clock: Callable[[], int] = time.time_ns
+    ) -> None:
         self.keys = keys
         self.member = member
         self.clock = clock
         self.counters = Counters()
         self.express = net.lowlatency
-        self._inbox: queue.SimpleQueue[tuple[str, Any, Any, int]] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[_Item] = queue.SimpleQueue()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._token: zenoh.LivelinessToken | None = None
         self._logged_reasons: set[str] = set()
         self._routes: dict[str, Route] = {}
         self._previous_handlers: dict[int, Any] = {}
-        # Realtime channel model (swarm/inject.py): messages held until their due wall time,
-        # as (due_ns, order, Inbound, Decision) on one heap served by next(): no extra thread.
-        self.injector: Any = None
-        self._held: list[tuple[int, int, Inbound, Any]] = []
+        # Realtime channel model (swarm/channel/inject.py, set by use_channel_model): messages
+        # held until their due wall time, as (due_ns, order, Inbound, Decision) on one heap
+        # served by next(): no extra thread.
+        self.injector: Injector | None = None
+        self._held: list[tuple[int, int, Inbound, Decision]] = []
         self._held_order = 0
         self.lock = LogicLock()
         # Set by drive() while the node's loop runs: messages go straight to the node's handler
@@ -373,13 +159,18 @@ class Runtime:
         self._install_signals()
         self.session = open_session(net)
 
+    def use_channel_model(self, injector: Injector) -> None:
+        """Apply the realtime channel model to what this node receives (set once, before
+        the node's loop runs: the run's config, fetched through this runtime, says which)."""
+        self.injector = injector
+
     # signals: a handler only enqueues a Stop, so the node stops at a clean point
     def _install_signals(self) -> None:
         for signum in (signal.SIGINT, signal.SIGTERM):
             self._previous_handlers[signum] = signal.signal(signum, self._on_signal)
 
     def _on_signal(self, signum: int, _frame: object) -> None:
-        self._inbox.put(("stop", signum, None, 0))  # SimpleQueue.put is reentrant
+        self._inbox.put(Stop(signum))  # SimpleQueue.put is reentrant
 
     def _keep_thread_state(self) -> None:
         """Give the calling Zenoh thread a Python thread state for good.
@@ -405,13 +196,13 @@ class Runtime:
             # Outside the node's loop, and for a message this node sent to itself (Zenoh
             # delivers it inside the put, with the lock held here), the main thread takes it.
             if self._sink is None or self.lock.held_here():
-                inbox.put(("data", key, payload, recv_ns))
+                inbox.put(_Data(key, payload, recv_ns))
                 return
             try:
                 with self.lock:
                     self._receive(key, payload, recv_ns)
             except Exception as exc:  # a bug: raised on the main thread, not lost in pyo3
-                inbox.put(("error", exc, None, 0))
+                inbox.put(_Failure(exc))
 
         handler = zenoh.handlers.Callback(on_sample, indirect=False)
         self._declared.append(self.session.declare_subscriber(key_expr, handler))
@@ -424,7 +215,7 @@ class Runtime:
             member = keys.member_of_alive(str(sample.key_expr))
             if member is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
-                inbox.put(("presence", member, alive, 0))
+                inbox.put(Presence(member, alive))
 
         handler = zenoh.handlers.Callback(on_token, indirect=False)
         sub = self.session.liveliness().declare_subscriber(
@@ -439,7 +230,7 @@ class Runtime:
         def on_query(query: zenoh.Query) -> None:
             self._keep_thread_state()
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            inbox.put(("query", key, (payload, query), 0))
+            inbox.put(_Query(key, payload, query))
 
         handler = zenoh.handlers.Callback(on_query, indirect=False)
         self._declared.append(self.session.declare_queryable(key, handler, complete=True))
@@ -542,15 +333,15 @@ class Runtime:
                     return None
                 continue  # a held message is due
             with self.lock:
-                event = self._event_of(*item)
-            if event is not None or item[0] == "wake":
+                event = self._event_of(item)
+            if event is not None or item is _WAKE:
                 return event
             if remaining <= 0:
                 return None
 
     def wake(self) -> None:
         """Make the main thread's :meth:`next` return (safe from any thread, and reentrant)."""
-        self._inbox.put(("wake", None, None, 0))
+        self._inbox.put(_WAKE)
 
     def _release_held(self, remaining: float) -> tuple[Inbound | None, float]:
         """A held message that is due, or how long to wait for the next one (lock held)."""
@@ -567,30 +358,27 @@ class Runtime:
             self._report()
         return held, 0.0
 
-    def _event_of(self, tag: str, a: Any, b: Any, recv_ns: int) -> Event | None:
+    def _event_of(self, item: _Item) -> Event | None:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
-        if tag == "data":
-            return self._admit(a, b, recv_ns)
-        if tag == "presence":
-            return Presence(a, b)
-        if tag == "query":
-            payload, query = b
+        if isinstance(item, _Data):
+            return self._admit(item.key, item.payload, item.recv_ns)
+        if isinstance(item, Presence | Stop):
+            return item
+        if isinstance(item, _Query):
             try:
-                return Request(a, unpack(payload), query)
+                return Request(item.key, unpack(item.payload), item.query)
             except ProtocolError as exc:
                 self.reject("query", str(exc))
-                query.reply_err(f"bad request: {exc}".encode())
-        elif tag == "stop":
-            return Stop(a)
-        elif tag == "error":
-            raise a
+                item.query.reply_err(f"bad request: {exc}".encode())
+        elif isinstance(item, _Failure):
+            raise item.error
         return None
 
     def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
         """A sample on Zenoh's thread, lock held: decoded, then handled, held or dropped."""
         sink = self._sink
         if sink is None:  # the loop ended while this callback waited for the lock
-            self._inbox.put(("data", key, payload, recv_ns))
+            self._inbox.put(_Data(key, payload, recv_ns))
             return
         event = self._admit(key, payload, recv_ns)
         if event is not None:
@@ -626,7 +414,7 @@ class Runtime:
         route = self._routes.get(key)
         if route is None:
             keys = self.keys
-            route = Route(keys.kind_of(key), owner_of(keys, key), robot_of(keys, key))
+            route = Route(keys.kind_of(key), keys.owner_of(key), keys.robot_of(key))
             if len(self._routes) < MAX_ROUTES:
                 self._routes[key] = route
         return route
@@ -681,200 +469,3 @@ class Runtime:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def fetch_config(rt: Runtime, timeout: float) -> RunConfig:
-    """The run's configuration from the world, waiting for the world to come up."""
-    body = wait_for(rt, lambda: rt.query(rt.keys.config(), {}, 1.0), timeout, "the config query")
-    try:
-        return RunConfig.from_body(body)
-    except ProtocolError as exc:
-        raise NodeFailure(str(exc)) from None
-
-
-def wait_for(
-    rt: Runtime,
-    ask: Callable[[], dict[str, Any] | str | None],
-    timeout: float,
-    what: str,
-) -> dict[str, Any]:
-    """Repeat a query until it is answered (the world may start after this node)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        answer = ask()
-        if isinstance(answer, dict):
-            return answer
-        if isinstance(answer, str):
-            raise UserError(answer)
-        if time.monotonic() >= deadline:
-            raise NodeFailure(f"no answer from the world to {what} within {timeout:g} s")
-        event = rt.next(0.2)  # also notices a Stop while waiting
-        if isinstance(event, Stop):
-            raise Interrupted(event.signal)
-
-
-class NodeFailure(Exception):
-    """A node cannot go on (a missing peer, a timeout); str() is the one-line reason."""
-
-
-class Interrupted(Exception):
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
-
-
-def node_main(member: str, body: Callable[[], int]) -> int:
-    """Run a node's body: one-line errors, the right exit status, never a traceback."""
-    try:
-        return body()
-    except NodeFailure as exc:
-        log(member, f"error: {exc}")
-        return EXIT_FAILED
-    except Interrupted as exc:
-        log(member, f"stopped by {exc}")
-        return EXIT_INTERRUPTED
-    except KeyboardInterrupt:
-        log(member, "interrupted")
-        return EXIT_INTERRUPTED
-
-
-def environment() -> Mapping[str, str]:
-    """The process environment; read only in a node's main, never at import time."""
-    return os.environ
-
-
-# -- the one node loop ------------------------------------------------------------------------
-
-
-class Rejected(Exception):
-    """Raised by a handler for a valid message that does not fit (a stale tick, say)."""
-
-
-Out = tuple[str, Message]
-Handler = Callable[[Any], list[Out]]
-
-
-@dataclass
-class Logic:
-    """What a node plugs into :func:`drive`: typed handlers and, optionally, a timer.
-
-    Node classes subclass this; every method returns the messages to publish, so the
-    logic runs and is tested without Zenoh.
-    """
-
-    finished: bool = False
-
-    def handlers(self) -> dict[str, Handler]:
-        return {}
-
-    def on_presence(self, presence: Presence) -> list[Out]:
-        return []
-
-    def on_request(self, request: Request) -> dict[str, Any] | str:
-        return f"{request.key}: not served by this node"
-
-    def deadline(self) -> float | None:
-        """Monotonic time of the next timer call, or None without a timer."""
-        return None
-
-    def on_timer(self, now: float) -> list[Out]:
-        return []
-
-    def on_stop(self) -> list[Out]:
-        return []
-
-    def stalled(self, idle: float) -> str | None:
-        """A reason to give up after ``idle`` seconds without input, or None to keep waiting."""
-        return None
-
-
-def drive(rt: Runtime, logic: Logic) -> None:
-    """Run ``logic`` until it is finished; raises NodeFailure or Interrupted.
-
-    Messages are handled on Zenoh's thread as they arrive (:meth:`Runtime._receive`); this
-    thread handles the rest (liveliness, queries, signals, timers, held messages) and gives up
-    when the logic says it has stalled. Either thread runs the logic only with ``rt.lock``.
-    """
-    # Everything set up so far lives for the run: out of the cyclic collector's passes, which
-    # would otherwise walk it again in the middle of some tick.
-    gc.freeze()
-    handlers = logic.handlers()
-    last_input = time.monotonic()
-    failure: list[Exception] = []  # what a handler raised, re-raised on this thread
-    awaited: float | None = None  # the timer deadline this thread is waiting for
-
-    def on_inbound(event: Inbound) -> None:  # lock held, on either thread
-        nonlocal last_input
-        if logic.finished or failure:
-            return
-        last_input = time.monotonic()
-        kind = event.message.kind
-        handler = handlers.get(kind)
-        if handler is None:
-            rt.reject(kind, f"not expected by {rt.member}")
-            return
-        try:
-            rt.publish_all(handler(event))
-        except Rejected as exc:
-            rt.reject(kind, str(exc))
-        except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
-            failure.append(exc)
-        due = logic.deadline()
-        if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
-            rt.wake()  # the end, or a timer (realtime) that this message started or moved up
-
-    def over() -> bool:  # lock held: from here on, messages wait in the inbox again
-        if failure or logic.finished:
-            rt._sink = None
-        if failure:
-            raise failure[0]
-        return logic.finished
-
-    with rt.lock:
-        rt._sink = on_inbound
-    try:
-        while True:
-            with rt.lock:
-                if over():
-                    return
-                due = awaited = logic.deadline()
-            now = time.monotonic()
-            event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
-            with rt.lock:
-                if over():
-                    return  # no timer after the end: a node's tally must be its last message
-                _handle(rt, logic, event, on_inbound)
-                if logic.finished or failure:
-                    continue
-                now = time.monotonic()
-                due = logic.deadline()
-                if due is not None and now >= due:
-                    rt.publish_all(logic.on_timer(now))
-                elif event is None or not isinstance(event, Inbound):
-                    reason = logic.stalled(now - last_input)
-                    if reason is not None:
-                        raise NodeFailure(reason)
-    finally:
-        with rt.lock:
-            rt._sink = None
-
-
-def _handle(
-    rt: Runtime, logic: Logic, event: Event | None, on_inbound: Callable[[Inbound], None]
-) -> None:
-    """One event from the inbox, on the main thread with the lock held."""
-    if isinstance(event, Inbound):
-        on_inbound(event)
-    elif isinstance(event, Presence):
-        rt.publish_all(logic.on_presence(event))
-    elif isinstance(event, Request):
-        rt.answer(event, logic.on_request(event))
-    elif isinstance(event, Stop):
-        rt.publish_all(logic.on_stop())
-        raise Interrupted(event.signal)

@@ -51,6 +51,10 @@ class Keys:
     def repulsion(self, robot: int) -> str:
         return f"{self.prefix}/agent/{robot}/repulsion"
 
+    def repulsions(self) -> str:
+        """Every robot's repulsion key (the coordinator's subscription)."""
+        return f"{self.prefix}/agent/*/repulsion"
+
     # coordinator -> agents
     def rk(self) -> str:
         return f"{self.prefix}/coordinator/rk"
@@ -58,6 +62,10 @@ class Keys:
     # agent i -> world
     def command(self, robot: int) -> str:
         return f"{self.prefix}/agent/{robot}/command"
+
+    def commands(self) -> str:
+        """Every robot's command key (the world's subscription)."""
+        return f"{self.prefix}/agent/*/command"
 
     # recorder-derived visualisation (MCAP only, never published on Zenoh)
     def scene(self) -> str:
@@ -96,6 +104,24 @@ class Keys:
 
     def all(self) -> str:
         return f"{self.prefix}/**"
+
+    def owner_of(self, key: str) -> str | None:
+        """The only member allowed to publish on ``key`` (the ACL of docs/protocol.md)."""
+        rest = key[len(self.prefix) + 1 :].split("/")
+        if rest[0] in ("world", "coordinator", "recorder"):
+            return rest[0]
+        if rest[0] == "agent" and len(rest) > 1:
+            return f"agent/{rest[1]}"
+        return None
+
+    def robot_of(self, key: str) -> int | None:
+        """The robot a per-robot key belongs to (agent/<i>/..., world/sensing/<i>)."""
+        match key[len(self.prefix) + 1 :].split("/"):
+            case ["agent", robot, *_] if robot.isdigit():
+                return int(robot)
+            case ["world", "sensing", robot] if robot.isdigit():
+                return int(robot)
+        return None
 
     def kind_of(self, key: str) -> str | None:
         """The message kind a key carries (``state``, ``sensing``, ...), or None if foreign."""

@@ -156,6 +156,7 @@ NET_CHANNELS = ("state", "rk", "repulsion", "command")
 MAX_NET_BATCH = 4096
 
 Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally | Net
+Out = tuple[str, Message]  # a message and the key it goes on: what node logic returns
 KINDS: dict[str, type[Message]] = {
     cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally, Net)
 }

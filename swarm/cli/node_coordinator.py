@@ -1,0 +1,39 @@
+"""``swarm coordinator``: eqs. 19-21 (coordinator.node) as its own process."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from coordinator.node import WIRING, Coordinator
+from swarm.channel.inject import Injector
+from swarm.channel.model import network_model
+from swarm.cli.args import endpoints_from_args, environment, run_from_args
+from swarm.config.errors import EXIT_OK
+from swarm.transport.loop import drive, fetch_config, node_main, subscribe
+from swarm.transport.runtime import Runtime, log
+from swarm.wire.members import COORDINATOR
+
+
+def run_coordinator(rt: Runtime, start_timeout: float) -> int:
+    subscribe(rt, WIRING, None)
+    rt.watch_members()
+    config = fetch_config(rt, start_timeout)
+    subscribe(rt, WIRING, config)
+    network = network_model(config.scenario)
+    if config.mode == "realtime" and network.active:
+        channels = frozenset({"repulsion"})
+        rt.use_channel_model(Injector(rt.keys, COORDINATOR, network, config.speed, channels))
+    rt.announce()
+    log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode})")
+    drive(rt, Coordinator(rt.keys, config, rt.counters.sent))
+    log(COORDINATOR, f"done; {rt.rejected_summary()}")
+    return EXIT_OK
+
+
+def main(args: argparse.Namespace) -> int:
+    env = environment()
+    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    keys = run_from_args(args, env)
+    with Runtime(net, keys, COORDINATOR) as rt:
+        return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

@@ -1,0 +1,117 @@
+"""``swarm world``: physics, movers, sensing, slots and the start barrier (world.node) as its
+own process, with progress lines for the launcher."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+from dataclasses import replace
+
+from swarm.channel.inject import Injector
+from swarm.channel.model import network_model
+from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
+from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
+from swarm.config.run import RunConfig
+from swarm.transport.loop import Interrupted, drive, node_main, subscribe
+from swarm.transport.runtime import Runtime, log
+from swarm.wire.keys import Keys
+from swarm.wire.members import WORLD
+from swarm.wire.messages import DATA_KINDS, Command, Out
+from world.node import PROGRESS_TAG, WIRING, RecorderConfirmation, StartBarrier, World
+
+
+class ReportingWorld(World):
+    """The world, printing a progress line for the launcher at most every
+    ``PROGRESS_PERIOD_S``; it rides on the world's own handlers, so no thread is needed."""
+
+    def on_command(self, message: Command) -> list[Out]:
+        out = super().on_command(message)
+        if out:
+            self.progress(time.monotonic())
+        return out
+
+    def on_timer(self, now: float) -> list[Out]:
+        out = super().on_timer(now)
+        self.progress(now)
+        return out
+
+
+def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
+    world = ReportingWorld(rt.keys, config, rt.counters.sent)
+    network = network_model(config.scenario)
+    if config.mode == "realtime" and network.active:
+        rt.use_channel_model(
+            Injector(rt.keys, WORLD, network, config.speed, frozenset({"command"}))
+        )
+    subscribe(rt, WIRING, None)
+    subscribe(rt, WIRING, config)
+    rt.watch_members()
+    rt.announce()
+    n = config.scenario.n_robots
+    log(WORLD, f"run {rt.keys.run}: waiting for {n} agents, the coordinator"
+        + (" and the recorder" if config.recorder else ""))  # fmt: skip
+    drive(rt, StartBarrier(world, start_timeout))
+    started = time.monotonic()
+    log(
+        WORLD, f"all {n + 1 + config.recorder} members up; {config.mode} run of {world.total} ticks"
+    )
+    rt.publish_all(world.start(time.monotonic()))
+    try:
+        drive(rt, world)
+    except Interrupted:
+        # the End went out in on_stop; wait briefly for the recorder to confirm (a second
+        # signal stops that wait too)
+        drive(rt, RecorderConfirmation(world))
+        raise
+    wall = time.monotonic() - started
+    ticks = world.model.tick
+    print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
+    log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
+        + rt.rejected_summary())  # fmt: skip
+    if config.recorder and world.recorder_tally is None:
+        log(WORLD, "error: the recorder left without confirming the end of the run")
+        return EXIT_FAILED
+    if world.recorder_tally is not None:
+        missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
+        if missing:
+            log(WORLD, f"the recorder is missing world messages: {missing}")
+            return EXIT_FAILED
+    if world.failure is not None:
+        log(WORLD, f"error: {world.failure}")
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _unrecorded(keys: Keys, sent: Counter[str], recorded: dict[str, int]) -> str:
+    short = {
+        k: (n, recorded.get(k, 0))
+        for k, n in sent.items()
+        if keys.kind_of(k) in DATA_KINDS and recorded.get(k, 0) != n
+    }
+    return ", ".join(f"{k}: sent {a}, recorded {b}" for k, (a, b) in sorted(short.items()))
+
+
+def main(args: argparse.Namespace) -> int:
+    env = environment()
+    loaded = scenario_from_args(args)
+    if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
+        raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
+    rate = 1.0 / loaded.scenario.sim.dt
+    for name in ("agent_rate", "coordinator_rate"):
+        value = getattr(args, name)
+        if value is not None and value <= 0:
+            raise UserError(f"--{name.replace('_', '-')} must be positive")
+    config = RunConfig(
+        loaded,
+        args.mode,
+        args.speed,
+        args.agent_rate or rate,
+        args.coordinator_rate or rate,
+        args.peer_timeout,
+        not args.no_recorder,
+    )
+    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    keys = run_from_args(args, env)
+    with Runtime(net, keys, WORLD) as rt:
+        return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))

@@ -1,0 +1,24 @@
+"""Where a node's Zenoh session connects and listens (no Zenoh import: the CLI reads it)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+ENV_CONNECT = "SWARM_CONNECT"
+ENV_LISTEN = "SWARM_LISTEN"
+ENV_RUN = "SWARM_RUN"
+ENV_LOWLATENCY = "SWARM_LOWLATENCY"
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """Where a session connects and listens; read from flags, then the environment."""
+
+    mode: str = "client"  # "client" for nodes, "router" for `swarm router`
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    lowlatency: bool = False
+    # how long a client tries to reach its router; the nodes started by `swarm run` use their
+    # --start-timeout, since 100 interpreters starting on 2 cores can take longer than 5 s
+    connect_timeout: float = 5.0

@@ -1,0 +1,216 @@
+"""The one node loop: a node's logic as typed handlers, driven by the runtime.
+
+A node is a :class:`Logic`: handlers for its typed inputs, optionally a timer, each returning
+the messages to publish. :func:`drive` runs it on a :class:`~swarm.transport.runtime.Runtime`
+until it is finished, so node logic never touches Zenoh and is tested without it.
+"""
+
+from __future__ import annotations
+
+import gc
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, UserError
+from swarm.config.run import RunConfig, RunConfigError
+from swarm.transport.events import Event, Inbound, Presence, Request, Stop
+from swarm.transport.runtime import POLL_S, Runtime, log
+from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
+from swarm.wire.messages import Out
+
+
+class Rejected(Exception):
+    """Raised by a handler for a valid message that does not fit (a stale tick, say)."""
+
+
+@dataclass
+class Logic:
+    """What a node plugs into :func:`drive`: typed handlers and, optionally, a timer.
+
+    Node classes subclass this and declare their :class:`~swarm.transport.wiring.Wiring`;
+    every method returns the messages to publish, so the logic runs and is tested without
+    Zenoh.
+    """
+
+    wiring: ClassVar[Wiring | None] = None
+    finished: bool = False
+
+    def handlers(self) -> dict[str, Handler]:
+        """Message kind -> handler; by default, what the node's wiring says."""
+        return {} if self.wiring is None else handlers_of(self, self.wiring)
+
+    def on_presence(self, presence: Presence) -> list[Out]:
+        return []
+
+    def on_request(self, request: Request) -> dict[str, Any] | str:
+        return f"{request.key}: not served by this node"
+
+    def deadline(self) -> float | None:
+        """Monotonic time of the next timer call, or None without a timer."""
+        return None
+
+    def on_timer(self, now: float) -> list[Out]:
+        return []
+
+    def on_stop(self) -> list[Out]:
+        return []
+
+    def stalled(self, idle: float) -> str | None:
+        """A reason to give up after ``idle`` seconds without input, or None to keep waiting."""
+        return None
+
+
+def drive(rt: Runtime, logic: Logic) -> None:
+    """Run ``logic`` until it is finished; raises NodeFailure or Interrupted.
+
+    Messages are handled on Zenoh's thread as they arrive (:meth:`Runtime._receive`); this
+    thread handles the rest (liveliness, queries, signals, timers, held messages) and gives up
+    when the logic says it has stalled. Either thread runs the logic only with ``rt.lock``.
+    """
+    # Everything set up so far lives for the run: out of the cyclic collector's passes, which
+    # would otherwise walk it again in the middle of some tick.
+    gc.freeze()
+    handlers = logic.handlers()
+    last_input = time.monotonic()
+    failure: list[Exception] = []  # what a handler raised, re-raised on this thread
+    awaited: float | None = None  # the timer deadline this thread is waiting for
+
+    def on_inbound(event: Inbound) -> None:  # lock held, on either thread
+        nonlocal last_input
+        if logic.finished or failure:
+            return
+        last_input = time.monotonic()
+        kind = event.message.kind
+        handler = handlers.get(kind)
+        if handler is None:
+            rt.reject(kind, f"not expected by {rt.member}")
+            return
+        try:
+            rt.publish_all(handler(event))
+        except Rejected as exc:
+            rt.reject(kind, str(exc))
+        except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
+            failure.append(exc)
+        due = logic.deadline()
+        if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
+            rt.wake()  # the end, or a timer (realtime) that this message started or moved up
+
+    def over() -> bool:  # lock held: from here on, messages wait in the inbox again
+        if failure or logic.finished:
+            rt._sink = None
+        if failure:
+            raise failure[0]
+        return logic.finished
+
+    with rt.lock:
+        rt._sink = on_inbound
+    try:
+        while True:
+            with rt.lock:
+                if over():
+                    return
+                due = awaited = logic.deadline()
+            now = time.monotonic()
+            event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
+            with rt.lock:
+                if over():
+                    return  # no timer after the end: a node's tally must be its last message
+                _handle(rt, logic, event, on_inbound)
+                if logic.finished or failure:
+                    continue
+                now = time.monotonic()
+                due = logic.deadline()
+                if due is not None and now >= due:
+                    rt.publish_all(logic.on_timer(now))
+                elif event is None or not isinstance(event, Inbound):
+                    reason = logic.stalled(now - last_input)
+                    if reason is not None:
+                        raise NodeFailure(reason)
+    finally:
+        with rt.lock:
+            rt._sink = None
+
+
+def _handle(
+    rt: Runtime, logic: Logic, event: Event | None, on_inbound: Callable[[Inbound], None]
+) -> None:
+    """One event from the inbox, on the main thread with the lock held."""
+    if isinstance(event, Inbound):
+        on_inbound(event)
+    elif isinstance(event, Presence):
+        rt.publish_all(logic.on_presence(event))
+    elif isinstance(event, Request):
+        rt.answer(event, logic.on_request(event))
+    elif isinstance(event, Stop):
+        rt.publish_all(logic.on_stop())
+        raise Interrupted(event.signal)
+
+
+def fetch_config(rt: Runtime, timeout: float) -> RunConfig:
+    """The run's configuration from the world, waiting for the world to come up."""
+    body = wait_for(rt, lambda: rt.query(rt.keys.config(), {}, 1.0), timeout, "the config query")
+    try:
+        return RunConfig.from_body(body)
+    except RunConfigError as exc:
+        raise NodeFailure(str(exc)) from None
+
+
+def wait_for(
+    rt: Runtime,
+    ask: Callable[[], dict[str, Any] | str | None],
+    timeout: float,
+    what: str,
+) -> dict[str, Any]:
+    """Repeat a query until it is answered (the world may start after this node)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        answer = ask()
+        if isinstance(answer, dict):
+            return answer
+        if isinstance(answer, str):
+            raise UserError(answer)
+        if time.monotonic() >= deadline:
+            raise NodeFailure(f"no answer from the world to {what} within {timeout:g} s")
+        event = rt.next(0.2)  # also notices a Stop while waiting
+        if isinstance(event, Stop):
+            raise Interrupted(event.signal)
+
+
+class NodeFailure(Exception):
+    """A node cannot go on (a missing peer, a timeout); str() is the one-line reason."""
+
+
+class Interrupted(Exception):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def node_main(member: str, body: Callable[[], int]) -> int:
+    """Run a node's body: one-line errors, the right exit status, never a traceback."""
+    try:
+        return body()
+    except NodeFailure as exc:
+        log(member, f"error: {exc}")
+        return EXIT_FAILED
+    except Interrupted as exc:
+        log(member, f"stopped by {exc}")
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        log(member, "interrupted")
+        return EXIT_INTERRUPTED
+
+
+def subscribe(
+    rt: Runtime, wiring: Wiring, config: RunConfig | None, robot: int | None = None
+) -> None:
+    """Subscribe one phase of ``wiring``'s inputs (:func:`~swarm.transport.wiring.phase_keys`);
+    the first phase also declares the node's queryables."""
+    for key in phase_keys(wiring, rt.keys, config, robot):
+        rt.subscribe(key)
+    if config is None:
+        for served in wiring.serves:
+            rt.serve(served.build(rt.keys))

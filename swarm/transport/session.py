@@ -1,0 +1,63 @@
+"""A Zenoh session opened for an :class:`~swarm.transport.endpoints.Endpoints`: its config,
+the process's Zenoh thread settings, and a one-line error when it cannot open."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import zenoh
+
+from swarm.config.errors import UserError
+from swarm.transport.endpoints import Endpoints
+
+
+def zenoh_config(net: Endpoints) -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(net.mode))
+    # Explicit endpoints only: multicast scouting would join strangers' runs on the LAN.
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
+    config.insert_json5("connect/endpoints", json.dumps(list(net.connect)))
+    config.insert_json5("listen/endpoints", json.dumps(list(net.listen)))
+    # Zenoh sends a payload of 3 KiB or more through shared memory when both ends share a
+    # host, such as the 100-robot state: every process then runs a watchdog thread, and at
+    # N = 100 the run measured 13-15 % faster without it (docs/performance.md). Across
+    # hosts it is never used.
+    config.insert_json5("transport/shared_memory/enabled", "false")
+    if net.lowlatency:
+        # Measured on loopback: 174 us round trip through a router instead of 317 us.
+        config.insert_json5("transport/unicast/lowlatency", "true")
+        config.insert_json5("transport/unicast/qos/enabled", "false")
+    if net.mode == "client":
+        # A client that cannot reach its router fails fast with a clear message.
+        config.insert_json5("connect/timeout_ms", str(int(net.connect_timeout * 1000)))
+    return config
+
+
+# Zenoh's runtimes (rx, tx, acceptor, net, app) each start their own worker threads, and on
+# loopback a message crosses several of them before it reaches Python. Handing all of them to
+# the app runtime cut the round trip through the router from ~416 to ~255 us and a node's CPU
+# per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when the
+# first session of the process opens; a ZENOH_RUNTIME set by the user wins. (Two app workers
+# measured slower at N = 100.)
+ENV_ZENOH_RUNTIME = "ZENOH_RUNTIME"
+ZENOH_RUNTIME = (
+    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
+    " app: (worker_threads: 1))"
+)
+
+
+def use_zenoh_runtime() -> None:
+    """This process's Zenoh thread settings, unless the environment gives its own; call it
+    before the first ``zenoh.open``."""
+    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME)
+
+
+def open_session(net: Endpoints) -> zenoh.Session:
+    use_zenoh_runtime()
+    try:
+        return zenoh.open(zenoh_config(net))
+    except zenoh.ZError as exc:
+        where = ", ".join(net.connect or net.listen) or "(no endpoint)"
+        raise UserError(f"cannot open a Zenoh session ({net.mode}) at {where}: {exc}") from None

@@ -1,0 +1,15 @@
+"""The members of a run: the names each node publishes under and holds a liveliness token as.
+
+A key's owner (``swarm/<run>/<owner>/...``, docs/protocol.md) is one of these, so the router's
+ACL, the membership protocol and the sender field of every header use one spelling.
+"""
+
+from __future__ import annotations
+
+WORLD = "world"
+COORDINATOR = "coordinator"
+RECORDER = "recorder"
+
+
+def agent_name(robot: int) -> str:
+    return f"agent/{robot}"
