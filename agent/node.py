@@ -95,6 +95,7 @@ class Agent(Logic):
             robot, keys, config, counts, clock,
         )  # fmt: skip
         self.ctrl = config.scenario.controller
+        self.n = config.scenario.n_robots
         self.rows = slice(robot, robot + 1)
         self.state: State | None = None
         self.sensing: Sensing | None = None
@@ -183,7 +184,13 @@ class Agent(Logic):
         self.repulsion = self._repulse(self.view)
         self.repulsion_tick = tick
         out: list[Out] = []
-        if self.senses:  # a robot that senses nothing has (0, 0), as the coordinator knows
+        if self.state_in is not None:
+            # With a channel model the repulsion is eq. 9 on the held (older) sensing, not on
+            # tick k's: tick k's `sensed` list cannot tell the coordinator whose is (0, 0), so
+            # every robot sends one, every tick.
+            out.append(repulsion_message(self.keys, tick, state.header.t, self.robot,
+                                         self.repulsion, 0, self.n, self.clock()))  # fmt: skip
+        elif self.senses:  # a robot that senses nothing has (0, 0), as the coordinator knows
             out.append(repulsion_message(self.keys, tick, state.header.t, self.robot,
                                          self.repulsion, 0, state.sensed.size,
                                          self.clock()))  # fmt: skip

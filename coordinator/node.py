@@ -4,8 +4,9 @@ Lockstep: r_k of tick k is computed once the repulsion of every robot that sense
 in tick k is in (each repulsion says how many do), by :func:`coordinator.adaptation.adapt` on
 the sums of all N robots in robot order (zero for a robot that senses nothing), as the
 reference does. When no robot senses anything eq. 19 has an empty sum and r_k is not sent
-(``rk_omitted``). With a channel model r_k goes every tick, so the coordinator also reads the
-world's state, whose ``sensed`` list says whose repulsion tick k waits for.
+(``rk_omitted``). With a channel model every robot sends its repulsion every tick (each works
+from the state it holds, which tick k's ``sensed`` list does not describe) and r_k goes every
+tick.
 Realtime: on its own timer, from the latest repulsion of each robot (zero for a robot not
 heard from yet).
 """
@@ -27,21 +28,13 @@ from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, WORLD
-from swarm.wire.messages import End, Header, Net, Out, Repulsion, Rk, State, Tally
-
-
-def _reads_state(config: RunConfig) -> bool:
-    """Lockstep with r_k every tick: the state's ``sensed`` says whose repulsion tick k waits
-    for (without it, a tick in which nobody senses has no r_k at all)."""
-    return config.mode == "lockstep" and not rk_omitted(config.mode, config.scenario)
-
+from swarm.wire.messages import End, Header, Net, Out, Repulsion, Rk, Tally
 
 WIRING = Wiring(
     member=COORDINATOR,
     inputs=(
         Input(Key("repulsions"), Repulsion, "on_repulsion"),
         Input(Key("end"), End, "on_end"),
-        Input(Key("state"), State, "on_state", when=_reads_state),
     ),
     outputs=(
         Output(Key("rk"), Rk),
@@ -70,15 +63,13 @@ class Coordinator(Logic):
         # for a robot that senses nothing); realtime, its latest repulsion.
         self.magnitudes = np.zeros(self.n)
         self.counts_sensed = np.zeros(self.n)
-        # lockstep: the tick being gathered, how many robots send a repulsion for it (from the
-        # repulsions, or which ones, from the state; None until known) and who has sent
+        # lockstep: the tick being gathered, how many robots send a repulsion for it (as the
+        # repulsions say; None until the first is in) and who has sent
         self.tick = 0
         self.t = 0.0
-        self.expected: np.ndarray | None = None
         self.expected_count: int | None = None
         self.have = np.zeros(self.n, dtype=bool)
         self.omit_rk = rk_omitted(config.mode, config.scenario)
-        self.reads_state = _reads_state(config)
         # realtime: the tick of the latest repulsion, overall and per robot
         self.latest_tick = -1
         self.repulsion_tick = np.zeros(self.n, dtype=np.int64)
@@ -91,23 +82,6 @@ class Coordinator(Logic):
         self.repulsion_in: list[Inbox] | None = None
         if network.active and not self.realtime:
             self.repulsion_in = [network.inbox("repulsion", i, (0.0, 0.0)) for i in range(self.n)]
-
-    def on_state(self, state: State) -> list[Out]:
-        self.started = True
-        tick = state.header.tick
-        if not self.reads_state:
-            return []
-        if tick != self.tick or self.expected is not None:
-            raise Rejected(f"state for tick {tick} while gathering tick {self.tick}")
-        expected = np.zeros(self.n, dtype=bool)
-        expected[state.sensed[state.sensed < self.n]] = True
-        stray = np.flatnonzero(self.have & ~expected)
-        if stray.size:  # sent before this state said that robot senses nothing
-            self.have[stray] = False
-            self.expected, self.t = expected, state.header.t
-            raise Rejected(f"repulsion from robots {stray.tolist()}, which sense nothing at {tick}")
-        self.expected, self.t = expected, state.header.t
-        return self._lockstep_rk()
 
     def on_repulsion(self, message: Repulsion) -> list[Out]:
         self.started = True
@@ -123,14 +97,12 @@ class Coordinator(Logic):
             if tick >= self.latest_tick:
                 self.latest_tick, self.t = tick, message.header.t
             return []
-        if not self.reads_state and self.expected_count is None and tick > self.tick:
+        if self.omit_rk and self.expected_count is None and tick > self.tick:
             self.tick = tick  # nobody sensed in the ticks between: no repulsion, no r_k
         if tick != self.tick:
             raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
         if self.have[robot]:
             raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
-        if self.expected is not None and not self.expected[robot]:
-            raise Rejected(f"repulsion from robot {robot}, which senses nothing at tick {tick}")
         if not 1 <= message.sensing <= self.n:
             raise Rejected(f"repulsion of tick {tick} says {message.sensing} robots sense")
         if self.expected_count is None:
@@ -144,19 +116,13 @@ class Coordinator(Logic):
         return self._lockstep_rk()
 
     def _lockstep_rk(self) -> list[Out]:
-        if self.reads_state:
-            expected = self.expected
-            if expected is None or not self.have[expected].all():
-                return []  # the state or a repulsion of this tick is on its way
-        else:
-            count = self.expected_count
-            if count is None or np.count_nonzero(self.have) < count:
-                return []  # a repulsion of this tick is on its way
+        count = self.expected_count
+        if count is None or np.count_nonzero(self.have) < count:
+            return []  # a repulsion of this tick is on its way
         tick = self.tick
         magnitudes, counts = self.magnitudes, self.counts_sensed
         if self.repulsion_in is not None:
-            # Every robot's link carries a message each tick: one that senses nothing sends
-            # (0, 0) without a message (the zeros here), as the reference's robots do.
+            # Every robot's link carries its message of this tick, as the reference's do.
             held = [
                 inbox.receive(tick, (float(m), float(c)))[1]
                 for inbox, m, c in zip(self.repulsion_in, magnitudes, counts, strict=True)
@@ -170,7 +136,6 @@ class Coordinator(Logic):
         self.magnitudes[:] = 0.0
         self.counts_sensed[:] = 0.0
         self.have[:] = False
-        self.expected = None
         self.expected_count = None
         self.tick += 1
         return out

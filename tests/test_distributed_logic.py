@@ -7,6 +7,7 @@ import socket
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Iterator
 
 import msgpack
 import numpy as np
@@ -17,19 +18,19 @@ from agent.node import Agent
 from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
 from swarm.config.run import RunConfig
-from swarm.config.scenario import load_scenario, with_network_flags
-from swarm.sim.reference import simulate
+from swarm.config.scenario import LoadedScenario, load_scenario, with_network_flags
+from swarm.sim.reference import TickRecord, simulate
 from swarm.transport.endpoints import Endpoints as Net
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected, drive
 from swarm.transport.runtime import Runtime
-from swarm.transport.wiring import subscribes
 from swarm.wire.keys import Keys
 from swarm.wire.messages import (
     SCHEMA_VERSION,
     Command,
     End,
     Header,
+    Out,
     Repulsion,
     Tally,
     decode,
@@ -49,6 +50,45 @@ def _decoded(key: str, message, keys: Keys):
     return _through_codec(key, message, keys).message
 
 
+def _lockstep_ticks(loaded: LoadedScenario) -> Iterator[tuple[TickRecord, list[object]]]:
+    """The world, coordinator and agents driven by hand, messages through msgpack, beside the
+    reference: per tick, its record and the messages of that tick the nodes sent."""
+    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("logic")
+    world = World(keys, config, Counter())
+    coordinator = Coordinator(keys, config, Counter())
+    n = loaded.scenario.n_robots
+    agents = [Agent(i, keys, config, Counter()) for i in range(n)]
+    # Who takes which kind, as the nodes declare it (docs/protocol.md); robot i's sensing
+    # goes to agent i only.
+    receivers: dict[str, list[Callable[[Inbound], list[Out]]]] = {}
+    for node in (world, coordinator, *agents):
+        for kind, handler in node.handlers().items():
+            if kind in ("state", "repulsion", "rk", "command"):
+                receivers.setdefault(kind, []).append(handler)
+    pending = world.start(time.monotonic())
+    for record in simulate(loaded.scenario):
+        sent: list[tuple[str, object]] = []
+        while pending:  # deliver in send order until the world has published tick k + 1
+            key, msg = pending.pop(0)
+            sent.append((key, msg))
+            kind = keys.kind_of(key)
+            handlers = receivers.get(kind, [])
+            if kind == "sensing":
+                handlers = [agents[msg.robot].on_sensing]
+            for handler in handlers:
+                pending += handler(_through_codec(key, msg, keys))
+            if kind == "state" and msg.header.tick == record.obs.tick + 1:
+                break
+        yield record, [m for _, m in sent if m.header.tick == record.obs.tick]
+    assert world.ended is not None and world.ended.ok and world.model.tick == record.obs.tick + 1
+
+
+def _commands(messages: list[object]) -> np.ndarray:
+    return np.array([m.u for m in sorted((m for m in messages if m.kind == "command"),
+                                         key=lambda m: m.robot)])  # fmt: skip
+
+
 @pytest.mark.parametrize(
     "overrides",
     [
@@ -59,48 +99,58 @@ def _decoded(key: str, message, keys: Keys):
 )
 def test_node_logic_equals_the_reference_bit_for_bit(overrides: list[str]) -> None:
     loaded = load_scenario("paper-fig5", overrides, duration=1.0)
-    config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
-    keys = Keys("logic")
-    world = World(keys, config, Counter())
-    coordinator = Coordinator(keys, config, Counter())
-    agents = [Agent(i, keys, config, Counter()) for i in range(4)]
-    # Who subscribes to what, as the nodes declare it in their wiring (docs/protocol.md).
-    nodes = [(world, None), (coordinator, None), *((a, a.robot) for a in agents)]
-
-    def receivers(key: str) -> list:
-        kind = keys.kind_of(key)
-        return [
-            node.handlers()[kind]
-            for node, robot in nodes
-            if node.wiring is not None and subscribes(node.wiring, keys, config, robot, key)
-        ]
-
-    pending = world.start(time.monotonic())
-    for record in simulate(loaded.scenario):
-        sent: list[tuple[str, object]] = []
-        while pending:  # deliver in send order until the world has published tick k + 1
-            key, msg = pending.pop(0)
-            sent.append((key, msg))
-            kind = keys.kind_of(key)
-            for handler in receivers(key):
-                pending += handler(_through_codec(key, msg, keys))
-            if kind == "state" and msg.header.tick == record.obs.tick + 1:
-                break
-        this_tick = [(k, m) for k, m in sent if m.header.tick == record.obs.tick]
-        kinds = Counter(keys.kind_of(k) for k, _ in this_tick)
+    for record, this_tick in _lockstep_ticks(loaded):
+        kinds = Counter(m.kind for m in this_tick)
         sensing = sensing_robots(record.obs).size
         assert kinds["sensing"] == kinds["repulsion"] == sensing
         assert kinds["rk"] == (1 if sensing else 0)
-        for _, msg in this_tick:
+        for msg in this_tick:
             if msg.kind == "rk":
                 assert (msg.r_k, msg.r_alpha, msg.k_d) == (
                     record.adaptation.r_k, record.adaptation.r_alpha, record.adaptation.k_d,
                 )  # fmt: skip
-        u = np.array([msg.u for _, msg in sorted(
-            ((k, m) for k, m in this_tick if m.kind == "command"), key=lambda km: km[1].robot
-        )])  # fmt: skip
-        assert np.array_equal(u, record.u)
-    assert world.ended is not None and world.ended.ok and world.model.tick == 100
+        assert np.array_equal(_commands(this_tick), record.u)
+
+
+# Robot 0 senses an obstacle at 221.4 m from tick 0, stops as the formation forms (tick ~20),
+# starts again (~79) and stops again (~132); robot 2 senses throughout.
+SENSING_STOPS = ["controller.r_beta=221.45"]
+
+
+@pytest.mark.parametrize(
+    "latency",
+    [
+        ["state=3ticks"],
+        ["state=loss=50%"],  # seed 7 loses robot 0's state of tick 20, when it stops sensing
+        ["state=3ticks+-2ticks,loss=10%", "rk=2ticks", "command=1ticks"],
+        ["repulsion=2ticks,loss=20%"],
+    ],
+    ids=["state-delay", "state-loss", "jitter-loss-all", "repulsion-only"],
+)
+def test_node_logic_with_a_channel_model_equals_the_reference_while_sensing_stops(
+    latency: list[str],
+) -> None:
+    # Issue 13: under a state delay a robot's repulsion is eq. 9 on the sensing it holds, so
+    # for a few ticks after it stops sensing its repulsion is not (0, 0) although tick k's
+    # `sensed` no longer lists it. The coordinator took that list to mean (0, 0) and so
+    # dropped r_k d ticks before the reference did.
+    loaded = with_network_flags(load_scenario("paper-fig5", SENSING_STOPS, duration=1.5),
+                                latency, seed=7)  # fmt: skip
+    n = loaded.scenario.n_robots
+    lagging = 0  # ticks in which a robot's held sensing lists an obstacle that tick k's does not
+    senders: set[int] = set()  # how many repulsions a tick has
+    for record, this_tick in _lockstep_ticks(loaded):
+        unlisted = np.ones(n, dtype=bool)
+        unlisted[sensing_robots(record.obs)] = False
+        lagging += int(np.any(unlisted & (record.repulsion.count > 0)))
+        [rk] = [m for m in this_tick if m.kind == "rk"]
+        assert (rk.r_k, rk.r_alpha, rk.k_d) == (
+            record.adaptation.r_k, record.adaptation.r_alpha, record.adaptation.k_d,
+        ), record.obs.tick  # fmt: skip
+        assert np.array_equal(_commands(this_tick), record.u), record.obs.tick
+        senders.add(sum(m.kind == "repulsion" for m in this_tick))
+    assert lagging > 0 or not latency[0].startswith("state")  # the case the issue is about
+    assert senders == {n}  # every robot's link carries its repulsion, every tick
 
 
 def test_the_coordinator_waits_for_as_many_repulsions_as_they_say_sense() -> None:

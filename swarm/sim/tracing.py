@@ -22,21 +22,24 @@ from world.messages import world_messages
 
 
 def tick_messages(keys: Keys, record: TickRecord, stamp_ns: int, omit_rk: bool) -> list[Out]:
-    """(key, message) pairs in the order the lockstep protocol sends them within a tick:
-    repulsion only from the robots that sense something, r_k unless ``omit_rk``
-    (:func:`rk_omitted`) allows leaving it out of a tick in which nothing is sensed."""
+    """(key, message) pairs in the order the lockstep protocol sends them within a tick.
+    With ``omit_rk`` (:func:`~swarm.channel.model.rk_omitted`: no channel model) only the
+    robots that sense something send a repulsion, and r_k is left out of a tick in which
+    nothing is sensed; without it (a channel model) every robot sends a repulsion and r_k
+    goes, every tick."""
     obs, tick, t = record.obs, record.obs.tick, record.obs.t
     out = world_messages(keys, obs, stamp_ns)
     state = out[0][1]
     assert isinstance(state, State)  # world_messages sends the state first
     sensed = state.sensed.tolist()
+    n = obs.p.shape[0]
+    senders = sensed if omit_rk else list(range(n))
     out.extend(
-        repulsion_message(keys, tick, t, i, record.repulsion, i, len(sensed), stamp_ns)
-        for i in sensed
+        repulsion_message(keys, tick, t, i, record.repulsion, i, len(senders), stamp_ns)
+        for i in senders
     )
     if sensed or not omit_rk:
         out.append(rk_message(keys, tick, t, record.adaptation, stamp_ns))
-    n = obs.p.shape[0]
     out.extend(command_message(keys, tick, t, i, record.u[i], stamp_ns) for i in range(n))
     return out
 
