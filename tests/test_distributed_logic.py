@@ -75,7 +75,7 @@ def _lockstep_ticks(loaded: LoadedScenario) -> Iterator[tuple[TickRecord, list[o
             kind = keys.kind_of(key)
             handlers = receivers.get(kind, [])
             if kind == "sensing":
-                handlers = [agents[msg.robot].on_sensing]
+                handlers = [agents[msg.robot].handlers()["sensing"]]
             for handler in handlers:
                 pending += handler(_through_codec(key, msg, keys))
             if kind == "state" and msg.header.tick == record.obs.tick + 1:
