@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def _length(diff: np.ndarray) -> np.ndarray:
     numbers; a robot process pays for every numpy call.
     """
     square = diff * diff
-    return np.sqrt(square[..., 0] + square[..., 1])
+    return cast(np.ndarray, np.sqrt(square[..., 0] + square[..., 1]))
 
 
 def _not_self(rows: np.ndarray | slice, n_all: int) -> np.ndarray:
@@ -50,7 +51,7 @@ def _not_self(rows: np.ndarray | slice, n_all: int) -> np.ndarray:
     if isinstance(rows, slice):
         return _not_self_of_slice(rows.start, rows.stop, rows.step, n_all)
     j = np.arange(n_all)
-    return j != j[rows, None]
+    return cast(np.ndarray, j != j[rows, None])
 
 
 @functools.lru_cache(maxsize=64)
@@ -171,9 +172,9 @@ def target_force(
     # Eq. 23's two branches share the direction, and its scale is k_t / r^tau inside r^tau and
     # k_t / d outside: k_t / max(d, r^tau), which also never divides by d = 0.
     scale = k_t / np.maximum(_length(toward), ctrl.r_tau)
-    return scale[:, None] * toward - ctrl.k_iv_t * (v - target_v)
+    return cast(np.ndarray, scale[:, None] * toward - ctrl.k_iv_t * (v - target_v))
 
 
 def control(f_o: np.ndarray, f_j: np.ndarray, f_t: np.ndarray) -> np.ndarray:
     """Eq. 8: u_i = f_i^o + f_i^j + f_i^t."""
-    return f_o + f_j + f_t
+    return cast(np.ndarray, f_o + f_j + f_t)

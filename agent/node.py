@@ -14,6 +14,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -144,7 +145,7 @@ class Agent(Logic):
             self.rows, view.p, view.v, view.target_p, view.target_v, repulsion, adaptation,
             self.ctrl,
         )  # fmt: skip
-        return u[0]
+        return cast(np.ndarray, u[0])
 
     # -- handlers
     def on_state(self, state: State) -> list[Out]:

@@ -31,7 +31,7 @@ class Movers:
         return cls(origin, velocity, tables)
 
     def __len__(self) -> int:
-        return self.origin.shape[0]
+        return int(self.origin.shape[0])
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities at time ``t``, each (K, 2)."""

@@ -255,7 +255,7 @@ class World(Logic):
             return None
         timeout = self.config.peer_timeout
         if self.config.mode == "lockstep" and idle > timeout:
-            missing = ", ".join(agent_name(i) for i in np.flatnonzero(~self.have))
+            missing = ", ".join(agent_name(int(i)) for i in np.flatnonzero(~self.have))
             return (
                 f"tick {self.model.tick}: no command from {missing} within {timeout:g} s "
                 "(an agent or the coordinator is not responding)"
@@ -263,7 +263,7 @@ class World(Logic):
         if self.config.mode == "realtime":
             silent = self.last_command < time.monotonic() - timeout
             if self.published * self._step_period > timeout and silent.any():
-                names = ", ".join(agent_name(i) for i in np.flatnonzero(silent))
+                names = ", ".join(agent_name(int(i)) for i in np.flatnonzero(silent))
                 return f"no command from {names} for {timeout:g} s"
         return None
 

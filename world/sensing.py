@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 
@@ -9,4 +11,4 @@ def sense_obstacles(p: np.ndarray, obstacle_p: np.ndarray, r_beta: float) -> np.
     """c_i^o as a boolean (N, M) array: obstacle o is within r^beta of robot i."""
     diff = p[:, None, :] - obstacle_p[None, :, :]
     distance = np.sqrt(diff[..., 0] * diff[..., 0] + diff[..., 1] * diff[..., 1])
-    return distance <= r_beta
+    return cast(np.ndarray, distance <= r_beta)

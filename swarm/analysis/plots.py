@@ -96,7 +96,10 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
         np.linspace(0, 1, run.n_robots) if run.n_robots > 10 else np.arange(run.n_robots) % 10
     )
     paths = np.transpose(run.p[::s], (1, 0, 2))  # (N, T', 2)
-    ax.add_collection(LineCollection(paths, colors=colors, linewidths=0.9, alpha=0.8))
+    # An (N, T', 2) array is a sequence of N lines, but the stub asks for a Sequence.
+    ax.add_collection(
+        LineCollection(paths, colors=colors, linewidths=0.9, alpha=0.8)  # type: ignore[arg-type]
+    )
     ax.plot(*run.target_p[::s].T, "--", color="green", lw=1.4, label="target path")
     ax.plot(*run.target_p[-1], "*", color="green", ms=14, label="target (end)")
     ax.add_patch(Circle(run.target_p[-1], ctrl["r_tau"], fill=False, ls=":", color="green", lw=1.0))
@@ -126,7 +129,10 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
         pairs = neighbour_pairs(p, float(run.r_alpha[k]))
         if len(pairs):
             ax.add_collection(LineCollection(p[pairs], colors="black", linewidths=link_width))
-        ax.scatter(*p.T, s=dot, c=colors, edgecolors="black", linewidths=0.4, zorder=3)
+        # *p.T is exactly (x, y), which mypy cannot tell from an array of unknown length.
+        ax.scatter(  # type: ignore[misc]
+            *p.T, s=dot, c=colors, edgecolors="black", linewidths=0.4, zorder=3
+        )
         ax.annotate(
             f"{run.t[k]:.0f} s",
             p.max(axis=0),

@@ -176,7 +176,7 @@ def grid(
         combos = [(*c, (axis, v)) for c in combos for v in axis.values]
     losses = loss.values if loss is not None else (0.0,)
     channel = loss.channel if loss is not None else None
-    points = []
+    points: list[GridPoint] = []
     for combo in combos:
         for p in losses:
             for seed in seeds:

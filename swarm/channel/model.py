@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -110,7 +110,9 @@ def _standard_jitter(distribution: Distribution, u1: np.ndarray, u2: np.ndarray)
 
 def ticks_of(delay: np.ndarray) -> np.ndarray:
     """Delays in (fractional) ticks -> whole ticks: nearest, half up, never negative."""
-    return np.floor(np.maximum(delay, 0.0) + (0.5 + ROUNDING_SLACK)).astype(np.int64)
+    return cast(
+        np.ndarray, np.floor(np.maximum(delay, 0.0) + (0.5 + ROUNDING_SLACK)).astype(np.int64)
+    )
 
 
 # -- the model of a run ------------------------------------------------------------------------

@@ -233,7 +233,7 @@ def start_zygote(outputs: list[int], agent_args: list[str], env: dict[str, str])
         start_new_session=True,
         preexec_fn=_die_with_parent if sys.platform == "linux" else None,
     )
-    pids = []
+    pids: list[int] = []
     deadline = time.monotonic() + ZYGOTE_READY_S
     while len(pids) < len(outputs) and time.monotonic() < deadline:
         line = proc.stdout.readline().decode()  # type: ignore[union-attr]

@@ -14,7 +14,7 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
@@ -205,7 +205,12 @@ class Scenario(_Strict):
         radius = self.world.collision_radius
         starts = self.robots.positions
         for o, obstacle in enumerate(self.obstacles):
-            op = obstacle.position if obstacle.waypoints is None else obstacle.waypoints[0][1:]
+            # _one_motion guarantees a position whenever there are no waypoints.
+            op = (
+                cast(Vec2, obstacle.position)
+                if obstacle.waypoints is None
+                else obstacle.waypoints[0][1:]
+            )
             for i, p in enumerate(starts):
                 if math.dist(p, op) <= radius:
                     raise ValueError(
@@ -337,7 +342,7 @@ def _scale_robots(data: dict[str, Any], n: int) -> None:
     for obstacle in data.get("obstacles", []):
         if isinstance(obstacle, dict):
             point = obstacle.get("position") or (obstacle.get("waypoints") or [[0, 0, 0]])[0][1:]
-            obstacle_points.append(tuple(point))  # type: ignore[arg-type]
+            obstacle_points.append(tuple(point))
     clearance = float(controller.get("r_beta", Controller().r_beta))
     given = len(robots["positions"])
     robots["positions"] = scaled_positions(

@@ -15,6 +15,7 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -145,7 +146,7 @@ def _simulate_network(
     repulsions: dict[int, ObstacleForce] = {}
     adaptations: dict[int, Adaptation] = {}
     commands: dict[int, np.ndarray] = {}
-    histories = (repulsions, adaptations, commands)
+    histories: tuple[dict[int, Any], ...] = (repulsions, adaptations, commands)
     for k in range(total):
         if should_stop is not None and should_stop():
             return
@@ -219,6 +220,6 @@ def _groups(held: np.ndarray, robots: np.ndarray) -> list[tuple[int, np.ndarray]
     return [(s, np.flatnonzero(held == s)) for s in sorted(set(held.tolist()))]
 
 
-def _prune(history: dict[int, object], oldest: int, keep: int | None = None) -> None:
+def _prune(history: dict[int, Any], oldest: int, keep: int | None = None) -> None:
     for tick in [t for t in history if t < oldest and t != keep]:
         del history[tick]

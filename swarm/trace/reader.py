@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, cast
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
@@ -36,7 +36,16 @@ from swarm.config.errors import UserError
 from swarm.config.scenario import Controller
 from swarm.trace.writer import METADATA_NAME
 from swarm.wire.keys import Keys
-from swarm.wire.messages import SCHEMA_VERSION, ProtocolError, decode
+from swarm.wire.messages import (
+    SCHEMA_VERSION,
+    Command,
+    Obstacles,
+    ProtocolError,
+    Rk,
+    Sensing,
+    State,
+    decode,
+)
 
 MAGIC = b"\x89MCAP0\r\n"
 # Record opcodes of the MCAP spec that this reader looks at; all others are skipped.
@@ -186,16 +195,23 @@ class _Columns:
         if tick in column:
             self.duplicates += 1
             return
+        # decode() returns the message class of its kind.
         if kind == "state":
-            column[tick] = (msg.header.t, msg.p, msg.v, msg.target_p, msg.target_v, msg.sensed)
+            state = cast(State, msg)
+            column[tick] = (
+                state.header.t, state.p, state.v, state.target_p, state.target_v, state.sensed
+            )  # fmt: skip
         elif kind == "rk":
-            column[tick] = (msg.r_k, msg.r_alpha, msg.k_d)
+            rk = cast(Rk, msg)
+            column[tick] = (rk.r_k, rk.r_alpha, rk.k_d)
         elif kind == "obstacles":
-            column[tick] = msg.p
+            column[tick] = cast(Obstacles, msg).p
         elif kind == "sensing":
-            column[tick] = (msg.robot, msg.ids.shape[0])
+            sensing = cast(Sensing, msg)
+            column[tick] = (sensing.robot, sensing.ids.shape[0])
         else:
-            column[tick] = (msg.robot, msg.u)
+            command = cast(Command, msg)
+            column[tick] = (command.robot, command.u)
 
     def chunk(self, content: bytes) -> None:
         chunk = Chunk.read(_stream(content))
@@ -394,8 +410,8 @@ def _per_robot(
     filled = np.zeros((len(index), n), dtype=bool)
     if sensed is not None:
         filled[:] = True
-        for row, robots in enumerate(sensed):
-            filled[row, robots[robots < n]] = False
+        for sensed_row, robots in enumerate(sensed):
+            filled[sensed_row, robots[robots < n]] = False
         out[filled] = 0
     for column in columns:
         for tick, (robot, value) in column.items():

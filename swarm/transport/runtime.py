@@ -30,7 +30,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import zenoh
 
@@ -269,7 +269,8 @@ class Runtime:
         self.counters.sent[key] += 1
 
     def _report(self) -> None:
-        for key, net in self.injector.report(self.clock()):
+        injector = cast(Injector, self.injector)  # reports come only with a channel model
+        for key, net in injector.report(self.clock()):
             self.publish(key, net)
 
     def publish_all(self, outputs: list[tuple[str, Message]]) -> None:
@@ -299,7 +300,7 @@ class Runtime:
                 except ProtocolError as exc:
                     self.reject("reply", str(exc))
                     continue
-            text = reply.err.payload.to_string()
+            text = cast(zenoh.ReplyError, reply.err).payload.to_string()  # not ok: an error
             if text == ZENOH_TIMEOUT:
                 # Zenoh's own error reply when the answer is late (a loaded world), not a
                 # refusal (the world never refuses with that text): the caller asks again.
@@ -353,8 +354,9 @@ class Runtime:
             return None, min(remaining, (due_ns - now_ns) / 1e9)
         heapq.heappop(self._held)
         measured = (now_ns - held.message.header.stamp_ns) / 1e9
-        self.injector.record(decision, measured)
-        if self.injector.full():
+        injector = cast(Injector, self.injector)  # only a channel model holds messages
+        injector.record(decision, measured)
+        if injector.full():
             self._report()
         return held, 0.0
 
@@ -396,7 +398,7 @@ class Runtime:
 
     def _inject(self, event: Inbound) -> Inbound | None:
         """Apply the channel model to a received message: drop it, or hold it."""
-        injector = self.injector
+        injector = cast(Injector, self.injector)  # _admit calls this only with a channel model
         decision = injector.decide(event.message.kind, event.key, event.message.header.tick)
         if decision is None:
             return event  # not on a modelled link (end, tally, or a perfect fast path)

@@ -6,7 +6,7 @@ msgpack map with a version, small and rare, so it stays a plain dict (docs/proto
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import msgpack
 
@@ -16,7 +16,7 @@ CONTROL_VERSION = 1  # version of the config/slot query payloads (docs/protocol.
 
 
 def pack(body: dict[str, Any]) -> bytes:
-    return msgpack.packb({"ver": CONTROL_VERSION, **body}, use_bin_type=True)
+    return cast(bytes, msgpack.packb({"ver": CONTROL_VERSION, **body}, use_bin_type=True))
 
 
 def unpack(payload: bytes) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import msgpack
 import numpy as np
@@ -194,7 +194,7 @@ def to_wire(message: Message) -> dict[str, Any]:
 
 
 def encode(message: Message) -> bytes:
-    return msgpack.packb(to_wire(message), use_bin_type=True)
+    return cast(bytes, msgpack.packb(to_wire(message), use_bin_type=True))
 
 
 def _float(data: dict[str, Any], name: str) -> float:
@@ -374,7 +374,7 @@ def from_wire(kind: str, data: Any) -> Message:
 
 def _net(header: Header, data: dict[str, Any]) -> Net:
     names = ("channels", "robots", "send_ticks", "lost", "injected_s", "measured_s")
-    columns = [data.get(name) for name in names]
+    columns: list[Any] = [data.get(name) for name in names]
     if not all(isinstance(c, list) for c in columns):
         raise ProtocolError(f"{', '.join(names)}: expected lists")
     n = len(columns[0])
