@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from swarm.config.scenario import Controller
 
@@ -33,3 +35,17 @@ def swarm_cli(tmp_path: Path) -> Callable[..., subprocess.CompletedProcess[str]]
         )
 
     return run
+
+
+# Hypothesis profiles for the property tests: "ci" (the default) keeps CI's time bounded;
+# "thorough" is for a run outside CI (SWARM_HYPOTHESIS_PROFILE=thorough).
+settings.register_profile(
+    "ci", max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "thorough",
+    max_examples=5000,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.load_profile(os.environ.get("SWARM_HYPOTHESIS_PROFILE", "ci"))

@@ -1,0 +1,55 @@
+"""Lockstep = reference, over many random cases: the real node logic composed in one process
+(swarm/sim/composition.py: world, coordinator and agents, messages through the wire codec,
+routed by each node's wiring) against the single-process reference, bit for bit, at every tick.
+
+Hypothesis draws the scenarios (2-12 robots, 0-8 obstacles stationary, moving and on
+waypoints, starts that do and do not sense, targets near and far) and the channel models
+(delay 0-30 ticks or ms on each channel, jitter of each distribution, Bernoulli and
+Gilbert-Elliott loss, per-robot links, compensation on and off, seeds). The profile sets how
+many (tests/conftest.py: ``SWARM_HYPOTHESIS_PROFILE=ci|thorough``). A failing case shrinks to a
+minimal one; keep it below as an ``@example``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import event, given
+
+from coordinator.adaptation import unsensed
+from swarm.channel.model import network_model
+from swarm.sim.composition import Composition
+from swarm.sim.reference import simulate
+from tests.strategies import Case, cases
+
+
+def assert_composition_equals_reference(case: Case) -> None:
+    scenario = case.loaded.scenario
+    without_rk = unsensed(scenario.controller).r_k  # r_k of a tick nobody senses in
+    reference = simulate(scenario)
+    composed = Composition(case.loaded).ticks()
+    count, sensed = 0, False
+    for record, tick in zip(reference, composed, strict=True):
+        sensed = sensed or bool(record.obs.sensed.any())
+        where = f"tick {record.obs.tick} of {scenario.n_ticks}"
+        assert tick.tick == record.obs.tick, where
+        assert np.array_equal(tick.p, record.obs.p), f"positions differ at {where}"
+        assert np.array_equal(tick.v, record.obs.v), f"velocities differ at {where}"
+        assert np.array_equal(tick.u, record.u), f"commands differ at {where}"
+        r_k = without_rk if tick.r_k is None else tick.r_k
+        assert r_k == record.adaptation.r_k, f"r_k differs at {where}: {r_k} vs reference"
+        count += 1
+    assert count == scenario.n_ticks
+    # what the cases covered, for --hypothesis-show-statistics
+    event("some robot senses an obstacle" if sensed else "nothing sensed")
+    event(f"{scenario.n_robots} robots")
+    event("channel model active" if network_model(scenario).active else "perfect channels")
+
+
+@given(cases(network=True))
+def test_composed_nodes_equal_the_reference_under_a_channel_model(case: Case) -> None:
+    assert_composition_equals_reference(case)
+
+
+@given(cases(network=False))
+def test_composed_nodes_equal_the_reference_without_a_channel_model(case: Case) -> None:
+    assert_composition_equals_reference(case)

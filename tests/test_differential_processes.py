@@ -1,0 +1,51 @@
+"""The differential cases through real processes: ``swarm run`` (lockstep, one process per
+robot, over Zenoh) against ``swarm simulate``, on a few cases the property test's strategy
+draws with a fixed seed (derandomized), each written as a scenario TOML file."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import tomli_w
+from hypothesis import HealthCheck, Phase, assume, given, settings
+
+from swarm.channel.model import network_model
+from tests.strategies import Case, cases
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*SWARM, *args], capture_output=True, text=True, timeout=240)
+
+
+@pytest.mark.timeout(900)
+@settings(
+    max_examples=5,
+    derandomize=True,  # the same cases every run: CI is reproducible
+    database=None,
+    phases=[Phase.generate],  # a failure here is shrunk by the in-process test, not by runs
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
+@given(cases(network=True))
+def test_a_lockstep_swarm_run_equals_swarm_simulate_on_drawn_cases(
+    tmp_path_factory: pytest.TempPathFactory, case: Case
+) -> None:
+    scenario = case.loaded.scenario
+    # cases worth a run of processes: several robots, a channel model, some ticks
+    assume(scenario.n_robots >= 3 and scenario.n_ticks >= 40)
+    assume(network_model(scenario).active)
+    where = tmp_path_factory.mktemp("case")
+    toml = where / "case.toml"
+    toml.write_bytes(tomli_w.dumps(case.data).encode())
+    run, sim = where / "run.mcap", where / "sim.mcap"
+    done = _run("run", str(toml), "-o", str(run), "--no-progress", "--no-analysis")
+    assert done.returncode == 0, done.stderr[-2000:]
+    done = _run("simulate", str(toml), "-o", str(sim), "--no-progress")
+    assert done.returncode == 0, done.stderr[-2000:]
+    compared = _run("compare", str(run), str(sim))
+    assert compared.returncode == 0, f"{case.data}\n{compared.stdout}"
+    assert "runs are identical" in compared.stdout
