@@ -1,17 +1,19 @@
-"""The one node runtime: Zenoh config, session, keys, codec, clock, membership and shutdown.
+"""The one node runtime: a node's Zenoh session, its inbox, its liveliness token, its signals.
 
 Every node (world, agent, coordinator, recorder) is a single thread of typed handlers; this
-module wires them to Zenoh so that no node repeats a loop, a codec or a signal handler.
+module wires them to Zenoh so that no node repeats a codec or a signal handler. The session's
+config is :mod:`swarm.transport.session`'s, the loop that runs a node's logic on this runtime
+is :mod:`swarm.transport.loop`'s.
 
 Receive path: each subscription is a callback that runs on Zenoh's own network thread
 (``indirect=False``, so no extra Python thread per subscriber). Once the node's loop
-(:func:`drive`) runs, that callback decodes the sample with :func:`swarm.wire.messages.decode` (the
-one validation layer), checks that the key's owner sent it and runs the node's handler right
-there, publishing its outputs from the same thread: one thread wake-up per message instead of
-three (docs/performance.md). A bad message is counted per reason and dropped, never raised.
-Liveliness changes, queries, signals, timers and messages held by the channel model go through
-one queue to the main thread. Both threads run node logic only under the runtime's one lock,
-so node logic never runs concurrently with itself.
+(:func:`swarm.transport.loop.drive`) runs, that callback decodes the sample with
+:func:`swarm.wire.messages.decode` (the one validation layer), checks that the key's owner sent
+it and runs the node's handler right there, publishing its outputs from the same thread: one
+thread wake-up per message instead of three (docs/performance.md). A bad message is counted per
+reason and dropped, never raised. Liveliness changes, queries, signals, timers and messages
+held by the channel model go through one queue to the main thread. Both threads run node logic
+only under the runtime's one lock, so node logic never runs concurrently with itself.
 
 Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message).
 The transport is Zenoh's default batched one; ``--lowlatency`` (on every node of a run, router
