@@ -1,4 +1,5 @@
-"""The distributed subcommands: router, world, agent, coordinator, record, run, compare.
+"""The distributed subcommands: router, world, agent, coordinator, record, run, compare,
+healthcheck.
 
 Each ``_add_*`` declares its flags; handlers import their node lazily (``swarm --help`` stays
 fast). Endpoints and the run id come from flags or, for containers, from ``SWARM_CONNECT``,
@@ -167,6 +168,34 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     run_with(parser, "swarm.analysis.compare:main")
 
 
+def _add_healthcheck(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "healthcheck",
+        help="exit 0 if a node's liveliness token is up (router: if it accepts a session)",
+        description=(
+            "Is a node of the run up? Exit status 0 if its liveliness token is up (the\n"
+            "router: if a client session to it opens), 1 if not within --timeout. For\n"
+            "container health checks (deploy/docker-compose.yml).\n\n"
+            "examples:\n"
+            "  swarm healthcheck router --connect tcp/127.0.0.1:7447\n"
+            "  SWARM_RUN=demo swarm healthcheck world\n"
+            "  SWARM_RUN=demo swarm healthcheck 'agent/*'      # any agent"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument(
+        "member", help="router, world, coordinator, recorder, agent/I or agent/* (any agent)"
+    )
+    add_net_arguments(parser)
+    parser.add_argument(
+        "--timeout", type=float, default=3.0, metavar="S",
+        help="seconds to wait for the session and the token (3)",
+    )  # fmt: skip
+    parser.add_argument("-q", "--quiet", action="store_true", help="print nothing when healthy")
+
+    run_with(parser, "swarm.cli.healthcheck:main")
+
+
 NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_run,
     _add_router,
@@ -175,4 +204,5 @@ NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_coordinator,
     _add_record,
     _add_compare,
+    _add_healthcheck,
 ]

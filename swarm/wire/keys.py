@@ -98,6 +98,10 @@ class Keys:
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
 
+    def alive_agents(self) -> str:
+        """Every agent's token: identical replicas claim their slot at run time."""
+        return f"{self.prefix}/alive/agent/*"
+
     def member_of_alive(self, key: str) -> str | None:
         head = f"{self.prefix}/alive/"
         return key[len(head) :] if key.startswith(head) else None
