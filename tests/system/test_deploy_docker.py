@@ -1,0 +1,294 @@
+"""The container deployment on a real Docker engine: deploy/docker-compose.yml brought up with
+docker-compose (agents as scaled identical replicas) and as a Docker Swarm stack.
+
+Each run's trace, written by the recorder container to a bind-mounted directory, must show no
+collision and the target reached (``swarm analyze``) and be bit-identical to ``swarm simulate``
+with the same settings (``swarm compare``: deviation 0). Afterwards no container, network or
+volume of the run is left. ``deploy/ci-docker.sh`` installs Docker and starts an engine if
+needed and builds the image offline; ``SWARM_SKIP_DOCKER=1`` skips these tests, and any other
+failure to get an engine fails them with the reason.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.docker
+
+REPO = Path(__file__).resolve().parents[2]
+COMPOSE_FILE = REPO / "deploy" / "docker-compose.yml"
+ZENOHD_FILE = REPO / "deploy" / "docker-compose.zenohd.yml"
+# The tag the tests build and run; SWARM_TEST_IMAGE gives another, so that two checkouts
+# sharing one engine do not rebuild each other's image under a running test.
+IMAGE = os.environ.get("SWARM_TEST_IMAGE", "swarm-formation:ci")
+
+
+def sh(*cmd: str, timeout: float = 120, check: bool = True, env: dict | None = None) -> str:
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, env=env, check=False
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(
+            f"{' '.join(cmd)} exited {proc.returncode}\n"
+            f"{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
+        )
+    return proc.stdout
+
+
+def swarm(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "swarm.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
+@pytest.fixture(scope="session")
+def image() -> str:
+    if os.environ.get("SWARM_SKIP_DOCKER") == "1":
+        pytest.skip("SWARM_SKIP_DOCKER=1")
+    start = time.monotonic()
+    proc = subprocess.run(
+        ["bash", str(REPO / "deploy" / "ci-docker.sh"), IMAGE],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+        check=False,
+    )
+    if proc.returncode != 0:
+        pytest.fail(f"no Docker engine or image (deploy/ci-docker.sh):\n{proc.stderr[-4000:]}")
+    print(f"\nimage {IMAGE} ready in {time.monotonic() - start:.1f} s", file=sys.stderr)
+    return IMAGE
+
+
+def leftovers(label: str) -> dict[str, list[str]]:
+    """Containers, networks and volumes still carrying ``label``."""
+    listings = {
+        "containers": ["ps", "-a", "--format", "{{.Names}}"],
+        "networks": ["network", "ls", "--format", "{{.Name}}"],
+        "volumes": ["volume", "ls", "--format", "{{.Name}}"],
+    }
+    return {
+        kind: sh("docker", *cmd[:-2], "--filter", f"label={label}", *cmd[-2:]).split()
+        for kind, cmd in listings.items()
+    }
+
+
+def check_trace(
+    trace: Path, reference_args: list[str], tmp_path: Path, *, target: bool = True
+) -> dict:
+    """The trace shows no collision and (``target``) the target reached, and equals the
+    reference: ``swarm simulate`` with the same settings."""
+    assert trace.is_file(), f"no trace at {trace}"
+    analyzed = swarm("analyze", "--json", str(trace))
+    assert analyzed.returncode == 0, analyzed.stderr
+    metrics = json.loads(analyzed.stdout)
+    assert metrics["collisions"] == 0, metrics
+    if target:
+        assert metrics["time_to_target_s"] is not None, metrics
+    reference = tmp_path / "reference.mcap"
+    simulated = swarm("simulate", *reference_args, "-o", str(reference), "--no-progress")
+    assert simulated.returncode == 0, simulated.stderr
+    compared = swarm("compare", str(reference), str(trace))
+    assert "runs are identical" in compared.stdout, compared.stdout + compared.stderr
+    assert compared.returncode == 0
+    return metrics
+
+
+class Compose:
+    """One docker-compose project of deploy/docker-compose.yml; ``down`` in ``finally``."""
+
+    def __init__(self, image: str, traces: Path, **settings: str) -> None:
+        self.project = f"swarmci{uuid.uuid4().hex[:8]}"
+        self.env = {
+            **os.environ,
+            "SWARM_IMAGE": image,
+            "SWARM_TRACES": str(traces),
+            "COMPOSE_PROJECT_NAME": self.project,
+            **settings,
+        }
+
+    def __call__(self, *args: str, timeout: float = 300) -> str:
+        return sh("docker-compose", "-f", str(COMPOSE_FILE), *args, env=self.env, timeout=timeout)
+
+    def container(self, service: str) -> str:
+        (cid,) = self("ps", "-q", service).split()
+        return cid
+
+    def exit_code(self, service: str, timeout: float) -> int:
+        """Wait for the service's one container to exit (``docker wait``, an event)."""
+        return int(sh("docker", "wait", self.container(service), timeout=timeout).strip())
+
+    def down(self) -> None:
+        self("down", "--volumes", "--remove-orphans", "--timeout", "20")
+
+
+@pytest.mark.timeout(1200)  # includes the image (a cold build: packages, debootstrap, wheels)
+@pytest.mark.parametrize(
+    ("scenario", "robots", "duration", "target"),
+    # paper-fig5 runs to just past its target (reached at 291 s of sim time: README.md,
+    # "Results"). paper-fig9 (830 s to its target, 84,000 lockstep ticks) is cut to its first
+    # 100 s: what it adds here is seven scaled replicas claiming their slots, and the trace must
+    # still equal `swarm simulate` with the same settings. deploy/README.md, "Tests".
+    [("paper-fig5", 4, "300", True), ("paper-fig9", 7, "100", False)],
+)
+def test_compose_run_is_lockstep_with_the_reference(
+    image: str, tmp_path: Path, scenario: str, robots: int, duration: str, target: bool
+) -> None:
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    run = f"ci-{scenario}"
+    compose = Compose(
+        image,
+        traces,
+        SWARM_SCENARIO=scenario,
+        SWARM_RUN=run,
+        SWARM_DURATION=duration,
+        SWARM_ROBOTS=str(robots),
+    )
+    start = time.monotonic()
+    try:
+        compose("up", "--detach", "--scale", f"agent={robots}")
+        world = compose.exit_code("world", timeout=600)
+        recorder = compose.exit_code("recorder", timeout=60)
+        logs = compose("logs", "--no-color", "world", "recorder")
+        assert (world, recorder) == (0, 0), logs[-4000:]
+        agents = compose("ps", "-q", "agent").split()
+        assert len(agents) == robots
+        for cid in agents:
+            assert sh("docker", "wait", cid, timeout=60).strip() == "0"
+        print(f"\n{scenario}: compose run {time.monotonic() - start:.1f} s", file=sys.stderr)
+        print([line for line in logs.splitlines() if "ticks/s" in line], file=sys.stderr)
+    finally:
+        compose.down()
+    assert leftovers(f"com.docker.compose.project={compose.project}") == {
+        "containers": [],
+        "networks": [],
+        "volumes": [],
+    }
+    trace = traces / f"{run}.mcap"
+    check_trace(
+        trace, [scenario, "--duration", duration, "--robots", str(robots)], tmp_path, target=target
+    )
+
+
+@pytest.mark.timeout(600)
+def test_compose_files_validate(image: str) -> None:
+    """Both files, and the official-router variant merged over the first, are valid Compose;
+    the eclipse/zenoh image itself cannot be pulled here."""
+    env = {**os.environ, "SWARM_IMAGE": image}
+    merged = sh(
+        "docker-compose", "-f", str(COMPOSE_FILE), "-f", str(ZENOHD_FILE), "config", env=env
+    )
+    assert "eclipse/zenoh" in merged
+    assert "endpoint_mode: dnsrr" in sh(
+        "docker", "stack", "config", "-c", str(COMPOSE_FILE), env=env
+    )
+
+
+def swarm_state() -> str:
+    return sh("docker", "info", "--format", "{{.Swarm.LocalNodeState}}").strip()
+
+
+def networks() -> set[str]:
+    return set(sh("docker", "network", "ls", "--format", "{{.Name}}").split())
+
+
+@pytest.fixture
+def single_node_swarm(image: str) -> Iterator[None]:
+    """Swarm mode on this engine for the test; left as it was found (``swarm init`` also
+    makes the docker_gwbridge network, which ``swarm leave`` keeps)."""
+    before, nets = swarm_state(), networks()
+    if before == "inactive":
+        sh(
+            "docker", "swarm", "init", "--advertise-addr", "127.0.0.1",
+            "--listen-addr", "127.0.0.1:2377",
+        )  # fmt: skip
+    elif before != "active":
+        pytest.fail(f"swarm mode is {before!r}; expected inactive or active")
+    try:
+        yield
+    finally:
+        if before == "inactive":
+            sh("docker", "swarm", "leave", "--force")
+            for made in networks() - nets:
+                sh("docker", "network", "rm", made, check=False)
+            assert swarm_state() == "inactive"
+            assert networks() == nets
+
+
+@pytest.mark.timeout(600)
+def test_stack_run_is_lockstep_with_the_reference(
+    image: str, single_node_swarm: None, tmp_path: Path
+) -> None:
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    stack = f"swarmci{uuid.uuid4().hex[:8]}"
+    run, duration = "ci-stack", "120"  # past the first obstacle (~100 s); no target yet
+    env = {
+        **os.environ,
+        "SWARM_IMAGE": image,
+        "SWARM_TRACES": str(traces),
+        "SWARM_RUN": run,
+        "SWARM_SCENARIO": "paper-fig5",
+        "SWARM_DURATION": duration,
+        "SWARM_ROBOTS": "4",
+    }
+    label = f"com.docker.stack.namespace={stack}"
+    start = time.monotonic()
+    try:
+        sh("docker", "stack", "deploy", "--compose-file", str(COMPOSE_FILE), stack, env=env)
+        recorder = wait_for_task_container(f"{stack}_recorder", timeout=180)
+        code = int(sh("docker", "wait", recorder, timeout=600).strip())
+        logs = subprocess.run(
+            ["docker", "service", "logs", "--raw", f"{stack}_world"],
+            capture_output=True, text=True, timeout=60, check=False,
+        )  # fmt: skip
+        logs = logs.stdout + logs.stderr  # the nodes log on stderr
+        assert code == 0, logs[-4000:]
+        print(f"\nstack run {time.monotonic() - start:.1f} s", file=sys.stderr)
+        print([line for line in logs.splitlines() if "ticks/s" in line], file=sys.stderr)
+    finally:
+        sh("docker", "stack", "rm", stack, check=False)
+        wait_gone(label, timeout=120)
+    assert leftovers(label) == {"containers": [], "networks": [], "volumes": []}
+    check_trace(
+        traces / f"{run}.mcap",
+        ["paper-fig5", "--duration", duration, "--robots", "4"],
+        tmp_path,
+        target=False,
+    )
+
+
+def wait_for_task_container(service: str, timeout: float) -> str:
+    """The container of the service's first task, once the swarm has created it."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = sh(
+            "docker", "ps", "-aq", "--filter", f"label=com.docker.swarm.service.name={service}"
+        ).split()
+        if found:
+            return found[0]
+        time.sleep(0.5)
+    raise AssertionError(
+        f"no container for {service} after {timeout} s:\n"
+        + sh("docker", "service", "ps", "--no-trunc", service, check=False)
+    )
+
+
+def wait_gone(label: str, timeout: float) -> None:
+    """``docker stack rm`` returns before its containers and network are gone."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(leftovers(label).values()):
+        time.sleep(0.5)
