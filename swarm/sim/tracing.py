@@ -15,7 +15,7 @@ from coordinator.messages import rk_message
 from swarm.config.scenario import Scenario
 from swarm.sim.reference import TickRecord
 from swarm.trace.scene import scene_update
-from swarm.trace.writer import TraceWriter
+from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Out, State
 from world.messages import world_messages
@@ -54,14 +54,16 @@ def write_reference_tick(
 ) -> None:
     """One reference tick into a trace: its messages as the lockstep nodes send them
     (``omit_rk`` from :func:`rk_omitted`), and the scene every ``every`` ticks
-    (``scene_every``), all stamped with one wall-clock time."""
+    (``scene_every``), all stamped with one wall-clock time (``publish_time``) and logged at
+    the tick's sim time (``log_time``, the sim timeline)."""
     stamp = time.time_ns()
+    log_ns = sim_ns(record.obs.t)
     for key, message in tick_messages(writer.keys, record, stamp, omit_rk):
-        writer.write(key, message, log_ns=stamp)
+        writer.write(key, message, log_ns=log_ns)
     if record.obs.tick % every == 0:
         obs, ctrl = record.obs, scenario.controller
         scene = scene_update(
             obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
             obs.target_p, ctrl.r_tau,
         )  # fmt: skip
-        writer.write_scene(scene, stamp)
+        writer.write_scene(scene, stamp, log_ns)

@@ -1,9 +1,11 @@
 """``swarm record``: subscribes to a run's keys and writes its MCAP trace.
 
 Payloads are written as received (after validation), with the sender's ``stamp_ns`` as
-publish time and the receive time as log time, so a realtime trace shows each message's
-latency. The foxglove scene is drawn every ``trace.scene_period`` from the state, obstacles
-and r_k it has received, as ``swarm simulate`` draws it.
+publish time. The log time is the receive time in realtime, so a realtime trace shows each
+message's latency, and the sim time of the message's tick (its header ``t``) in lockstep, so
+a lockstep trace has the timeline of ``swarm simulate`` (docs/trace-format.md).
+The foxglove scene is drawn every ``trace.scene_period`` from the state, obstacles and
+r_k it has received, as ``swarm simulate`` draws it.
 
 End-of-run handshake (docs/protocol.md): the world publishes its tally and ``world/end``; each
 agent and the coordinator answer ``end`` with their tally. The recorder finishes once every
@@ -21,7 +23,7 @@ from coordinator.adaptation import unsensed
 from swarm.channel.model import rk_omitted
 from swarm.config.run import RunConfig
 from swarm.trace.scene import scene_update
-from swarm.trace.writer import TraceWriter
+from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, NodeFailure
 from swarm.transport.wiring import Input, Key, Output, Wiring
@@ -74,7 +76,9 @@ class Recorder(Logic):
     # -- data
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
-        self.writer.write_raw(event.key, event.payload, message.header.stamp_ns, event.recv_ns)
+        header = message.header
+        log_ns = sim_ns(header.t) if self.lockstep else event.recv_ns
+        self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:
@@ -112,7 +116,8 @@ class Recorder(Logic):
         scene = scene_update(
             state.header.t, state.p, r_alpha, obstacles.p, ctrl.r_beta, state.target_p, ctrl.r_tau
         )
-        self.writer.write_scene(scene, state.header.stamp_ns)
+        log_ns = sim_ns(state.header.t) if self.lockstep else None
+        self.writer.write_scene(scene, state.header.stamp_ns, log_ns)
         self.scenes += 1
         self.next_scene_t = state.header.t + self.config.scenario.trace.scene_period - 1e-9
         return True

@@ -2,7 +2,9 @@
 
 Layout (docs/trace-format.md):
 - one channel per Zenoh key, topic = the key, message encoding ``msgpack``, no schema;
-- ``log_time``: wall-clock ns when the recorder wrote the message;
+- ``log_time``: on the ``sim`` timeline (``swarm simulate``, lockstep runs) the tick's sim time,
+  ns from the run's t = 0 (:func:`sim_ns`); on the ``receive`` timeline (realtime runs) the
+  wall-clock ns when the recorder received the message (metadata key ``timeline``);
 - ``publish_time``: the sender's ``stamp_ns`` (wall-clock ns at send);
 - a Metadata record ``swarm.run`` with the resolved configuration;
 - the scenario file and its resolved form as Attachments;
@@ -32,6 +34,18 @@ METADATA_NAME = "swarm.run"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
 TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
+SIM_TIMELINE, RECEIVE_TIMELINE = "sim", "receive"
+
+
+def timeline_of(mode: str) -> str:
+    """What ``log_time`` is: the sim time in lockstep (each tick is a state of the world, and
+    the wall clock says only how busy the machine was), the receive time in realtime."""
+    return SIM_TIMELINE if mode == "lockstep" else RECEIVE_TIMELINE
+
+
+def sim_ns(t: float) -> int:
+    """A tick's ``log_time`` on the sim timeline: its sim time t in ns, epoch the run's t = 0."""
+    return round(t * 1e9)
 
 
 def run_metadata(
@@ -54,6 +68,7 @@ def run_metadata(
         # "true": a tick with no rk message and an empty State.sensed has the r_k of eq. 19
         # with an empty sum (swarm.sim.tracing.rk_omitted); readers fill it in
         "implied_rk": json.dumps(rk_omitted(mode, scenario)),
+        "timeline": timeline_of(mode),
     }
     data.update(extra or {})
     return data
@@ -126,9 +141,11 @@ class TraceWriter:
     def write(self, key: str, message: Message, log_ns: int | None = None) -> None:
         self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
 
-    def write_scene(self, scene: dict[str, Any], publish_ns: int) -> None:
+    def write_scene(
+        self, scene: dict[str, Any], publish_ns: int, log_ns: int | None = None
+    ) -> None:
         payload = json.dumps(scene, separators=(",", ":")).encode()
-        self.write_raw(self.keys.scene(), payload, publish_ns)
+        self.write_raw(self.keys.scene(), payload, publish_ns, log_ns)
 
     def close(self) -> None:
         if not self._closed:
