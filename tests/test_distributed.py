@@ -20,6 +20,8 @@ import pytest
 from swarm.analysis.metrics import analyze
 from swarm.config.scenario import builtin_names
 from swarm.trace.reader import read_run
+from swarm.wire.keys import topic_kind
+from swarm.wire.messages import DATA_KINDS
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 RUN_TIMEOUT_S = 120
@@ -118,9 +120,9 @@ def fig9_args() -> list[str]:
 
 
 def channel_layout(trace: Path) -> dict[str, int]:
-    """Messages per channel, keyed without the run id."""
+    """Messages per wire channel, keyed by topic (the key without the run id), no "/"."""
     counts = read_run(trace).channel_counts
-    return {k.split("/", 2)[2]: n for k, n in counts.items() if not k.endswith("/viz/scene")}
+    return {k.lstrip("/"): n for k, n in counts.items() if topic_kind(k)[1] in DATA_KINDS}
 
 
 @pytest.mark.parametrize(

@@ -5,6 +5,7 @@ subprocess with its own run id.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -18,9 +19,9 @@ RUN_TIMEOUT_S = 180
 DURATION = "2"
 
 
-def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
+def _run(args: list[str], quiet: bool = True) -> subprocess.CompletedProcess[str]:
     done = subprocess.run(
-        [*SWARM, *args, "--no-progress"],
+        [*SWARM, *args, *(["--no-progress"] if quiet else [])],
         capture_output=True,
         text=True,
         timeout=RUN_TIMEOUT_S,
@@ -73,3 +74,85 @@ def test_log_time_is_the_sim_time_of_the_tick(which: str, request: pytest.Fixtur
         assert message.publish_time == header["stamp_ns"]  # type: ignore[attr-defined]
         checked += 1
     assert checked > 200
+
+
+def _topics(path: Path) -> list[str]:
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return sorted(c.topic for c in summary.channels.values())
+
+
+@pytest.mark.timeout(RUN_TIMEOUT_S * 2)
+def test_two_runs_with_different_run_ids_have_the_same_topics(
+    simulated: Path, lockstep: Path, tmp_path: Path
+) -> None:
+    other = tmp_path / "other.mcap"
+    _run(["simulate", "paper-fig5", "--duration", DURATION, "--run-id", "fox-sim-z", "-o",
+          str(other)])  # fmt: skip
+    assert _topics(simulated) == _topics(other)
+    assert "/world/state" in _topics(simulated) and "/agent/3/command" in _topics(simulated)
+    for path, run_id in ((simulated, "fox-sim-a"), (lockstep, "fox-run-b")):
+        assert not any(run_id in topic for topic in _topics(path))
+        meta = _metadata(path)
+        assert meta["run_id"] == run_id and meta["key_prefix"] == f"swarm/{run_id}"
+        with path.open("rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None
+        for channel in summary.channels.values():
+            assert channel.metadata["run_id"] == run_id
+            if channel.message_encoding == "msgpack":
+                assert channel.metadata["key"] == f"swarm/{run_id}{channel.topic}"
+    # the lockstep run's wire channels are the simulate run's
+    wire = {t for t in _topics(simulated) if not t.startswith(("/viz", "/swarm", "/log"))}
+    assert wire <= set(_topics(lockstep))
+
+
+def test_a_format_2_trace_with_run_id_topics_still_reads_and_compares(
+    simulated: Path, tmp_path: Path
+) -> None:
+    """A trace written before stable topics: the same records, topics swarm/<run>/..."""
+    from mcap.writer import Writer
+
+    from swarm.trace.reader import read_run
+
+    old = tmp_path / "old.mcap"
+    meta = _metadata(simulated)
+    prefix = meta["key_prefix"]
+    with simulated.open("rb") as f, old.open("wb") as out:
+        reader = make_reader(f)
+        writer = Writer(out)
+        writer.start()
+        writer.add_metadata("swarm.run", {**meta, "trace_format": "2"})
+        ids: dict[int, int] = {}
+        for _schema, channel, message in reader.iter_messages():
+            if channel.message_encoding != "msgpack":
+                continue
+            if channel.id not in ids:
+                ids[channel.id] = writer.register_channel(
+                    prefix + channel.topic, "msgpack", 0, {"kind": channel.metadata["kind"]}
+                )
+            writer.add_message(ids[channel.id], message.log_time, message.data,
+                               message.publish_time, message.sequence)  # fmt: skip
+        writer.finish()
+    a, b = read_run(simulated), read_run(old)
+    assert a.n_ticks == b.n_ticks > 100
+    assert (a.p == b.p).all() and (a.r_k == b.r_k).all()
+    done = _run(["compare", str(simulated), str(old), "--json"], quiet=False)
+    body = json.loads(done.stdout)
+    assert body["common_ticks"] == body["ticks_a"] == body["ticks_b"] > 0
+    assert body["position"]["max"] == 0.0
+
+
+def test_topic_kind_reads_stable_and_run_id_topics() -> None:
+    from swarm.wire.keys import Keys, topic_kind
+
+    keys = Keys("r-1")
+    for key in (keys.state(), keys.command(3), keys.sensing(0), keys.net("agent/2"), keys.rk()):
+        kind = keys.kind_of(key)
+        assert kind is not None
+        assert topic_kind(keys.topic(key)) == (None, kind)
+        assert topic_kind(key) == ("r-1", kind)
+    assert keys.topic(keys.command(3)) == "/agent/3/command"
+    assert topic_kind("/swarm/summary") == (None, None)
+    assert topic_kind("other/r-1/world/state") == (None, None)

@@ -95,7 +95,7 @@ def test_the_file_has_its_metadata_attachments_and_a_valid_scene_channel(trace: 
         attachments = {a.name: a for a in reader.iter_attachments()}
         scenes = [
             (schema, channel, message)
-            for schema, channel, message in reader.iter_messages(topics=[Keys(RUN_ID).scene()])
+            for schema, channel, message in reader.iter_messages(topics=["/viz/scene"])
         ]
     meta = metadata[METADATA_NAME]
     assert meta["run_id"] == RUN_ID and meta["scenario"] == "paper-fig5"
@@ -127,7 +127,9 @@ def test_the_file_has_its_metadata_attachments_and_a_valid_scene_channel(trace: 
     assert run.u is None
     data = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
     keys = Keys(RUN_ID)
-    assert set(data) == {keys.state(), keys.obstacles(), *(keys.command(i) for i in range(4))}
+    topics = {keys.topic(k) for k in (keys.state(), keys.obstacles())}
+    assert set(data) == topics | {keys.topic(keys.command(i)) for i in range(4)}
+    assert topics == {"/world/state", "/world/obstacles"}
     assert set(data.values()) == {run.n_ticks}
     assert meta["implied_rk"] == "true"
     assert set(run.r_k.tolist()) == {config["controller"]["r0_alpha"]}

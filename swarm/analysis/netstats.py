@@ -21,7 +21,7 @@ import numpy as np
 from mcap.reader import make_reader
 
 from swarm.config.errors import UserError
-from swarm.wire.keys import Keys
+from swarm.wire.keys import topic_kind
 from swarm.wire.messages import NET_CHANNELS, Net, ProtocolError, decode
 
 CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repulsion",
@@ -29,13 +29,8 @@ CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repu
 
 
 def _kind(topic: str) -> str | None:
-    parts = topic.split("/")
-    if len(parts) < 3:
-        return None
-    try:
-        return Keys(parts[1]).kind_of(topic)
-    except ValueError:
-        return None
+    """The kind of a stable topic (``/agent/3/net``) or of a format-2 one (``swarm/<run>/...``)."""
+    return topic_kind(topic)[1]
 
 
 def percentiles(values: list[float]) -> dict[str, float] | None:

@@ -35,7 +35,7 @@ from coordinator.adaptation import unsensed
 from swarm.config.errors import UserError
 from swarm.config.scenario import Controller
 from swarm.trace.writer import METADATA_NAME
-from swarm.wire.keys import Keys
+from swarm.wire.keys import Keys, topic_kind
 from swarm.wire.messages import (
     SCHEMA_VERSION,
     Command,
@@ -160,6 +160,7 @@ class _Columns:
         self.wanted = wanted
         self.channels: dict[int, Channel] = {}
         self.kind_of: dict[int, str | None] = {}
+        self.run_of: dict[int, str | None] = {}
         self.values: dict[int, dict[int, Any]] = {}
         self.counts: dict[int, int] = {}
         self.metadata: dict[str, str] | None = None
@@ -168,15 +169,11 @@ class _Columns:
 
     def channel(self, channel: Channel) -> None:
         self.channels[channel.id] = channel
-        # The run id is in the topic (swarm/<run>/...), so the kind is known even before the
-        # metadata record; foreign runs are dropped once the metadata is known.
-        parts = channel.topic.split("/")
-        kind = None
-        if len(parts) > 2:
-            try:
-                kind = Keys(parts[1]).kind_of(channel.topic)
-            except ValueError:
-                kind = None
+        # The kind is in the topic, so it is known even before the metadata record. A
+        # format-2 topic (swarm/<run>/...) also names its run: foreign runs are dropped once
+        # the metadata is known; a stable topic (/world/state) is the file's own run's.
+        run, kind = topic_kind(channel.topic)
+        self.run_of[channel.id] = run
         self.kind_of[channel.id] = kind if kind in self.wanted else None
         self.values.setdefault(channel.id, {})
 
@@ -309,7 +306,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
 
     by_kind: dict[str, list[dict[int, Any]]] = {kind: [] for kind in DECODED_KINDS}
     for cid, kind in cols.kind_of.items():
-        if kind is not None and keys.kind_of(cols.channels[cid].topic) == kind:
+        if kind is not None and cols.run_of[cid] in (None, keys.run):
             by_kind[kind].append(cols.values[cid])
     states = _merge(by_kind["state"])
     rks = _merge(by_kind["rk"])

@@ -1,7 +1,9 @@
 """The run trace: one MCAP file per run, the same layout for every producer.
 
 Layout (docs/trace-format.md):
-- one channel per Zenoh key, topic = the key, message encoding ``msgpack``, no schema;
+- one channel per Zenoh key, topic = the key without its ``swarm/<run>`` prefix
+  (``/world/state``: the same topics in every run), message encoding ``msgpack``, no schema,
+  the key and the run id in the channel's metadata;
 - ``log_time``: on the ``sim`` timeline (``swarm simulate``, lockstep runs) the tick's sim time,
   ns from the run's t = 0 (:func:`sim_ns`); on the ``receive`` timeline (realtime runs) the
   wall-clock ns when the recorder received the message (metadata key ``timeline``);
@@ -33,7 +35,9 @@ from swarm.wire.messages import SCHEMA_VERSION, Message, encode
 METADATA_NAME = "swarm.run"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
-TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
+# 2: sensing, repulsion and r_k only where docs/protocol.md sends them; 3: stable topics
+# (no run id in them), the sim timeline in lockstep
+TRACE_FORMAT_VERSION = 3
 SIM_TIMELINE, RECEIVE_TIMELINE = "sim", "receive"
 
 
@@ -55,6 +59,7 @@ def run_metadata(
     mode = (extra or {}).get("mode", "lockstep")  # the reference run is a lockstep run
     data = {
         "run_id": keys.run,
+        "key_prefix": keys.prefix,
         "producer": producer,
         "trace_format": str(TRACE_FORMAT_VERSION),
         "schema_version": str(SCHEMA_VERSION),
@@ -113,11 +118,13 @@ class TraceWriter:
     def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
         if channel is None:
+            topic = self.keys.topic(key)
+            about = {"key": key, "run_id": self.keys.run, "key_prefix": self.keys.prefix}
             if key == self.keys.scene():
-                channel = self._writer.register_channel(key, "json", self._scene_schema)
+                channel = self._writer.register_channel(topic, "json", self._scene_schema, about)
             else:
-                kind = self.keys.kind_of(key) or "unknown"
-                channel = self._writer.register_channel(key, MESSAGE_ENCODING, 0, {"kind": kind})
+                about["kind"] = self.keys.kind_of(key) or "unknown"
+                channel = self._writer.register_channel(topic, MESSAGE_ENCODING, 0, about)
             self._channels[key] = channel
             self._sequence[key] = 0
             self.counts[key] = 0

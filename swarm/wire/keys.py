@@ -123,6 +123,13 @@ class Keys:
                 return int(robot)
         return None
 
+    def topic(self, key: str) -> str:
+        """The MCAP topic of one of this run's keys: the key without ``swarm/<run>``
+        (``/world/state``, ``/agent/3/command``), the same in every run (docs/trace-format.md)."""
+        if not key.startswith(self.prefix + "/"):
+            raise ValueError(f"{key!r} is not a key of run {self.run!r}")
+        return key[len(self.prefix) :]
+
     def kind_of(self, key: str) -> str | None:
         """The message kind a key carries (``state``, ``sensing``, ...), or None if foreign."""
         if not key.startswith(self.prefix + "/"):
@@ -152,3 +159,15 @@ class Keys:
             case ["viz", "scene"]:
                 return "scene"
         return None
+
+
+def topic_kind(topic: str) -> tuple[str | None, str | None]:
+    """(run id, message kind) of an MCAP topic. A stable topic (``/world/state``, trace
+    format 3) names no run: None; the run-id topic of a format-2 trace
+    (``swarm/<run>/world/state``) does. The kind is None for a topic that is no key's."""
+    if topic.startswith("/"):
+        return None, Keys("_").kind_of(f"{ROOT}/_{topic}")
+    parts = topic.split("/")
+    if len(parts) < 3 or parts[0] != ROOT or not valid_run_id(parts[1]):
+        return None, None
+    return parts[1], Keys(parts[1]).kind_of(topic)
