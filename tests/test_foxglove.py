@@ -156,3 +156,63 @@ def test_topic_kind_reads_stable_and_run_id_topics() -> None:
     assert keys.topic(keys.command(3)) == "/agent/3/command"
     assert topic_kind("/swarm/summary") == (None, None)
     assert topic_kind("other/r-1/world/state") == (None, None)
+
+
+def _typed(path: Path) -> dict[str, list[tuple[dict[str, object], dict[str, object], int]]]:
+    """topic -> [(schema, message, log_time)] of every JSON channel."""
+    out: dict[str, list[tuple[dict[str, object], dict[str, object], int]]] = {}
+    for schema, channel, message in _messages(path):
+        if channel.message_encoding == "json":  # type: ignore[attr-defined]
+            assert schema is not None and schema.encoding == "jsonschema"  # type: ignore[attr-defined]
+            out.setdefault(channel.topic, []).append(  # type: ignore[attr-defined]
+                (json.loads(schema.data), json.loads(message.data), message.log_time)  # type: ignore[attr-defined]
+            )
+    return out
+
+
+@pytest.mark.timeout(RUN_TIMEOUT_S * 2)
+@pytest.mark.parametrize("which", ["simulated", "lockstep"])
+def test_every_typed_channel_validates_against_its_schema(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    import jsonschema
+
+    path: Path = request.getfixturevalue(which)
+    typed = _typed(path)
+    assert {"/viz/scene", "/swarm/summary", "/viz/robots"} <= set(typed)
+    for topic, messages in typed.items():
+        schema = messages[0][0]
+        validator = jsonschema.Draft202012Validator(schema)
+        assert schema["title"] in ("foxglove.SceneUpdate", "foxglove.PosesInFrame",
+                                   "foxglove.Log", "swarm.TickSummary"), topic  # fmt: skip
+        for _schema, message, _log_time in messages:
+            validator.validate(message)
+    ticks = round(float(DURATION) / 0.01)
+    assert len(typed["/swarm/summary"]) == len(typed["/viz/robots"]) == ticks
+    assert all(len(m["poses"]) == 4 for _, m, _ in typed["/viz/robots"])  # type: ignore[arg-type]
+
+
+@pytest.mark.timeout(RUN_TIMEOUT_S * 2)
+def test_the_summary_holds_what_analyze_plots_and_lockstep_writes_the_same(
+    simulated: Path, lockstep: Path
+) -> None:
+    import numpy as np
+
+    from swarm.analysis.metrics import tick_series
+    from swarm.trace.reader import read_run
+
+    summaries = [m for _, m, _ in _typed(simulated)["/swarm/summary"]]
+    run = read_run(simulated)
+    series = tick_series(run, 1.0)
+    assert [s["tick"] for s in summaries] == run.tick.tolist()
+    assert np.array_equal([s["r_k"] for s in summaries], run.r_k)
+    assert np.array_equal([s["min_robot_distance"] for s in summaries],
+                          series.min_robot_distance)  # fmt: skip
+    assert np.allclose([s["min_obstacle_distance"] for s in summaries],
+                       series.min_obstacle_distance, rtol=0, atol=1e-12)  # fmt: skip
+    assert [s["components"] for s in summaries] == series.components.tolist()
+    assert np.array_equal([s["robots"]["x"] for s in summaries], run.p[:, :, 0])  # type: ignore[index]
+    # the recorder assembles each lockstep tick from its messages: the same summary
+    recorded = sorted(((m["tick"], m) for _, m, _ in _typed(lockstep)["/swarm/summary"]),
+                      key=lambda tm: tm[0])  # type: ignore[arg-type,return-value]  # fmt: skip
+    assert [m for _, m in recorded] == summaries

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.trace.graph import count_components
 from swarm.trace.reader import RunData, read_run
 
 FORMATION_TOLERANCE = 0.05  # links within +-5 % of r_k^alpha count as "in formation"
@@ -96,24 +97,6 @@ def _contact_starts(below: np.ndarray, previous: np.ndarray) -> int:
     return int(np.count_nonzero(below & ~before))
 
 
-def _count_components(n: int, i: np.ndarray, j: np.ndarray) -> int:
-    parent = list(range(n))
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
-    count = n
-    for a, b in zip(i.tolist(), j.tolist(), strict=True):
-        ra, rb = find(a), find(b)
-        if ra != rb:
-            parent[ra] = rb
-            count -= 1
-    return count
-
-
 def _components(packed: np.ndarray, n: int, pairs: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """Components per tick from bit-packed adjacency rows, solved once per distinct pattern."""
     t = packed.shape[0]
@@ -127,7 +110,7 @@ def _components(packed: np.ndarray, n: int, pairs: tuple[np.ndarray, np.ndarray]
     per_pattern = np.empty(patterns.shape[0], dtype=np.int64)
     for k, row in enumerate(patterns):
         on = np.unpackbits(row, count=n_pairs).astype(bool)
-        per_pattern[k] = _count_components(n, pairs[0][on], pairs[1][on])
+        per_pattern[k] = count_components(n, pairs[0][on], pairs[1][on])
     return per_pattern[inverse.reshape(-1)][run_of_tick]
 
 

@@ -14,6 +14,14 @@ from agent.messages import command_message, repulsion_message
 from coordinator.messages import rk_message
 from swarm.config.scenario import Scenario
 from swarm.sim.reference import TickRecord
+from swarm.trace.plottable import (
+    ROBOTS_TOPIC,
+    SUMMARY_TOPIC,
+    Constants,
+    TickView,
+    robot_poses,
+    tick_summary,
+)
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.wire.keys import Keys
@@ -49,17 +57,30 @@ def scene_every(scenario: Scenario) -> int:
     return max(1, round(scenario.trace.scene_period / scenario.sim.dt))
 
 
+def tick_view(record: TickRecord) -> TickView:
+    """What the per-tick summary reads of a reference tick."""
+    obs, adaptation = record.obs, record.adaptation
+    return TickView(
+        obs.tick, obs.t, obs.p, obs.v, record.u, obs.sensed.sum(axis=1), obs.obstacle_p,
+        obs.target_p, adaptation.r_k, adaptation.r_alpha, adaptation.k_d,
+    )  # fmt: skip
+
+
 def write_reference_tick(
     writer: TraceWriter, record: TickRecord, scenario: Scenario, every: int, omit_rk: bool
 ) -> None:
     """One reference tick into a trace: its messages as the lockstep nodes send them
-    (``omit_rk`` from :func:`rk_omitted`), and the scene every ``every`` ticks
-    (``scene_every``), all stamped with one wall-clock time (``publish_time``) and logged at
-    the tick's sim time (``log_time``, the sim timeline)."""
+    (``omit_rk`` from :func:`rk_omitted`), its summary and robot poses, and the scene every
+    ``every`` ticks (``scene_every``), all stamped with one wall-clock time (``publish_time``)
+    and logged at the tick's sim time (``log_time``, the sim timeline)."""
     stamp = time.time_ns()
-    log_ns = sim_ns(record.obs.t)
+    obs = record.obs
+    log_ns = sim_ns(obs.t)
     for key, message in tick_messages(writer.keys, record, stamp, omit_rk):
         writer.write(key, message, log_ns=log_ns)
+    summary = tick_summary(tick_view(record), Constants.of(scenario))
+    writer.write_json(SUMMARY_TOPIC, summary, stamp, log_ns)
+    writer.write_json(ROBOTS_TOPIC, robot_poses(obs.t, obs.p, obs.v), stamp, log_ns)
     if record.obs.tick % every == 0:
         obs, ctrl = record.obs, scenario.controller
         scene = scene_update(

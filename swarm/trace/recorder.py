@@ -19,9 +19,19 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from coordinator.adaptation import unsensed
+import numpy as np
+
+from coordinator.adaptation import Adaptation, unsensed
 from swarm.channel.model import rk_omitted
 from swarm.config.run import RunConfig
+from swarm.trace.plottable import (
+    ROBOTS_TOPIC,
+    SUMMARY_TOPIC,
+    Constants,
+    TickView,
+    robot_poses,
+    tick_summary,
+)
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.transport.events import Inbound, Presence
@@ -29,7 +39,18 @@ from swarm.transport.loop import Logic, NodeFailure
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
-from swarm.wire.messages import DATA_KINDS, End, Header, Obstacles, Out, Rk, State, Tally
+from swarm.wire.messages import (
+    DATA_KINDS,
+    Command,
+    End,
+    Header,
+    Obstacles,
+    Out,
+    Rk,
+    Sensing,
+    State,
+    Tally,
+)
 
 WIRING = Wiring(
     member=RECORDER,
@@ -41,6 +62,55 @@ WIRING = Wiring(
     ),
     outputs=(Output(Key("tally", "member"), Tally),),
 )
+
+
+MAX_PENDING_TICKS = 256  # lockstep ticks awaiting a message before their summary
+
+
+class TickParts:
+    """The messages of one lockstep tick that its summary needs, gathered in any order."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.state: State | None = None
+        self.obstacles: Obstacles | None = None
+        self.rk: Rk | None = None
+        self.sensing: dict[int, int] = {}
+        self.u: dict[int, np.ndarray] = {}
+
+    def add(self, message: State | Obstacles | Rk | Sensing | Command) -> None:
+        if isinstance(message, State):
+            self.state = message
+        elif isinstance(message, Obstacles):
+            self.obstacles = message
+        elif isinstance(message, Rk):
+            self.rk = message
+        elif isinstance(message, Sensing):
+            self.sensing[message.robot] = message.ids.shape[0]
+        else:
+            self.u[message.robot] = message.u
+
+    def view(self, omit_rk: bool, nothing: Adaptation) -> TickView | None:
+        """The tick's :class:`TickView`, or None while a message is still missing."""
+        state, obstacles, rk = self.state, self.obstacles, self.rk
+        if state is None or obstacles is None or len(self.u) < self.n:
+            return None
+        sensed = state.sensed.tolist()
+        if any(i not in self.sensing for i in sensed):
+            return None
+        if rk is not None:
+            r_k, r_alpha, k_d = rk.r_k, rk.r_alpha, rk.k_d
+        elif omit_rk and not sensed:
+            r_k, r_alpha, k_d = nothing.r_k, nothing.r_alpha, nothing.k_d  # no rk is sent
+        else:
+            return None
+        counts = np.zeros(self.n, dtype=np.int64)
+        for i in sensed:
+            counts[i] = self.sensing[i]
+        u = np.stack([self.u[i] for i in range(self.n)])
+        h = state.header
+        return TickView(h.tick, h.t, state.p, state.v, u, counts, obstacles.p, state.target_p,
+                        r_k, r_alpha, k_d)  # fmt: skip
 
 
 class Recorder(Logic):
@@ -66,12 +136,18 @@ class Recorder(Logic):
         self.rk: Rk | None = None
         self.lockstep = config.mode == "lockstep"
         self.omit_rk = rk_omitted(config.mode, scenario)
-        self.unsensed_r_alpha = unsensed(scenario.controller).r_alpha
+        self.unsensed = unsensed(scenario.controller)
+        self.unsensed_r_alpha = self.unsensed.r_alpha
         self.scene_tick = -1  # lockstep: the last tick drawn
         self.scene_every = max(1, round(scenario.trace.scene_period / scenario.sim.dt))
         self.next_scene_t = 0.0
         self.scenes = 0
         self.problem: str | None = None
+        self.constants = Constants.of(scenario)
+        self.parts: dict[int, TickParts] = {}  # lockstep: the ticks whose summary is pending
+        self.last_u = np.zeros((scenario.n_robots, 2))  # realtime: each robot's latest u
+        self.last_sensed = np.zeros(scenario.n_robots, dtype=np.int64)
+        self.summaries = 0
 
     # -- data
     def on_data(self, event: Inbound) -> list[Out]:
@@ -90,7 +166,57 @@ class Recorder(Logic):
             self.rk = message
         if self.lockstep and isinstance(message, State | Obstacles | Rk):
             self._lockstep_scene()
+        if self.lockstep:
+            self._lockstep_summary(message)
+        else:
+            self._realtime_summary(message, event.recv_ns)
         return self._check()
+
+    def _lockstep_summary(self, message: object) -> None:
+        """A tick's summary once its state, obstacles, r_k, sensing and N commands are in."""
+        if not isinstance(message, State | Obstacles | Rk | Sensing | Command):
+            return
+        tick = message.header.tick
+        parts = self.parts.get(tick)
+        if parts is None:
+            parts = self.parts[tick] = TickParts(self.config.scenario.n_robots)
+            if len(self.parts) > MAX_PENDING_TICKS:  # a tick that lost a message: give it up
+                del self.parts[min(self.parts)]
+        parts.add(message)
+        view = parts.view(self.omit_rk, self.unsensed)
+        if view is not None:
+            del self.parts[tick]
+            assert parts.state is not None
+            self._write_summary(view, parts.state.header.stamp_ns, sim_ns(view.t))
+
+    def _realtime_summary(self, message: object, recv_ns: int) -> None:
+        """On each state, with the latest r_k, commands and sensing counts received."""
+        if isinstance(message, Command) and 0 <= message.robot < self.last_u.shape[0]:
+            self.last_u[message.robot] = message.u
+        elif isinstance(message, Sensing) and 0 <= message.robot < self.last_sensed.shape[0]:
+            self.last_sensed[message.robot] = message.ids.shape[0]
+        elif isinstance(message, State) and self.obstacles is not None:
+            rk = self.rk
+            r_k, r_alpha, k_d = (
+                (self.unsensed.r_k, self.unsensed.r_alpha, self.unsensed.k_d)
+                if rk is None
+                else (rk.r_k, rk.r_alpha, rk.k_d)
+            )
+            sensed = np.zeros_like(self.last_sensed)
+            listed = message.sensed[message.sensed < sensed.shape[0]]
+            sensed[listed] = self.last_sensed[listed]
+            h = message.header
+            view = TickView(h.tick, h.t, message.p, message.v, self.last_u.copy(), sensed,
+                            self.obstacles.p, message.target_p, r_k, r_alpha, k_d)  # fmt: skip
+            self._write_summary(view, h.stamp_ns, recv_ns)
+
+    def _write_summary(self, view: TickView, publish_ns: int, log_ns: int) -> None:
+        summary = tick_summary(view, self.constants)
+        self.writer.write_json(SUMMARY_TOPIC, summary, publish_ns, log_ns)
+        self.writer.write_json(
+            ROBOTS_TOPIC, robot_poses(view.t, view.p, view.v), publish_ns, log_ns
+        )
+        self.summaries += 1
 
     def _lockstep_scene(self) -> None:
         """The scene of tick k needs its state, obstacles and r_k, in whatever order."""

@@ -10,7 +10,8 @@ Layout (docs/trace-format.md):
 - ``publish_time``: the sender's ``stamp_ns`` (wall-clock ns at send);
 - a Metadata record ``swarm.run`` with the resolved configuration;
 - the scenario file and its resolved form as Attachments;
-- a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel.
+- a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel, and the typed JSON
+  channels of :mod:`swarm.trace.plottable` (summary, robot poses, logs).
 
 Writing streams through MCAP chunks, so memory stays bounded, and :meth:`TraceWriter.close`
 (also on Ctrl-C, via the context manager) writes the summary so the file is valid.
@@ -28,6 +29,7 @@ from mcap.writer import CompressionType, Writer
 from swarm import __version__
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
+from swarm.trace.plottable import SCHEMA_OF_TOPIC, json_schema
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.wire.keys import Keys
 from swarm.wire.messages import SCHEMA_VERSION, Message, encode
@@ -97,6 +99,9 @@ class TraceWriter:
         self._writer = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"swarm-formation/{__version__}")
         self._channels: dict[str, int] = {}
+        self._json_channels: dict[str, int] = {}
+        self._json_sequence: dict[str, int] = {}
+        self.json_counts: dict[str, int] = {}  # messages per typed JSON topic
         self._sequence: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._scene_schema = self._writer.register_schema(
@@ -153,6 +158,31 @@ class TraceWriter:
     ) -> None:
         payload = json.dumps(scene, separators=(",", ":")).encode()
         self.write_raw(self.keys.scene(), payload, publish_ns, log_ns)
+
+    def write_json(
+        self, topic: str, message: dict[str, Any], publish_ns: int, log_ns: int | None = None
+    ) -> None:
+        """One message of a typed JSON channel (``swarm.trace.plottable.SCHEMA_OF_TOPIC``)."""
+        channel = self._json_channels.get(topic)
+        if channel is None:
+            name = SCHEMA_OF_TOPIC[topic]
+            schema = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(json_schema(name)).encode()
+            )
+            about = {"run_id": self.keys.run, "key_prefix": self.keys.prefix}
+            channel = self._writer.register_channel(topic, "json", schema, about)
+            self._json_channels[topic] = channel
+            self._json_sequence[topic] = 0
+            self.json_counts[topic] = 0
+        sequence = self._json_sequence[topic] = self._json_sequence[topic] + 1
+        self.json_counts[topic] += 1
+        self._writer.add_message(
+            channel,
+            log_time=time.time_ns() if log_ns is None else log_ns,
+            data=json.dumps(message, separators=(",", ":")).encode(),
+            publish_time=publish_ns,
+            sequence=sequence,
+        )
 
     def close(self) -> None:
         if not self._closed:
