@@ -216,3 +216,24 @@ def test_the_summary_holds_what_analyze_plots_and_lockstep_writes_the_same(
     recorded = sorted(((m["tick"], m) for _, m, _ in _typed(lockstep)["/swarm/summary"]),
                       key=lambda tm: tm[0])  # type: ignore[arg-type,return-value]  # fmt: skip
     assert [m for _, m in recorded] == summaries
+
+
+@pytest.mark.timeout(RUN_TIMEOUT_S * 2)
+def test_the_log_channel_holds_every_nodes_start_and_stop_lines(lockstep: Path) -> None:
+    logs = [m for _, m, _ in _typed(lockstep)["/log"]]
+    lines: dict[str, list[str]] = {}
+    for entry in logs:
+        lines.setdefault(str(entry["name"]), []).append(str(entry["message"]))
+    agents = [f"agent#{k}" for k in range(4)]
+    assert set(lines) == {"router", "world", "coordinator", "recorder", *agents}
+    assert any("router listening on" in text for text in lines["router"])
+    starts_stops = {
+        "world": ("waiting for 4 agents", "ticks in"),
+        "coordinator": ("up for 4 robots", "done;"),
+        "recorder": ("recording run fox-run-b", "recorded "),
+        **{agent: ("claimed robot slot", "done;") for agent in agents},
+    }
+    for name, (start, stop) in starts_stops.items():
+        assert start in lines[name][0], (name, lines[name])
+        assert any(stop in text for text in lines[name][1:]), (name, lines[name])
+    assert {entry["level"] for entry in logs} == {2}  # INFO: nothing failed

@@ -7,7 +7,10 @@ only then stops whatever is left (SIGTERM, then SIGKILL). On Linux each node als
 SIGTERM if the launcher itself dies (``PR_SET_PDEATHSIG``), so no node outlives it.
 
 One thread multiplexes every node's output: lines are prefixed with the node's name, and the
-world's ``@progress`` lines drive the progress bar (sim time and ticks/s).
+world's ``@progress`` lines drive the progress bar (sim time and ticks/s). Every other node's
+lines also go to the recorder's stdin (``swarm record --log-stdin``: ``<wall ns> <node>
+<text>``), which writes them to the trace's ``/log`` channel; the launcher closes that input
+once every node but the router and the recorder has closed its output.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from tqdm import tqdm
 
@@ -63,6 +67,7 @@ class Node:
     proc: subprocess.Popen[bytes] | None = None
     buffer: bytes = b""
     status: int | None = None
+    eof: bool = False  # its output is closed
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
 
     @property
@@ -78,6 +83,8 @@ class Launch:
     selector: selectors.DefaultSelector = field(default_factory=selectors.DefaultSelector)
     bar: tqdm | None = None
     progress_lines: bool = False
+    log_sink: IO[bytes] | None = None  # the recorder's stdin: the nodes' log lines
+    early_logs: list[bytes] | None = field(default_factory=list)  # before the recorder starts
     last_progress: float = 0.0
     last_tick: int = 0
     started: float = 0.0
@@ -87,10 +94,11 @@ class Launch:
     first_tick: int = 0
     zygote: Zygote | None = None
 
-    def start(self, node: Node, env: dict[str, str]) -> None:
+    def start(self, node: Node, env: dict[str, str], log_sink: bool = False) -> None:
+        """``log_sink``: this node reads the others' log lines on its stdin (the recorder)."""
         node.proc = subprocess.Popen(
             node.argv,
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.PIPE if log_sink else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             env=env,
@@ -100,6 +108,11 @@ class Launch:
         os.set_blocking(node.proc.stdout.fileno(), False)  # type: ignore[union-attr]
         self.selector.register(node.proc.stdout, selectors.EVENT_READ, node)  # type: ignore[arg-type]
         self.nodes.append(node)
+        if log_sink:
+            self.log_sink = node.proc.stdin
+            for line in self.early_logs or ():
+                self._log(line)
+            self.early_logs = None
 
     def start_agents(self, n: int, agent_args: list[str], env: dict[str, str]) -> None:
         """N agent processes forked by one zygote; each agent's output has its own pipe."""
@@ -136,6 +149,27 @@ class Launch:
         if node.name == "router" and line.startswith(ROUTER_READY_LINE):
             self.router_ready = True
         self.say(f"[{node.name}] {line}")
+        if node.name != "recorder":
+            entry = f"{time.time_ns()} {node.name} {line}\n".encode()
+            if self.early_logs is not None:
+                self.early_logs.append(entry)
+            self._log(entry)
+
+    def _log(self, entry: bytes) -> None:
+        if self.log_sink is not None:
+            try:
+                self.log_sink.write(entry)
+                self.log_sink.flush()
+            except (BrokenPipeError, ValueError):  # the recorder has gone
+                self.log_sink = None
+
+    def end_logs(self, force: bool = False) -> None:
+        """Close the recorder's log input once every other node's output is closed."""
+        others = [n for n in self.nodes if n.name not in ("router", "recorder")]
+        if self.log_sink is not None and (force or all(n.eof for n in others)):
+            with contextlib.suppress(OSError):
+                self.log_sink.close()
+            self.log_sink = None
 
     def _progress(self, tick: int, t: float) -> None:
         if self.started == 0.0:
@@ -173,6 +207,8 @@ class Launch:
                 if node.buffer:
                     self._line(node, node.buffer.decode(errors="replace"))
                     node.buffer = b""
+                node.eof = True
+                self.end_logs()
                 continue
             lines = (node.buffer + chunk).split(b"\n")
             node.buffer = lines.pop()
@@ -348,7 +384,8 @@ def main(args: argparse.Namespace) -> int:
                 raise UserError(f"the router did not come up on {endpoint}")
         launch.start(Node("world", node_argv(*world_args)), env)
         launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
-        launch.start(Node("recorder", node_argv("record", f"--output={output}", *timeout)), env)
+        recorder = node_argv("record", f"--output={output}", "--log-stdin", *timeout)
+        launch.start(Node("recorder", recorder), env, log_sink=True)
         launch.start_agents(n, timeout, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.say(
@@ -361,6 +398,7 @@ def main(args: argparse.Namespace) -> int:
             launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
         status = _supervise(launch, stop, args.peer_timeout)
     finally:
+        launch.end_logs(force=True)
         for node in launch.alive():
             launch.signal_all(signal.SIGKILL, [node])
         if launch.zygote is not None:

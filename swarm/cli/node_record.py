@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import queue
+import sys
+import threading
 from dataclasses import replace
 from pathlib import Path
+from typing import BinaryIO
 
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
@@ -15,7 +19,23 @@ from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
 
 
-def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
+def read_lines(stream: BinaryIO) -> queue.SimpleQueue[str | None]:
+    """The lines of ``stream`` (the launcher's node logs), read by a daemon thread; None
+    after the last one."""
+    lines: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+
+    def pump() -> None:
+        for raw in stream:
+            lines.put(raw.decode("utf-8", errors="replace"))
+        lines.put(None)
+
+    threading.Thread(target=pump, name="node-logs", daemon=True).start()
+    return lines
+
+
+def run_recorder(
+    rt: Runtime, output: Path | None, start_timeout: float, log_stdin: bool = False
+) -> int:
     subscribe(rt, WIRING, None)
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
@@ -26,13 +46,21 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
     except OSError as exc:
         raise UserError(f"{path}: {exc.strerror or exc}") from None
     with writer:
-        recorder = Recorder(rt.keys, config, writer)
+        logs = read_lines(sys.stdin.buffer) if log_stdin else None
+        recorder = Recorder(rt.keys, config, writer, logs=logs)
         rt.announce()
-        log(RECORDER, f"recording run {rt.keys.run} to {path}")
+        started = f"recording run {rt.keys.run} to {path}"
+        log(RECORDER, started)
+        recorder.note(RECORDER, started)
         try:
             drive(rt, recorder)
         finally:
-            log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
+            # the other nodes' stop lines come after the handshake: wait for the launcher's
+            # end of input (it closes it once every other node has exited)
+            recorder.drain_logs(wait_s=config.peer_timeout + 5.0)
+            stopped = summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}"
+            log(RECORDER, stopped)
+            recorder.note(RECORDER, stopped)
     complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
     log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))
     return EXIT_OK if complete else EXIT_FAILED
@@ -44,4 +72,6 @@ def main(args: argparse.Namespace) -> int:
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
     with Runtime(net, keys, RECORDER) as rt:
-        return node_main(RECORDER, lambda: run_recorder(rt, output, args.start_timeout))
+        return node_main(
+            RECORDER, lambda: run_recorder(rt, output, args.start_timeout, args.log_stdin)
+        )

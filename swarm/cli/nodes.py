@@ -105,6 +105,11 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
     )
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
+    parser.add_argument(
+        "--log-stdin",
+        action="store_true",
+        help="write the node log lines read on stdin (NS NODE TEXT, from swarm run) to /log",
+    )
     add_net_arguments(parser)
     add_start_timeout(parser)
 

@@ -164,3 +164,22 @@ def log_entry(t_ns: int, level: int, name: str, message: str) -> dict[str, Any]:
         "file": "",
         "line": 0,
     }
+
+
+def parse_log_line(raw: str) -> tuple[int, str, str] | None:
+    """``"<wall ns> <node> <text>"``, one node log line as the launcher forwards it to the
+    recorder (docs/protocol.md, "Node logs"); None if it is not one."""
+    parts = raw.rstrip("\n").split(" ", 2)
+    if len(parts) < 2 or not parts[0].isdigit() or not parts[1]:
+        return None
+    return int(parts[0]), parts[1], parts[2] if len(parts) > 2 else ""
+
+
+def log_level(text: str) -> int:
+    """A node line's level: its one-line errors (``error: ...``) are ERROR, the rest INFO."""
+    head = text.lstrip().lower()
+    if head.startswith(("error", "fatal")) or " error: " in head:
+        return LOG_ERROR
+    if head.startswith(("warning", "interrupted", "stopped by")):
+        return LOG_WARNING
+    return LOG_INFO

@@ -15,6 +15,7 @@ messages as were sent; it then publishes its own tally, which the world waits fo
 
 from __future__ import annotations
 
+import queue
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -25,10 +26,14 @@ from coordinator.adaptation import Adaptation, unsensed
 from swarm.channel.model import rk_omitted
 from swarm.config.run import RunConfig
 from swarm.trace.plottable import (
+    LOG_TOPIC,
     ROBOTS_TOPIC,
     SUMMARY_TOPIC,
     Constants,
     TickView,
+    log_entry,
+    log_level,
+    parse_log_line,
     robot_poses,
     tick_summary,
 )
@@ -122,8 +127,14 @@ class Recorder(Logic):
         config: RunConfig,
         writer: TraceWriter,
         clock: Callable[[], int] = time.time_ns,
+        logs: queue.SimpleQueue[str | None] | None = None,
     ) -> None:
+        """``logs``: the nodes' log lines (``"<wall ns> <node> <text>"``, forwarded by the
+        launcher; None at their end), written to the ``/log`` channel as they come."""
         super().__init__()
+        self.logs = logs
+        self.logs_ended = logs is None
+        self.last_t = 0.0  # the latest sim time seen: where a log line goes on the sim timeline
         self.keys, self.config, self.writer, self.clock = keys, config, writer, clock
         scenario = config.scenario
         self.members = [WORLD, COORDINATOR, *(agent_name(i) for i in range(scenario.n_robots))]
@@ -153,7 +164,9 @@ class Recorder(Logic):
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
         header = message.header
+        self.last_t = max(self.last_t, header.t)
         log_ns = sim_ns(header.t) if self.lockstep else event.recv_ns
+        self.drain_logs()
         self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
         if isinstance(message, State):
             self.state = message
@@ -247,6 +260,33 @@ class Recorder(Logic):
         self.scenes += 1
         self.next_scene_t = state.header.t + self.config.scenario.trace.scene_period - 1e-9
         return True
+
+    # -- the nodes' log lines
+    def note(self, name: str, text: str, wall_ns: int | None = None) -> None:
+        """One log line into the ``/log`` channel: at the latest sim time seen (lockstep) or
+        its wall time (realtime); ``publish_time`` is its wall time."""
+        wall = self.clock() if wall_ns is None else wall_ns
+        log_ns = sim_ns(self.last_t) if self.lockstep else wall
+        entry = log_entry(log_ns, log_level(text), name, text)
+        self.writer.write_json(LOG_TOPIC, entry, wall, log_ns)
+
+    def drain_logs(self, wait_s: float = 0.0) -> None:
+        """Write the log lines received so far; with ``wait_s``, wait that long for their end."""
+        if self.logs is None or self.logs_ended:
+            return
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                left = deadline - time.monotonic()
+                raw = self.logs.get(timeout=left) if left > 0 else self.logs.get_nowait()
+            except queue.Empty:
+                return
+            if raw is None:
+                self.logs_ended = True
+                return
+            line = parse_log_line(raw)
+            if line is not None:
+                self.note(line[1], line[2], line[0])
 
     # -- the end-of-run handshake
     def on_end(self, end: End) -> list[Out]:
