@@ -237,3 +237,23 @@ def test_the_log_channel_holds_every_nodes_start_and_stop_lines(lockstep: Path) 
         assert start in lines[name][0], (name, lines[name])
         assert any(stop in text for text in lines[name][1:]), (name, lines[name])
     assert {entry["level"] for entry in logs} == {2}  # INFO: nothing failed
+
+
+def test_the_layout_names_only_topics_and_fields_a_trace_has(
+    simulated: Path, lockstep: Path
+) -> None:
+    """Every message path of docs/foxglove-layout.json resolves in a recorded trace."""
+    layout = json.loads((Path(__file__).parent.parent / "docs/foxglove-layout.json").read_text())
+    configs = layout["configById"]
+    assert {key.split("!")[0] for key in configs} == {"3D", "Plot", "RosOut"}
+    summary = _typed(lockstep)["/swarm/summary"][0][1]
+    topics = set(_topics(lockstep))
+    for key, config in configs.items():
+        if key.startswith("Plot!"):
+            for series in config["paths"]:
+                topic, field = series["value"].split(".", 1)
+                assert topic in topics and field in summary, series["value"]
+        elif key.startswith("3D!"):
+            assert set(config["topics"]) <= topics
+        else:
+            assert config["topicToRender"] in topics
