@@ -25,8 +25,8 @@ from swarm.sim.tracing import tick_messages
 from swarm.trace.reader import read_run
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.trace.writer import METADATA_NAME, TraceWriter
-from swarm.wire.keys import Keys
-from swarm.wire.messages import Header, Rk, State
+from swarm.wire.keys import Keys, topic_kind
+from swarm.wire.messages import DATA_KINDS, Header, Rk, State
 from world.messages import sensing_robots
 
 DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
@@ -125,7 +125,7 @@ def test_the_file_has_its_metadata_attachments_and_a_valid_scene_channel(trace: 
     # obstacle, and in this first half second none does (docs/protocol.md).
     run = read_run(trace, commands=False)
     assert run.u is None
-    data = {k: n for k, n in run.channel_counts.items() if not k.endswith("/viz/scene")}
+    data = {k: n for k, n in run.channel_counts.items() if topic_kind(k)[1] in DATA_KINDS}
     keys = Keys(RUN_ID)
     topics = {keys.topic(k) for k in (keys.state(), keys.obstacles())}
     assert set(data) == topics | {keys.topic(keys.command(i)) for i in range(4)}
