@@ -2,12 +2,12 @@
 
 Shared by the analysis of a whole run (``swarm.analysis.metrics``, vectorised over ticks) and
 the per-tick summary written into every trace (``swarm.trace.plottable``), so both count
-components and distances the same way.
+components the same way (:func:`count_components`).
 """
 
 from __future__ import annotations
 
-from functools import cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -31,34 +31,33 @@ def count_components(n: int, i: np.ndarray, j: np.ndarray) -> int:
     return count
 
 
+@lru_cache(maxsize=64)
+def _components_of_pattern(n: int, pattern: bytes) -> int:
+    i, j = np.nonzero(np.frombuffer(pattern, dtype=bool).reshape(n, n))
+    return count_components(n, i, j)
+
+
+def link_components(links: np.ndarray) -> int:
+    """Components of the graph with the (N, N) boolean adjacency ``links``; a link pattern
+    seen recently is not solved again (a formation keeps its links for many ticks, and at
+    N = 100 the union-find over its links would be most of a tick's summary)."""
+    return _components_of_pattern(links.shape[0], np.ascontiguousarray(links).tobytes())
+
+
 @cache
-def upper_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The index pairs i < j of ``n`` robots (cached: a tick of a run has one N)."""
-    i, j = np.triu_indices(n, k=1)
-    i.setflags(write=False)
-    j.setflags(write=False)
-    return i, j
+def upper_mask(n: int) -> np.ndarray:
+    """(N, N) True above the diagonal: each robot pair once."""
+    mask = np.triu(np.ones((n, n), dtype=bool), k=1)
+    mask.setflags(write=False)
+    return mask
 
 
-def pair_distances(p: np.ndarray) -> np.ndarray:
-    """(P,) ||p_i - p_j|| over :func:`upper_pairs`."""
-    i, j = upper_pairs(p.shape[0])
-    diff = p[i] - p[j]
-    return np.hypot(diff[:, 0], diff[:, 1])
-
-
-def nearest_robot(p: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(N,) distance from each robot to its closest other robot (inf when N = 1), given the
-    :func:`pair_distances` ``d`` of ``p``."""
-    n = p.shape[0]
-    if n < 2:
-        return np.full(n, np.inf)
-    i, j = upper_pairs(n)
-    full = np.empty((n, n))
-    full[i, j] = d
-    full[j, i] = d
-    np.fill_diagonal(full, np.inf)
-    return full.min(axis=1)
+def distance_matrix(p: np.ndarray) -> np.ndarray:
+    """(N, N) ||p_i - p_j||, inf on the diagonal (a robot is not its own neighbour)."""
+    diff = p[:, None, :] - p[None, :, :]
+    d = np.hypot(diff[..., 0], diff[..., 1])
+    np.fill_diagonal(d, np.inf)
+    return d
 
 
 def nearest_obstacle(p: np.ndarray, obstacle_p: np.ndarray) -> np.ndarray | None:

@@ -26,13 +26,7 @@ from typing import Any
 import numpy as np
 
 from swarm.config.scenario import Scenario
-from swarm.trace.graph import (
-    count_components,
-    nearest_obstacle,
-    nearest_robot,
-    pair_distances,
-    upper_pairs,
-)
+from swarm.trace.graph import distance_matrix, link_components, nearest_obstacle, upper_mask
 
 FRAME_ID = "world"
 SUMMARY_TOPIC, ROBOTS_TOPIC, LOG_TOPIC = "/swarm/summary", "/viz/robots", "/log"
@@ -99,9 +93,9 @@ def tick_summary(view: TickView, constants: Constants) -> dict[str, Any]:
     """The ``swarm.TickSummary`` of one tick."""
     p = view.p
     n = p.shape[0]
-    d = pair_distances(p)
-    linked = d <= view.r_alpha
-    i, j = upper_pairs(n)
+    d = distance_matrix(p)
+    nearest = d.min(axis=1) if n > 1 else np.full(n, np.inf)
+    linked = (d <= view.r_alpha) & upper_mask(n)
     links = int(np.count_nonzero(linked))
     near_o = nearest_obstacle(p, view.obstacle_p)
     # sums, not numpy's mean: a tenth of its cost on a few robots
@@ -117,9 +111,9 @@ def tick_summary(view: TickView, constants: Constants) -> dict[str, Any]:
         "r1_alpha": constants.r1_alpha,
         "collision_radius": constants.collision_radius,
         "links": links,
-        "components": count_components(n, i[linked], j[linked]),
+        "components": link_components(linked),
         "mean_link_distance": float(d[linked].sum()) / links if links else None,
-        "min_robot_distance": float(d.min()) if d.size else None,
+        "min_robot_distance": float(nearest.min()) if n > 1 else None,
         "min_obstacle_distance": None if near_o is None else float(near_o.min()),
         "target_distance": math.hypot(float(centroid[0]), float(centroid[1])),
         "robots": {
@@ -129,7 +123,7 @@ def tick_summary(view: TickView, constants: Constants) -> dict[str, Any]:
             "vy": view.v[:, 1].tolist(),
             "u": np.hypot(view.u[:, 0], view.u[:, 1]).tolist(),
             "sensed": view.sensed.astype(int).tolist(),
-            "nearest_robot": _finite_or_none(nearest_robot(p, d)),
+            "nearest_robot": _finite_or_none(nearest),
             "nearest_obstacle": None if near_o is None else near_o.tolist(),
         },
     }

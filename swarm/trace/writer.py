@@ -13,8 +13,10 @@ Layout (docs/trace-format.md):
 - a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel, and the typed JSON
   channels of :mod:`swarm.trace.plottable` (summary, robot poses, logs).
 
-Writing streams through MCAP chunks, so memory stays bounded, and :meth:`TraceWriter.close`
-(also on Ctrl-C, via the context manager) writes the summary so the file is valid.
+Writing streams through MCAP chunks (:mod:`swarm.trace.mcap_writer`, why not the ``mcap``
+package's writer or foxglove-sdk's is said there), so memory stays bounded, and
+:meth:`TraceWriter.close` (also on Ctrl-C, via the context manager) writes the summary so the
+file is valid.
 """
 
 from __future__ import annotations
@@ -22,13 +24,14 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-from mcap.writer import CompressionType, Writer
+import orjson
 
 from swarm import __version__
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
+from swarm.trace.mcap_writer import McapWriter
 from swarm.trace.plottable import SCHEMA_OF_TOPIC, json_schema
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.wire.keys import Keys
@@ -81,8 +84,15 @@ def run_metadata(
     return data
 
 
+class LiveSink(Protocol):
+    """Where the typed JSON messages also go as they are written (``swarm.trace.live``)."""
+
+    def publish(self, topic: str, payload: bytes, log_ns: int) -> None: ...
+
+
 class TraceWriter:
-    """Streams messages into an MCAP file; channels are registered on first use."""
+    """Streams messages into an MCAP file; channels are registered on first use. With
+    ``live``, every typed JSON message (scene, summary, poses, logs) is also published."""
 
     def __init__(
         self,
@@ -91,13 +101,14 @@ class TraceWriter:
         loaded: LoadedScenario,
         producer: str,
         extra_metadata: dict[str, str] | None = None,
+        live: LiveSink | None = None,
     ) -> None:
         self.path = Path(path)
+        self.live = live
         self.keys = keys
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"swarm-formation/{__version__}")
+        self._writer = McapWriter(self._file, profile="", library=f"swarm-formation/{__version__}")
         self._channels: dict[str, int] = {}
         self._json_channels: dict[str, int] = {}
         self._json_sequence: dict[str, int] = {}
@@ -156,8 +167,11 @@ class TraceWriter:
     def write_scene(
         self, scene: dict[str, Any], publish_ns: int, log_ns: int | None = None
     ) -> None:
-        payload = json.dumps(scene, separators=(",", ":")).encode()
+        payload = orjson.dumps(scene, option=orjson.OPT_SERIALIZE_NUMPY)
+        log_ns = time.time_ns() if log_ns is None else log_ns
         self.write_raw(self.keys.scene(), payload, publish_ns, log_ns)
+        if self.live is not None:
+            self.live.publish(self.keys.topic(self.keys.scene()), payload, log_ns)
 
     def write_json(
         self, topic: str, message: dict[str, Any], publish_ns: int, log_ns: int | None = None
@@ -176,13 +190,13 @@ class TraceWriter:
             self.json_counts[topic] = 0
         sequence = self._json_sequence[topic] = self._json_sequence[topic] + 1
         self.json_counts[topic] += 1
+        log_ns = time.time_ns() if log_ns is None else log_ns
+        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
         self._writer.add_message(
-            channel,
-            log_time=time.time_ns() if log_ns is None else log_ns,
-            data=json.dumps(message, separators=(",", ":")).encode(),
-            publish_time=publish_ns,
-            sequence=sequence,
+            channel, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence
         )
+        if self.live is not None:
+            self.live.publish(topic, data, log_ns)
 
     def close(self) -> None:
         if not self._closed:
