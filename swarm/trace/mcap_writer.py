@@ -36,7 +36,6 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
-    MessageIndex,
     Metadata,
     MetadataIndex,
     Schema,
@@ -48,6 +47,14 @@ MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 1 << 20  # uncompressed bytes per chunk, as the mcap package
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+
+
+def _message_index(channel_id: int, records: list[tuple[int, int]]) -> bytes:
+    """A MessageIndex record (what ``mcap.records.MessageIndex.write`` writes, 16 bytes per
+    message at once instead of two calls per message)."""
+    pairs = struct.pack(f"<{2 * len(records)}Q", *(x for record in records for x in record))
+    return struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(pairs), channel_id,
+                       len(pairs)) + pairs  # fmt: skip
 
 
 class McapWriter:
@@ -176,12 +183,15 @@ class McapWriter:
         chunk_offset = self._stream.tell()
         chunk_length = self._write_records(chunk)
         index_start = self._stream.tell()
-        builder = RecordBuilder()
+        parts: list[bytes] = []
         offsets: dict[int, int] = {}
+        size = 0
         for channel_id, records in self._index.items():
-            offsets[channel_id] = index_start + builder.count
-            MessageIndex(channel_id=channel_id, records=records).write(builder)
-        index_bytes = builder.end()
+            offsets[channel_id] = index_start + size
+            part = _message_index(channel_id, records)
+            parts.append(part)
+            size += len(part)
+        index_bytes = b"".join(parts)
         self._stream.write(index_bytes)
         self._chunk_indexes.append(
             ChunkIndex(
