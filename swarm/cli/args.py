@@ -158,6 +158,24 @@ def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:
     return Keys(run)
 
 
+LIVE_DEFAULT = "127.0.0.1:8765"
+
+
+def add_live_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--live", nargs="?", const=LIVE_DEFAULT, metavar="HOST:PORT",
+        help=f"serve the scene, summary and logs to Foxglove over WebSocket ({LIVE_DEFAULT})",
+    )  # fmt: skip
+
+
+def live_address(value: str) -> tuple[str, int]:
+    """``HOST:PORT`` of ``--live``; a bad one is a UserError."""
+    host, _, port = value.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise UserError(f"--live {value!r}: expected HOST:PORT, e.g. {LIVE_DEFAULT}")
+    return host, int(port)
+
+
 def add_start_timeout(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--start-timeout", type=float, default=START_TIMEOUT_S, metavar="S",

@@ -384,7 +384,8 @@ def main(args: argparse.Namespace) -> int:
                 raise UserError(f"the router did not come up on {endpoint}")
         launch.start(Node("world", node_argv(*world_args)), env)
         launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
-        recorder = node_argv("record", f"--output={output}", "--log-stdin", *timeout)
+        live = [f"--live={args.live}"] if args.live else []
+        recorder = node_argv("record", f"--output={output}", "--log-stdin", *live, *timeout)
         launch.start(Node("recorder", recorder), env, log_sink=True)
         launch.start_agents(n, timeout, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)

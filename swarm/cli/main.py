@@ -12,7 +12,13 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-from swarm.cli.args import add_network_arguments, add_scenario_arguments, formatter, run_with
+from swarm.cli.args import (
+    add_live_argument,
+    add_network_arguments,
+    add_scenario_arguments,
+    formatter,
+    run_with,
+)
 from swarm.cli.nodes import NODE_COMMANDS
 from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
 from swarm.config.scenario import ScenarioError
@@ -67,6 +73,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace file (runs/NAME.mcap)")
     parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_live_argument(parser)
 
     run_with(parser, "swarm.cli.simulate:run_simulate")
 

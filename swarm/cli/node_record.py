@@ -10,8 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import BinaryIO
 
-from swarm.cli.args import endpoints_from_args, environment, run_from_args
+from swarm.cli.args import endpoints_from_args, environment, live_address, run_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
+from swarm.trace.live import LiveView
 from swarm.trace.recorder import WIRING, Recorder, summary
 from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
@@ -34,7 +35,11 @@ def read_lines(stream: BinaryIO) -> queue.SimpleQueue[str | None]:
 
 
 def run_recorder(
-    rt: Runtime, output: Path | None, start_timeout: float, log_stdin: bool = False
+    rt: Runtime,
+    output: Path | None,
+    start_timeout: float,
+    log_stdin: bool = False,
+    live: LiveView | None = None,
 ) -> int:
     subscribe(rt, WIRING, None)
     rt.watch_members()
@@ -42,7 +47,7 @@ def run_recorder(
     path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
     extra = {"mode": config.mode, "speed": repr(config.speed), **network_metadata(config.loaded)}
     try:
-        writer = TraceWriter(path, rt.keys, config.loaded, "swarm record", extra)
+        writer = TraceWriter(path, rt.keys, config.loaded, "swarm record", extra, live=live)
     except OSError as exc:
         raise UserError(f"{path}: {exc.strerror or exc}") from None
     with writer:
@@ -71,7 +76,16 @@ def main(args: argparse.Namespace) -> int:
     net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
-    with Runtime(net, keys, RECORDER) as rt:
-        return node_main(
-            RECORDER, lambda: run_recorder(rt, output, args.start_timeout, args.log_stdin)
-        )
+    # The viewer's server is up before the recorder joins, so before the run's first tick.
+    live = LiveView(*live_address(args.live), name=f"swarm {keys.run}") if args.live else None
+    try:
+        if live is not None:
+            log(RECORDER, f"live view: {live.url} (Foxglove: Open connection)")
+        with Runtime(net, keys, RECORDER) as rt:
+            return node_main(
+                RECORDER,
+                lambda: run_recorder(rt, output, args.start_timeout, args.log_stdin, live),
+            )
+    finally:
+        if live is not None:
+            live.close()

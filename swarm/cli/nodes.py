@@ -11,6 +11,7 @@ import argparse
 from collections.abc import Callable
 
 from swarm.cli.args import (
+    add_live_argument,
     add_net_arguments,
     add_network_arguments,
     add_scenario_arguments,
@@ -110,6 +111,7 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="write the node log lines read on stdin (NS NODE TEXT, from swarm run) to /log",
     )
+    add_live_argument(parser)
     add_net_arguments(parser)
     add_start_timeout(parser)
 
@@ -147,6 +149,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
+    add_live_argument(parser)
 
     run_with(parser, "swarm.cli.launcher:main")
 

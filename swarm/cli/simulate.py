@@ -16,10 +16,11 @@ from tqdm import tqdm
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
 from swarm.channel.model import rk_omitted
-from swarm.cli.args import run_id_from_args, scenario_from_args
+from swarm.cli.args import live_address, run_id_from_args, scenario_from_args
 from swarm.config.errors import UserError
 from swarm.sim.reference import simulate
 from swarm.sim.tracing import scene_every, write_reference_tick
+from swarm.trace.live import LiveView
 from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
 
@@ -48,6 +49,15 @@ def _stop_between_ticks() -> Iterator[threading.Event]:
             signal.signal(sig, handler)
 
 
+@contextmanager
+def _closing(live: LiveView | None) -> Iterator[None]:
+    try:
+        yield
+    finally:
+        if live is not None:
+            live.close()
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
@@ -59,13 +69,20 @@ def run_simulate(args: argparse.Namespace) -> int:
     show = not args.no_progress and sys.stderr.isatty()
     started = time.perf_counter()
     ticks = 0
+    live = LiveView(*live_address(args.live)) if args.live else None
+    if live is not None:
+        print(f"live view: {live.url} (Foxglove: Open connection)", file=sys.stderr)
     try:
         writer = TraceWriter(
-            output, keys, loaded, producer="swarm simulate", extra_metadata=network_metadata(loaded)
-        )
+            output, keys, loaded, producer="swarm simulate",
+            extra_metadata=network_metadata(loaded), live=live,
+        )  # fmt: skip
     except OSError as exc:
+        if live is not None:
+            live.close()
         raise UserError(f"{output}: {exc.strerror or exc}") from None
     with (
+        _closing(live),
         _stop_between_ticks() as stop,
         writer,
         tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,

@@ -1,0 +1,109 @@
+"""The live view: a real Foxglove WebSocket client (the ``websockets`` package speaking the
+Foxglove WebSocket protocol: advertise, subscribe, binary MessageData) against a real
+``swarm run`` with ``--live``, every process in its own process group, stopped at the end.
+
+The client offers both names of the protocol, as Foxglove's app does: ``foxglove.sdk.v1``,
+which foxglove-sdk 0.30's server speaks (it refuses a client offering only the older name),
+and ``foxglove.websocket.v1``; the ops and the binary framing are the same."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
+MESSAGE_DATA = 0x01  # binary opcode of the protocol
+CONNECT_DEADLINE_S = 60.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _connect(port: int, proc: subprocess.Popen[bytes]) -> ClientConnection:
+    """The first successful handshake; the server comes up with the recorder."""
+    deadline = time.monotonic() + CONNECT_DEADLINE_S
+    while True:
+        try:
+            protocols: list = SUBPROTOCOLS  # the package types them as its Subprotocol
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=protocols, open_timeout=5,
+                           max_size=None)  # fmt: skip
+        except OSError:
+            assert proc.poll() is None, "swarm run ended before its live view came up"
+            assert time.monotonic() < deadline, "no live view within the deadline"
+            time.sleep(0.05)
+
+
+@pytest.mark.timeout(240)
+def test_a_foxglove_client_receives_the_robots_of_a_running_swarm(tmp_path: object) -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        [
+            *SWARM,
+            "run",
+            "paper-fig5",
+            "--duration",
+            "20",
+            "--live",
+            f"127.0.0.1:{port}",
+            "--no-progress",
+            "--no-analysis",
+            "-o",
+            str(tmp_path) + "/live.mcap",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+    )
+    try:
+        with _connect(port, proc) as ws:
+            assert ws.subprotocol in SUBPROTOCOLS
+            channels: dict[str, dict[str, object]] = {}
+            while "/viz/scene" not in channels:
+                message = json.loads(ws.recv(timeout=30))
+                if message["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in message["channels"]})
+            scene = channels["/viz/scene"]
+            assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "json"
+            assert {"/swarm/summary", "/viz/robots", "/log"} <= set(channels)
+            subscribe = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}
+            ws.send(json.dumps(subscribe))
+            scenes = 0
+            try:
+                while scenes < 10:
+                    frame = ws.recv(timeout=60)
+                    if isinstance(frame, str):
+                        continue  # status, advertise, unadvertise...
+                    opcode, subscription, _log_time = struct.unpack_from("<BIQ", frame)
+                    if opcode != MESSAGE_DATA:
+                        continue
+                    assert subscription == 7
+                    update = json.loads(frame[13:])
+                    robots = update["entities"][0]
+                    assert robots["id"] == "robots" and len(robots["spheres"]) == 4
+                    scenes += 1
+            except ConnectionClosed:
+                pass
+            assert scenes >= 10
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
