@@ -257,3 +257,51 @@ def test_the_layout_names_only_topics_and_fields_a_trace_has(
             assert set(config["topics"]) <= topics
         else:
             assert config["topicToRender"] in topics
+
+
+def test_a_lockstep_tick_summary_needs_every_message_in_any_order() -> None:
+    """TickParts (the recorder's per-tick assembly) over shuffled messages of reference ticks
+    that sense something: no view until the last one is in, then the reference's view."""
+    import random
+
+    import numpy as np
+
+    from coordinator.adaptation import unsensed
+    from swarm.config.scenario import load_scenario
+    from swarm.sim.reference import simulate
+    from swarm.sim.tracing import tick_messages, tick_view
+    from swarm.trace.recorder import TickParts
+    from swarm.wire.keys import Keys
+
+    scenario = load_scenario("paper-fig5", duration=0.05, overrides=["controller.r_beta=300.0"])
+    records = list(simulate(scenario.scenario))
+    nothing = unsensed(scenario.scenario.controller)
+    rng = random.Random(5)
+    for record in records:
+        messages = [m for _, m in tick_messages(Keys("x"), record, 1, omit_rk=True)]
+        assert len(messages) > 7  # sensing, repulsions and rk too
+        rng.shuffle(messages)
+        parts = TickParts(4)
+        needed = [m for m in messages if type(m).__name__ != "Repulsion"]
+        for k, message in enumerate(messages):
+            assert parts.view(True, nothing) is None or k > messages.index(needed[-1]), k
+            parts.add(message)
+        got, want = parts.view(True, nothing), tick_view(record)
+        assert got is not None
+        for name in ("tick", "t", "r_k", "r_alpha", "k_d"):
+            assert getattr(got, name) == getattr(want, name)
+        for name in ("p", "v", "u", "sensed", "obstacle_p", "target_p"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
+def test_log_lines_parse_and_levels() -> None:
+    from swarm.trace.plottable import LOG_ERROR, LOG_INFO, LOG_WARNING, log_level, parse_log_line
+
+    assert parse_log_line("12 agent#3 claimed robot slot 1 of 4\n") == (
+        12, "agent#3", "claimed robot slot 1 of 4"
+    )  # fmt: skip
+    assert parse_log_line("12 world") == (12, "world", "")
+    assert parse_log_line("x world hi") is None and parse_log_line("") is None
+    assert log_level("error: the world left") == LOG_ERROR
+    assert log_level("stopped by SIGINT") == LOG_WARNING
+    assert log_level("done; no message rejected") == LOG_INFO

@@ -83,7 +83,8 @@ class TickParts:
         self.sensing: dict[int, int] = {}
         self.u: dict[int, np.ndarray] = {}
 
-    def add(self, message: State | Obstacles | Rk | Sensing | Command) -> None:
+    def add(self, message: object) -> None:
+        """Keep what the summary needs of one of the tick's messages; ignore the rest."""
         if isinstance(message, State):
             self.state = message
         elif isinstance(message, Obstacles):
@@ -92,7 +93,7 @@ class TickParts:
             self.rk = message
         elif isinstance(message, Sensing):
             self.sensing[message.robot] = message.ids.shape[0]
-        else:
+        elif isinstance(message, Command):
             self.u[message.robot] = message.u
 
     def view(self, omit_rk: bool, nothing: Adaptation) -> TickView | None:
