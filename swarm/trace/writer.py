@@ -1,15 +1,22 @@
 """The run trace: one MCAP file per run, the same layout for every producer.
 
 Layout (docs/trace-format.md):
-- one channel per Zenoh key, topic = the key, message encoding ``msgpack``, no schema;
-- ``log_time``: wall-clock ns when the recorder wrote the message;
+- one channel per Zenoh key, topic = the key without its ``swarm/<run>`` prefix
+  (``/world/state``: the same topics in every run), message encoding ``msgpack``, no schema,
+  the key and the run id in the channel's metadata;
+- ``log_time``: on the ``sim`` timeline (``swarm simulate``, lockstep runs) the tick's sim time,
+  ns from the run's t = 0 (:func:`sim_ns`); on the ``receive`` timeline (realtime runs) the
+  wall-clock ns when the recorder received the message (metadata key ``timeline``);
 - ``publish_time``: the sender's ``stamp_ns`` (wall-clock ns at send);
 - a Metadata record ``swarm.run`` with the resolved configuration;
 - the scenario file and its resolved form as Attachments;
-- a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel.
+- a ``foxglove.SceneUpdate`` channel in JSON for Foxglove's 3D panel, and the typed JSON
+  channels of :mod:`swarm.trace.plottable` (summary, robot poses, logs).
 
-Writing streams through MCAP chunks, so memory stays bounded, and :meth:`TraceWriter.close`
-(also on Ctrl-C, via the context manager) writes the summary so the file is valid.
+Writing streams through MCAP chunks (:mod:`swarm.trace.mcap_writer`, why not the ``mcap``
+package's writer or foxglove-sdk's is said there), so memory stays bounded, and
+:meth:`TraceWriter.close` (also on Ctrl-C, via the context manager) writes the summary so the
+file is valid.
 """
 
 from __future__ import annotations
@@ -17,13 +24,15 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
-from mcap.writer import CompressionType, Writer
+import orjson
 
 from swarm import __version__
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
+from swarm.trace.mcap_writer import McapWriter
+from swarm.trace.plottable import SCHEMA_OF_TOPIC, json_schema
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.wire.keys import Keys
 from swarm.wire.messages import SCHEMA_VERSION, Message, encode
@@ -31,7 +40,21 @@ from swarm.wire.messages import SCHEMA_VERSION, Message, encode
 METADATA_NAME = "swarm.run"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
-TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
+# 2: sensing, repulsion and r_k only where docs/protocol.md sends them; 3: stable topics
+# (no run id in them), the sim timeline in lockstep
+TRACE_FORMAT_VERSION = 3
+SIM_TIMELINE, RECEIVE_TIMELINE = "sim", "receive"
+
+
+def timeline_of(mode: str) -> str:
+    """What ``log_time`` is: the sim time in lockstep (each tick is a state of the world, and
+    the wall clock says only how busy the machine was), the receive time in realtime."""
+    return SIM_TIMELINE if mode == "lockstep" else RECEIVE_TIMELINE
+
+
+def sim_ns(t: float) -> int:
+    """A tick's ``log_time`` on the sim timeline: its sim time t in ns, epoch the run's t = 0."""
+    return round(t * 1e9)
 
 
 def run_metadata(
@@ -41,6 +64,7 @@ def run_metadata(
     mode = (extra or {}).get("mode", "lockstep")  # the reference run is a lockstep run
     data = {
         "run_id": keys.run,
+        "key_prefix": keys.prefix,
         "producer": producer,
         "trace_format": str(TRACE_FORMAT_VERSION),
         "schema_version": str(SCHEMA_VERSION),
@@ -54,13 +78,21 @@ def run_metadata(
         # "true": a tick with no rk message and an empty State.sensed has the r_k of eq. 19
         # with an empty sum (swarm.sim.tracing.rk_omitted); readers fill it in
         "implied_rk": json.dumps(rk_omitted(mode, scenario)),
+        "timeline": timeline_of(mode),
     }
     data.update(extra or {})
     return data
 
 
+class LiveSink(Protocol):
+    """Where the typed JSON messages also go as they are written (``swarm.trace.live``)."""
+
+    def publish(self, topic: str, payload: bytes, log_ns: int) -> None: ...
+
+
 class TraceWriter:
-    """Streams messages into an MCAP file; channels are registered on first use."""
+    """Streams messages into an MCAP file; channels are registered on first use. With
+    ``live``, every typed JSON message (scene, summary, poses, logs) is also published."""
 
     def __init__(
         self,
@@ -69,14 +101,18 @@ class TraceWriter:
         loaded: LoadedScenario,
         producer: str,
         extra_metadata: dict[str, str] | None = None,
+        live: LiveSink | None = None,
     ) -> None:
         self.path = Path(path)
+        self.live = live
         self.keys = keys
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = self.path.open("wb")
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"swarm-formation/{__version__}")
+        self._writer = McapWriter(self._file, profile="", library=f"swarm-formation/{__version__}")
         self._channels: dict[str, int] = {}
+        self._json_channels: dict[str, int] = {}
+        self._json_sequence: dict[str, int] = {}
+        self.json_counts: dict[str, int] = {}  # messages per typed JSON topic
         self._sequence: dict[str, int] = {}
         self.counts: dict[str, int] = {}
         self._scene_schema = self._writer.register_schema(
@@ -98,11 +134,13 @@ class TraceWriter:
     def _channel(self, key: str) -> int:
         channel = self._channels.get(key)
         if channel is None:
+            topic = self.keys.topic(key)
+            about = {"key": key, "run_id": self.keys.run, "key_prefix": self.keys.prefix}
             if key == self.keys.scene():
-                channel = self._writer.register_channel(key, "json", self._scene_schema)
+                channel = self._writer.register_channel(topic, "json", self._scene_schema, about)
             else:
-                kind = self.keys.kind_of(key) or "unknown"
-                channel = self._writer.register_channel(key, MESSAGE_ENCODING, 0, {"kind": kind})
+                about["kind"] = self.keys.kind_of(key) or "unknown"
+                channel = self._writer.register_channel(topic, MESSAGE_ENCODING, 0, about)
             self._channels[key] = channel
             self._sequence[key] = 0
             self.counts[key] = 0
@@ -126,9 +164,39 @@ class TraceWriter:
     def write(self, key: str, message: Message, log_ns: int | None = None) -> None:
         self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
 
-    def write_scene(self, scene: dict[str, Any], publish_ns: int) -> None:
-        payload = json.dumps(scene, separators=(",", ":")).encode()
-        self.write_raw(self.keys.scene(), payload, publish_ns)
+    def write_scene(
+        self, scene: dict[str, Any], publish_ns: int, log_ns: int | None = None
+    ) -> None:
+        payload = orjson.dumps(scene, option=orjson.OPT_SERIALIZE_NUMPY)
+        log_ns = time.time_ns() if log_ns is None else log_ns
+        self.write_raw(self.keys.scene(), payload, publish_ns, log_ns)
+        if self.live is not None:
+            self.live.publish(self.keys.topic(self.keys.scene()), payload, log_ns)
+
+    def write_json(
+        self, topic: str, message: dict[str, Any], publish_ns: int, log_ns: int | None = None
+    ) -> None:
+        """One message of a typed JSON channel (``swarm.trace.plottable.SCHEMA_OF_TOPIC``)."""
+        channel = self._json_channels.get(topic)
+        if channel is None:
+            name = SCHEMA_OF_TOPIC[topic]
+            schema = self._writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(json_schema(name)).encode()
+            )
+            about = {"run_id": self.keys.run, "key_prefix": self.keys.prefix}
+            channel = self._writer.register_channel(topic, "json", schema, about)
+            self._json_channels[topic] = channel
+            self._json_sequence[topic] = 0
+            self.json_counts[topic] = 0
+        sequence = self._json_sequence[topic] = self._json_sequence[topic] + 1
+        self.json_counts[topic] += 1
+        log_ns = time.time_ns() if log_ns is None else log_ns
+        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
+        self._writer.add_message(
+            channel, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence
+        )
+        if self.live is not None:
+            self.live.publish(topic, data, log_ns)
 
     def close(self) -> None:
         if not self._closed:
