@@ -438,3 +438,21 @@ def test_denied_publication_is_logged_by_the_router(certs: Path) -> None:
         and line.endswith(f"on {KEYS.state()}")
         for line in denied
     ), err[-2000:]
+
+
+# -- swarm certs -----------------------------------------------------------------------------
+
+
+@pytest.mark.timeout(60)
+def test_swarm_certs_makes_a_checked_directory_with_private_keys(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from swarm.cli.main import main as cli_main
+
+    assert cli_main(["certs", str(tmp_path / "c"), "--robots", "2"]) == 0
+    for name in security.members(2):
+        checked = security.check_certificates(tmp_path / "c", name)
+        assert stat.S_IMODE(checked.files.private_key.stat().st_mode) == 0o600
+    assert stat.S_IMODE((tmp_path / "c" / security.CA_KEY).stat().st_mode) == 0o600
+    assert cli_main(["certs", str(tmp_path / "c"), "--robots", "0"]) == 2
+    assert "--robots 0" in capsys.readouterr().err

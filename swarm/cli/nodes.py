@@ -146,6 +146,36 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     run_with(parser, "swarm.cli.launcher:main")
 
 
+def _add_certs(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "certs",
+        help="make the development CA and every node's certificate (the secure profile)",
+        description=(
+            "Write ca.pem, ca-key.pem and, per node (world, coordinator, recorder, router,\n"
+            "agent-0 ... agent-{N-1}), NAME.pem and NAME-key.pem (mode 0600) into DIR. An\n"
+            "existing CA in DIR is reused, so running it again rotates the node keys.\n"
+            "See docs/security.md.\n\n"
+            "examples:\n  swarm certs certs --robots 4\n"
+            "  swarm certs certs --robots 4 --san router --san 10.0.0.7"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument("dir", metavar="DIR", help="where the files go (made if missing)")
+    parser.add_argument("--robots", type=int, required=True, metavar="N", help="agents")
+    parser.add_argument("--days", type=int, default=90, help="node certificates' lifetime (90)")
+    parser.add_argument(
+        "--san", action="append", default=[], metavar="NAME",
+        help="a DNS name or IP the router is reached by besides loopback; repeatable",
+    )  # fmt: skip
+    parser.add_argument("--new-ca", action="store_true", help="a new CA even if DIR has one")
+    parser.add_argument(
+        "--only", action="append", metavar="CN",
+        help="re-issue only this node's certificate (e.g. agent-3); repeatable",
+    )  # fmt: skip
+
+    run_with(parser, "swarm.cli.certs:main")
+
+
 def _add_compare(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "compare",
@@ -175,4 +205,5 @@ NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_coordinator,
     _add_record,
     _add_compare,
+    _add_certs,
 ]
