@@ -23,6 +23,7 @@ from swarm.transport.endpoints import (
     ENV_LISTEN,
     ENV_LOWLATENCY,
     ENV_RUN,
+    ENV_SECURE_DIR,
     Endpoints,
 )
 from swarm.wire.keys import Keys, valid_run_id
@@ -127,6 +128,24 @@ def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> N
     )
     if run:
         parser.add_argument("--run", metavar="RUN_ID", help=f"run id (env {ENV_RUN})")
+    add_secure_argument(parser)
+
+
+def add_secure_argument(parser: argparse.ArgumentParser, *, run: bool = False) -> None:
+    """``--secure DIR``: the secure profile (mTLS and the router's ACL, docs/security.md).
+    ``run``: ``swarm run``'s form, where DIR is optional (certificates made for the run)."""
+    if run:
+        parser.add_argument(
+            "--secure", nargs="?", const="", metavar="DIR",
+            help="the secure profile: mTLS, a router ACL per node; certificates from DIR "
+            "(swarm certs), else made for this run in a temporary directory",
+        )  # fmt: skip
+        return
+    parser.add_argument(
+        "--secure", metavar="DIR",
+        help=f"the secure profile: mTLS with this node's certificate from DIR (env "
+        f"{ENV_SECURE_DIR}; made by swarm certs)",
+    )  # fmt: skip
 
 
 def _split(value: str | None) -> tuple[str, ...]:
@@ -146,7 +165,8 @@ def endpoints_from_args(
     for endpoint in connect + listen:
         if "/" not in endpoint:
             raise UserError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/HOST:7447")
-    return Endpoints(mode, connect, listen, lowlatency)
+    secure = args.secure or env.get(ENV_SECURE_DIR) or None
+    return Endpoints(mode, connect, listen, lowlatency, secure=secure)
 
 
 def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:

@@ -18,10 +18,12 @@ import ctypes
 import gc
 import os
 import selectors
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,7 +37,8 @@ from swarm.analysis.summary import summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
-from swarm.transport.endpoints import ENV_CONNECT, ENV_RUN
+from swarm.transport.endpoints import ENV_CONNECT, ENV_RUN, ENV_SECURE_DIR
+from swarm.transport.security import check_certificates, make_certificates, members
 from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
@@ -43,6 +46,7 @@ STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to e
 KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
 PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
+ALLOWED = " is authorized to "  # the ACL's TRACE line of an allowed message (docs/security.md)
 
 
 def free_port() -> int:
@@ -135,6 +139,8 @@ class Launch:
             return
         if node.name == "router" and line.startswith(ROUTER_READY_LINE):
             self.router_ready = True
+        if node.name == "router" and ALLOWED in line:  # --log-denials: the denials only
+            return
         self.say(f"[{node.name}] {line}")
 
     def _progress(self, tick: int, t: float) -> None:
@@ -275,7 +281,8 @@ def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
                 os.dup2(fd, 2)
                 for other in set(outputs):
                     os.close(other)
-                status = cli_main(["agent", *agent_args])
+                # "{i}" is the child's index: the secure profile's --cert=agent-{i}
+                status = cli_main(["agent", *(a.replace("{i}", str(i)) for a in agent_args)])
             finally:
                 with contextlib.suppress(Exception):
                     sys.stdout.flush()
@@ -295,6 +302,25 @@ def zygote_main(outputs: list[int], agent_args: list[str]) -> int:
     return EXIT_OK
 
 
+def secure_directory(given: str | None, n: int, router: bool) -> tuple[str | None, bool]:
+    """The certificate directory of a ``--secure`` run and whether it was made for the run:
+    DIR, each member's files checked first (a bad one is a one-line error before any process
+    starts), or a new temporary directory with a development CA (docs/security.md)."""
+    if given is None:
+        return None, False
+    if given:
+        for member in members(n):
+            if member != "router" or router:
+                try:
+                    check_certificates(given, member)
+                except ValueError as exc:
+                    raise UserError(f"--secure: {exc}") from None
+        return given, False
+    made = tempfile.mkdtemp(prefix="swarm-certs-")
+    make_certificates(made, n)
+    return made, True
+
+
 def main(args: argparse.Namespace) -> int:
     # Checked here so a bad flag fails before any process starts; the world applies the same
     # flags and serves the result to every node inside world/config.
@@ -307,8 +333,12 @@ def main(args: argparse.Namespace) -> int:
     n = scenario.n_robots
     endpoint = args.connect or args.listen or f"tcp/127.0.0.1:{free_port()}"
 
+    secure, made = secure_directory(args.secure, n, router=not args.connect)
     env = dict(os.environ)
     env.update({ENV_CONNECT: endpoint, ENV_RUN: run_id, "PYTHONUNBUFFERED": "1"})
+    env.pop(ENV_SECURE_DIR, None)
+    if secure is not None:  # every node on mTLS; the router with the run's ACL
+        env[ENV_SECURE_DIR] = secure
     # One BLAS thread per node: N agents on few cores gain nothing from more, and each
     # OpenBLAS thread costs memory.
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -324,6 +354,11 @@ def main(args: argparse.Namespace) -> int:
     if args.coordinator_rate:
         world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
     timeout = [f"--start-timeout={args.start_timeout!r}"]
+    router_args = ["router", f"--listen={endpoint}"]
+    agent_args = timeout
+    if secure is not None:
+        router_args += [f"--robots={n}"] + (["--log-denials"] if args.log_denials else [])
+        agent_args = [*timeout, "--cert=agent-{i}"]  # each agent's id is its certificate's
 
     launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)
     launch.progress_lines = not args.no_progress
@@ -336,7 +371,7 @@ def main(args: argparse.Namespace) -> int:
     started = time.monotonic()
     try:
         if not args.connect:
-            router = Node("router", node_argv("router", f"--listen={endpoint}"))
+            router = Node("router", node_argv(*router_args))
             launch.start(router, env)
             deadline = time.monotonic() + ROUTER_READY_S
             while not launch.router_ready and router.status is None and not stop:
@@ -349,10 +384,11 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("world", node_argv(*world_args)), env)
         launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
         launch.start(Node("recorder", node_argv("record", f"--output={output}", *timeout)), env)
-        launch.start_agents(n, timeout, env)
+        launch.start_agents(n, agent_args, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.say(
-            f"swarm run: run {run_id} on {endpoint}: {len(launch.nodes)} node processes "
+            f"swarm run: run {run_id} on {endpoint}{' (tls)' if secure else ''}: "
+            f"{len(launch.nodes)} node processes "
             f"(N={n} agents + {len(launch.nodes) - n}): {names}"
         )
         show_bar = not args.no_progress and sys.stderr.isatty()
@@ -369,6 +405,8 @@ def main(args: argparse.Namespace) -> int:
             launch.bar.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+        if made and secure is not None:
+            shutil.rmtree(secure, ignore_errors=True)
     wall = time.monotonic() - started
     failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
     for node in failed:

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import replace
+from pathlib import Path
 
 from agent.node import WIRING, Agent
 from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
+from swarm.transport.endpoints import ENV_SECURE_DIR
 from swarm.transport.loop import NodeFailure, drive, fetch_config, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
+from swarm.transport.security import robot_of_common_name
 from swarm.wire.members import agent_name
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
@@ -51,12 +54,48 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
     return EXIT_OK
 
 
+def robot_of_certificate(secure: str, cert: str | None, wanted: int | None) -> int:
+    """Under the secure profile, the robot this agent is: its certificate's (``--cert
+    agent-3`` or ``DIR/agent-3.pem``; without --cert, ``agent-<--id>``, else the one agent
+    certificate in DIR). The router lets ``agent-i`` publish for robot i only, so a --id
+    that disagrees is a usage error."""
+    if cert is None and wanted is not None:
+        return wanted
+    if cert is None:
+        found = sorted(
+            p.name.removesuffix(".pem")
+            for p in Path(secure).glob("agent-*.pem")
+            if not p.name.endswith("-key.pem")
+        )
+        if len(found) != 1:
+            raise UserError(
+                f"--secure {secure}: {len(found)} agent certificates there; pass "
+                "--cert agent-<i> (or --id I)"
+            )
+        cert = found[0]
+    name = Path(cert).name.removesuffix(".pem")
+    robot = robot_of_common_name(name)
+    if robot is None:
+        raise UserError(f"--cert {cert}: not an agent's certificate (agent-<i>)")
+    if wanted is not None and wanted != robot:
+        raise UserError(
+            f"--id {wanted} disagrees with the certificate {name}: under --secure a robot's "
+            "id is its certificate's"
+        )
+    return robot
+
+
 def main(args: argparse.Namespace) -> int:
     env = environment()
     if args.id is not None and args.id < 0:
         raise UserError(f"--id {args.id}: robot ids start at 0")
     net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    wanted = args.id
+    if net.secure is not None:
+        wanted = robot_of_certificate(net.secure, args.cert, args.id)
+    elif args.cert is not None:
+        raise UserError(f"--cert {args.cert}: only with --secure DIR (or {ENV_SECURE_DIR})")
     keys = run_from_args(args, env)
-    member = "agent" if args.id is None else agent_name(args.id)
-    with Runtime(net, keys, member) as rt:
-        return node_main(member, lambda: run_agent(rt, args.id, args.start_timeout))
+    member = "agent" if wanted is None else agent_name(wanted)
+    with Runtime(replace(net, identity=member), keys, member) as rt:
+        return node_main(member, lambda: run_agent(rt, wanted, args.start_timeout))

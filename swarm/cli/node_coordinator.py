@@ -33,7 +33,9 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=COORDINATOR
+    )
     keys = run_from_args(args, env)
     with Runtime(net, keys, COORDINATOR) as rt:
         return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

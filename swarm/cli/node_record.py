@@ -40,7 +40,9 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=RECORDER
+    )
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
     with Runtime(net, keys, RECORDER) as rt:

@@ -111,7 +111,9 @@ def main(args: argparse.Namespace) -> int:
         args.peer_timeout,
         not args.no_recorder,
     )
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=WORLD
+    )
     keys = run_from_args(args, env)
     with Runtime(net, keys, WORLD) as rt:
         return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))

@@ -14,6 +14,7 @@ from swarm.cli.args import (
     add_net_arguments,
     add_network_arguments,
     add_scenario_arguments,
+    add_secure_argument,
     add_start_timeout,
     add_timing_arguments,
     formatter,
@@ -27,11 +28,22 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
         help="a Zenoh router for the nodes (no zenohd needed)",
         description=(
             "Run a Zenoh router in a Python session; nodes connect to it as clients.\n\n"
-            "examples:\n  swarm router\n  swarm router --listen tcp/0.0.0.0:7447"
+            "examples:\n  swarm router\n  swarm router --listen tcp/0.0.0.0:7447\n"
+            "  swarm router --secure certs --run-id demo --robots 4"
         ),
         formatter_class=formatter,
     )
     add_net_arguments(parser, run=False)
+    parser.add_argument(
+        "--run-id", metavar="ID", help="with --secure: the run the ACL is for (env SWARM_RUN)"
+    )
+    parser.add_argument(
+        "--robots", type=int, metavar="N", help="with --secure: its agents (env SWARM_ROBOTS)"
+    )
+    parser.add_argument(
+        "--log-denials", action="store_true",
+        help="with --secure: log the ACL's decisions (Zenoh TRACE; costs throughput)",
+    )  # fmt: skip
 
     run_with(parser, "swarm.cli.router:main")
 
@@ -75,6 +87,11 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
     )
     parser.add_argument("--id", type=int, metavar="I", help="robot slot to claim")
+    parser.add_argument(
+        "--cert", metavar="NAME",
+        help="with --secure: this robot's certificate (agent-3 or DIR/agent-3.pem), which "
+        "is its id (default agent-<--id>, or the one agent certificate in DIR)",
+    )  # fmt: skip
     add_net_arguments(parser)
     add_start_timeout(parser)
 
@@ -123,7 +140,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "  swarm run paper-fig5\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
-            "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7"
+            "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7\n"
+            "  swarm run paper-fig5 --secure"
         ),
         formatter_class=formatter,
     )
@@ -139,6 +157,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--listen", metavar="ENDPOINT",
         help="where the started router listens (tcp/127.0.0.1:<free port>)",
+    )  # fmt: skip
+    add_secure_argument(parser, run=True)
+    parser.add_argument(
+        "--log-denials", action="store_true",
+        help="with --secure: the router logs every access the ACL denies (costs throughput)",
     )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")

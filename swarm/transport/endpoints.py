@@ -8,6 +8,7 @@ ENV_CONNECT = "SWARM_CONNECT"
 ENV_LISTEN = "SWARM_LISTEN"
 ENV_RUN = "SWARM_RUN"
 ENV_LOWLATENCY = "SWARM_LOWLATENCY"
+ENV_SECURE_DIR = "SWARM_SECURE_DIR"  # the secure profile's certificates (docs/security.md)
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
@@ -22,3 +23,7 @@ class Endpoints:
     # how long a client tries to reach its router; the nodes started by `swarm run` use their
     # --start-timeout, since 100 interpreters starting on 2 cores can take longer than 5 s
     connect_timeout: float = 5.0
+    # The secure profile (docs/security.md): the certificate directory, and the member whose
+    # certificate this session presents (world, coordinator, recorder, router, agent/<i>).
+    secure: str | None = None
+    identity: str = ""

@@ -42,7 +42,6 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from swarm.wire.keys import Keys
 
-ENV_SECURE_DIR = "SWARM_SECURE_DIR"  # where a node finds its certificates (docs/security.md)
 CA_CERT = "ca.pem"
 CA_KEY = "ca-key.pem"
 DEFAULT_DAYS = 90  # node certificates: short enough that rotation is routine

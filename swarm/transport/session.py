@@ -5,14 +5,20 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
+from typing import Any
 
 import zenoh
 
 from swarm.config.errors import UserError
 from swarm.transport.endpoints import Endpoints
+from swarm.transport.security import tls_config
 
 
-def zenoh_config(net: Endpoints) -> zenoh.Config:
+def zenoh_config(net: Endpoints, access_control: Mapping[str, Any] | None = None) -> zenoh.Config:
+    """The session's config; with ``net.secure``, on mutual TLS with ``net.identity``'s
+    certificate (checked first: a bad file raises CertificateError), and a router's
+    ``access_control`` (docs/security.md)."""
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(net.mode))
     # Explicit endpoints only: multicast scouting would join strangers' runs on the LAN.
@@ -32,6 +38,10 @@ def zenoh_config(net: Endpoints) -> zenoh.Config:
     if net.mode == "client":
         # A client that cannot reach its router fails fast with a clear message.
         config.insert_json5("connect/timeout_ms", str(int(net.connect_timeout * 1000)))
+    if net.secure is not None:
+        tls_config(config, net.secure, net.identity)  # tcp/ endpoints become tls/
+    if access_control is not None:
+        config.insert_json5("access_control", json.dumps(access_control))
     return config
 
 
@@ -54,10 +64,24 @@ def use_zenoh_runtime() -> None:
     os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME)
 
 
-def open_session(net: Endpoints) -> zenoh.Session:
+def open_session(net: Endpoints, access_control: Mapping[str, Any] | None = None) -> zenoh.Session:
     use_zenoh_runtime()
     try:
-        return zenoh.open(zenoh_config(net))
+        config = zenoh_config(net, access_control)
+    except ValueError as exc:  # CertificateError: one line naming the file, before connecting
+        raise UserError(f"--secure: {exc}") from None
+    try:
+        return zenoh.open(config)
     except zenoh.ZError as exc:
         where = ", ".join(net.connect or net.listen) or "(no endpoint)"
-        raise UserError(f"cannot open a Zenoh session ({net.mode}) at {where}: {exc}") from None
+        # A refused TLS handshake looks like a timeout here; the router logs the cause.
+        hint = (
+            f" (secure profile: is {net.secure}/ca.pem the router's CA? the router logs why)"
+            if net.secure is not None and net.mode == "client"
+            else " (no router there, or one on the secure profile: then pass --secure DIR)"
+            if net.mode == "client"
+            else ""
+        )
+        raise UserError(
+            f"cannot open a Zenoh session ({net.mode}) at {where}: {exc}{hint}"
+        ) from None
