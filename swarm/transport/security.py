@@ -526,9 +526,12 @@ def _endpoints(config: _Insertable | Mapping[str, Any], key: str) -> list[str]:
         value = config.get(key, [])
         return list(json.loads(value) if isinstance(value, str) else value)
     try:
-        return list(json.loads(config.get_json(key)) or [])
+        value = json.loads(config.get_json(key))
     except Exception:  # zenoh.ZError for a key that is not set; nothing to convert then
         return []
+    # A default zenoh.Config holds per-mode defaults ({"router": [...], "peer": [...]}):
+    # left as they are (transport/link/protocols keeps them off anyway).
+    return list(value) if isinstance(value, list) else []
 
 
 def tls_config(
