@@ -1,4 +1,6 @@
-"""The secure profile with real processes: the CLI's errors and refused nodes.
+"""The secure profile with real processes: the CLI's errors, refused nodes, an intruder
+holding a real robot's certificate during ``swarm run --secure``, and a full secure run
+against the reference.
 
 Every process is on loopback, in its own process group (killed as a group at the end), with
 its own run id and port.
@@ -191,3 +193,96 @@ def test_a_node_the_router_refuses_exits_2_with_the_reason(
     hint = "then pass --secure DIR" if case == "no certificate" else "the router's CA?"
     assert hint in out, out
     assert elapsed < 2 + FAST_S, f"{elapsed:.1f} s"
+
+
+# -- an intruder during a secure run, and a full secure run ----------------------------------
+
+INTRUDER = r"""
+import json, sys, time
+import numpy as np
+import zenoh
+from swarm.transport import security
+from swarm.wire.keys import Keys
+from swarm.wire.messages import Command, Header, Rk, State, decode, encode
+
+certs, run, router, wanted = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+keys = Keys(run)
+config = zenoh.Config()
+for key, value in [("mode", "client"), ("scouting/multicast/enabled", False),
+                   ("connect/endpoints", [router]), ("listen/endpoints", []),
+                   ("connect/timeout_ms", 60000)]:
+    config.insert_json5(key, json.dumps(value))
+security.tls_config(config, certs, "agent-3")  # robot 3's own, valid certificate
+session = zenoh.open(config)
+states = session.declare_subscriber(keys.state(), zenoh.handlers.FifoChannel(1024))
+print("intruder up", flush=True)
+forged = 0
+for sample in states:
+    state = decode("state", sample.payload.to_bytes())
+    k, t = state.header.tick, state.header.t
+    if k < 5:
+        continue
+    now = time.time_ns()
+    session.put(keys.command(5), encode(Command(Header(k, t, "agent/5", now), 5,
+                                                np.array([50.0, -50.0]))))
+    session.put(keys.state(), encode(State(Header(k + 1, t, "world", now), state.p + 10.0,
+                                           state.v, state.target_p, state.target_v,
+                                           state.sensed)))
+    session.put(keys.rk(), encode(Rk(Header(k, t, "coordinator", now), 1.0, 1.0, 0.0)))
+    forged += 1
+    if forged == wanted:
+        break
+print(f"intruder forged {forged} ticks", flush=True)
+session.close()
+"""
+
+
+@pytest.mark.timeout(600)
+def test_an_intruder_with_robot_3s_certificate_changes_nothing(certs: Path, tmp_path: Path) -> None:
+    port = free_port()
+    run = "sec-intruder"
+    common = ["paper-fig5", "--robots", "6", "--duration", "30", "--secure", str(certs),
+              "--no-progress", "--no-analysis"]  # fmt: skip
+    intruder = start(
+        [sys.executable, "-c", INTRUDER, str(certs), run, f"tcp/127.0.0.1:{port}", "200"],
+        tmp_path,
+    )
+    try:
+        status, out, _ = swarm(
+            ["run", *common, "--run-id", run, f"--listen=tcp/127.0.0.1:{port}",
+             "--log-denials", "-o", "attacked.mcap"], tmp_path, timeout=300,
+        )  # fmt: skip
+        assert status == 0, out[-3000:]
+        said = finish(intruder, 30)[1]
+    finally:
+        stop(intruder)
+    assert "intruder forged 200 ticks" in said, said
+    # the router refused each forgery at once: the log names robot 3's certificate and keys
+    prefix = f"swarm/{run}"
+    for key in (f"{prefix}/agent/5/command", f"{prefix}/world/state", f"{prefix}/coordinator/rk"):
+        assert any(
+            "CertCommonName(agent-3)" in line
+            and "is unauthorized to Put (ingress)" in line
+            and line.rstrip().endswith(f"on {key}")
+            for line in out.splitlines()
+        ), f"no denial of {key} in the router's log"
+    status, out, _ = swarm(["run", *common, "-o", "clean.mcap"], tmp_path, timeout=300)
+    assert status == 0, out[-3000:]
+    status, out, _ = swarm(["compare", "attacked.mcap", "clean.mcap"], tmp_path)
+    assert status == 0, out  # deviation 0: no forged command, state or r_k got through
+
+
+@pytest.mark.timeout(600)
+def test_a_full_secure_run_equals_the_reference(tmp_path: Path) -> None:
+    status, out, _ = swarm(
+        ["run", "paper-fig5", "--secure", "--duration", "60", "--no-progress", "--no-analysis",
+         "-o", "secure.mcap"], tmp_path, timeout=400,
+    )  # fmt: skip
+    assert status == 0, out[-3000:]
+    assert "(tls)" in out
+    status, out, _ = swarm(
+        ["simulate", "paper-fig5", "--duration", "60", "-o", "reference.mcap"], tmp_path
+    )
+    assert status == 0, out
+    status, out, _ = swarm(["compare", "secure.mcap", "reference.mcap"], tmp_path)
+    assert status == 0, out
