@@ -48,6 +48,11 @@ def secure_acl(args: argparse.Namespace, env: Mapping[str, str]) -> tuple[str, d
 
 
 def main(args: argparse.Namespace) -> int:
+    # SIGINT and SIGTERM blocked before Zenoh starts its threads (they inherit the mask) and
+    # taken with sigwait: with signal.pause() a signal that the kernel hands to a Zenoh
+    # thread left the main thread paused for good (seen once: a router outliving a benchmark).
+    stops = {signal.SIGINT, signal.SIGTERM}
+    signal.pthread_sigmask(signal.SIG_BLOCK, stops)
     env = environment()
     net = replace(endpoints_from_args(args, env, mode="router"), identity="router")
     if not net.listen:
@@ -66,18 +71,10 @@ def main(args: argparse.Namespace) -> int:
             listening = [tls_endpoint(e) for e in net.listen]
         except ValueError as exc:
             raise UserError(str(exc)) from None
-    received: list[int] = []
-
-    def on_signal(signum: int, _frame: object) -> None:
-        received.append(signum)
-
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, on_signal)
     session = open_session(net, acl)
     try:
         print(f"router listening on {', '.join(listening)}{profile}", file=sys.stderr, flush=True)
-        while not received:
-            signal.pause()  # returns after any handled signal
+        received = signal.sigwait(stops)
     finally:
         session.close()
-    return EXIT_INTERRUPTED if received[0] == signal.SIGINT else 0
+    return EXIT_INTERRUPTED if received == signal.SIGINT else 0
