@@ -1,7 +1,7 @@
 """Distributed lockstep benchmark: prints figures, asserts nothing.
 
     python bench/bench_distributed.py [--robots 4 16 64 100] [--ticks 2000] [--no-full]
-                                      [--no-dense] [--repeat K]
+                                      [--no-dense] [--repeat K] [--secure]
 
 For each N it starts a router, the world (no recorder), the coordinator and N agent
 processes, and reports: lockstep ticks/s, start-up time (first process spawned -> first
@@ -16,6 +16,9 @@ where no robot senses an obstacle yet. The "dense" rows (--no-dense to skip) set
 runtime settings as the nodes, is the round trip through the router between two clients.
 --repeat K runs every row K times in K rounds (each with its own baseline) and ends with each
 row's median, checked against the issue's targets (N = 4 whole run, N = 100).
+--secure adds a "secure" row after each sparse one: the same run on the secure profile
+(mTLS on every link, the router's ACL; docs/security.md), so the cost of TLS is measured in
+the same round, minutes apart at most.
 """
 
 from __future__ import annotations
@@ -25,15 +28,19 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 from swarm.cli.launcher import start_zygote, stop_zygote
 from swarm.config.scenario import load_scenario
+from swarm.transport.security import make_certificates
 from swarm.transport.session import use_zenoh_runtime
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
@@ -61,8 +68,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_router(port: int) -> subprocess.Popen[str]:
-    proc = subprocess.Popen([*SWARM, "router", f"--listen=tcp/127.0.0.1:{port}"],
+def start_router(port: int, secure: list[str] | None = None) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([*SWARM, "router", f"--listen=tcp/127.0.0.1:{port}", *(secure or [])],
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
     proc.stderr.readline()  # type: ignore[union-attr]
     return proc
@@ -157,11 +164,19 @@ def cpu_sample(procs: dict[str, list[int]]) -> dict[str, float]:
 DENSE = ["--set", "controller.r_beta=1000.0"]  # every robot senses every obstacle
 
 
-def bench(n: int, ticks: int, extra: list[str]) -> dict[str, float]:
+def bench(n: int, ticks: int, extra: list[str], certs: Path | None = None) -> dict[str, float]:
     port = free_port()
-    router = start_router(port)
     env = dict(os.environ, SWARM_CONNECT=f"tcp/127.0.0.1:{port}", SWARM_RUN=f"bench{n}",
                OPENBLAS_NUM_THREADS="1")  # fmt: skip
+    env.pop("SWARM_SECURE_DIR", None)
+    agent_args: list[str] = []
+    if certs is not None:  # the secure profile: mTLS, the ACL of this run, ids from certificates
+        router = start_router(port, ["--secure", str(certs), f"--run-id=bench{n}",
+                                     f"--robots={n}"])  # fmt: skip
+        env["SWARM_SECURE_DIR"] = str(certs)
+        agent_args = ["--cert=agent-{i}"]
+    else:
+        router = start_router(port)
     duration = ticks * 0.01
     t0 = time.monotonic()
     world = subprocess.Popen(
@@ -172,7 +187,7 @@ def bench(n: int, ticks: int, extra: list[str]) -> dict[str, float]:
     others = [subprocess.Popen([*SWARM, "coordinator"], env=env, stderr=subprocess.DEVNULL)]
     # the agents as `swarm run` starts them: forked by the launcher's zygote
     devnull = os.open(os.devnull, os.O_WRONLY)
-    zygote = start_zygote([devnull] * n, [], env)
+    zygote = start_zygote([devnull] * n, agent_args, env)
     os.close(devnull)
     agents = zygote.pids
     roles = {"router": [router.pid], "world": [world.pid], "coordinator": [others[0].pid],
@@ -238,6 +253,11 @@ def main() -> None:
                         help="run every row K times, in K interleaved rounds, and summarise "
                         "each row by its median: this machine's speed drifts by 10-20 %% "
                         "within minutes")  # fmt: skip
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="after each sparse row, the same run on the secure profile",
+    )
     args = parser.parse_args()
     if args.repeat < 1:
         parser.error(f"--repeat {args.repeat}: expected at least 1 round")
@@ -252,6 +272,11 @@ def main() -> None:
         (n, "sparse", whole_run if n == 4 and not args.no_full else ticks_for(n), [])
         for n in args.robots
     ]
+    certs = None
+    if args.secure:
+        certs = Path(tempfile.mkdtemp(prefix="bench-certs-"))
+        make_certificates(certs, max(args.robots))
+        rows = [r for row in rows for r in (row, (row[0], "secure", row[2], row[3]))]
     if not args.no_dense:
         rows += [(n, "dense", ticks_for(n), DENSE) for n in (min(args.robots), max(args.robots))]
     rates: dict[tuple[int, str], list[float]] = {(n, case): [] for n, case, _, _ in rows}
@@ -272,7 +297,7 @@ def main() -> None:
         print(f"{'N':>4} {'case':>7} {'ticks':>6} {'ticks/s':>8} {'start-up s':>11} "
               f"{'peak RSS MiB':>13} {'private MiB':>12}", flush=True)  # fmt: skip
         for n, case, ticks, extra in rows:
-            r = bench(n, ticks, extra)
+            r = bench(n, ticks, extra, certs if case == "secure" else None)
             rates[(n, case)].append(r["ticks_per_s"])
             cpu = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_ms_per_tick"].items())
             print(f"{r['n']:>4} {case:>7} {ticks:>6} {r['ticks_per_s']:>8,.0f} "
@@ -291,6 +316,8 @@ def main() -> None:
                 verdict = "met" if statistics.median(values) >= target else "NOT met"
                 line += f"  target >= {target:,.0f}: {verdict} by the median"
             print(line, flush=True)
+    if certs is not None:
+        shutil.rmtree(certs, ignore_errors=True)
 
 
 if __name__ == "__main__":
