@@ -173,6 +173,13 @@ def test_a_disagreeing_id_is_a_usage_error(certs: Path, tmp_path: Path) -> None:
     assert status == 2 and "--id 5 disagrees with the certificate agent-3" in out, out
 
 
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("command", [["router"], ["run", "paper-fig5"]])
+def test_log_denials_needs_the_secure_profile(tmp_path: Path, command: list[str]) -> None:
+    status, out, _ = swarm([*command, "--log-denials"], tmp_path)
+    assert status == 2 and "--log-denials: only with --secure" in out, out
+
+
 # -- refused nodes ---------------------------------------------------------------------------
 
 

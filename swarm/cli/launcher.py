@@ -333,6 +333,8 @@ def main(args: argparse.Namespace) -> int:
     n = scenario.n_robots
     endpoint = args.connect or args.listen or f"tcp/127.0.0.1:{free_port()}"
 
+    if args.log_denials and args.secure is None:
+        raise UserError("--log-denials: only with --secure")
     secure, made = secure_directory(args.secure, n, router=not args.connect)
     env = dict(os.environ)
     env.update({ENV_CONNECT: endpoint, ENV_RUN: run_id, "PYTHONUNBUFFERED": "1"})

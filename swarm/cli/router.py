@@ -59,6 +59,8 @@ def main(args: argparse.Namespace) -> int:
         net = replace(net, listen=(DEFAULT_LISTEN,))
     # never to itself (SWARM_CONNECT, set for a run's every node, names this router)
     net = replace(net, connect=tuple(e for e in net.connect if e not in net.listen))
+    if args.log_denials and net.secure is None:
+        raise UserError("--log-denials: only with --secure DIR")
     acl = None
     listening, profile = list(net.listen), ""
     if net.secure is not None:
