@@ -73,7 +73,9 @@ def run_recorder(
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=RECORDER
+    )
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
     # The viewer's server is up before the recorder joins, so before the run's first tick.

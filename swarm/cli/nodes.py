@@ -16,6 +16,7 @@ from swarm.cli.args import (
     add_net_arguments,
     add_network_arguments,
     add_scenario_arguments,
+    add_secure_argument,
     add_start_timeout,
     add_timing_arguments,
     formatter,
@@ -29,11 +30,22 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
         help="a Zenoh router for the nodes (no zenohd needed)",
         description=(
             "Run a Zenoh router in a Python session; nodes connect to it as clients.\n\n"
-            "examples:\n  swarm router\n  swarm router --listen tcp/0.0.0.0:7447"
+            "examples:\n  swarm router\n  swarm router --listen tcp/0.0.0.0:7447\n"
+            "  swarm router --secure certs --run-id demo --robots 4"
         ),
         formatter_class=formatter,
     )
     add_net_arguments(parser, run=False)
+    parser.add_argument(
+        "--run-id", metavar="ID", help="with --secure: the run the ACL is for (env SWARM_RUN)"
+    )
+    parser.add_argument(
+        "--robots", type=int, metavar="N", help="with --secure: its agents (env SWARM_ROBOTS)"
+    )
+    parser.add_argument(
+        "--log-denials", action="store_true",
+        help="with --secure: log the ACL's decisions (Zenoh TRACE; costs throughput)",
+    )  # fmt: skip
 
     run_with(parser, "swarm.cli.router:main")
 
@@ -77,6 +89,11 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
     )
     parser.add_argument("--id", type=int, metavar="I", help="robot slot to claim")
+    parser.add_argument(
+        "--cert", metavar="NAME",
+        help="with --secure: this robot's certificate (agent-3 or DIR/agent-3.pem), which "
+        "is its id (default agent-<--id>, or the one agent certificate in DIR)",
+    )  # fmt: skip
     add_net_arguments(parser)
     add_start_timeout(parser)
 
@@ -131,7 +148,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "  swarm run paper-fig5\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
-            "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7"
+            "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7\n"
+            "  swarm run paper-fig5 --secure"
         ),
         formatter_class=formatter,
     )
@@ -148,11 +166,46 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--listen", metavar="ENDPOINT",
         help="where the started router listens (tcp/127.0.0.1:<free port>)",
     )  # fmt: skip
+    add_secure_argument(parser, run=True)
+    parser.add_argument(
+        "--log-denials", action="store_true",
+        help="with --secure: the router logs every access the ACL denies (costs throughput)",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
     add_live_argument(parser)
 
     run_with(parser, "swarm.cli.launcher:main")
+
+
+def _add_certs(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "certs",
+        help="make the development CA and every node's certificate (the secure profile)",
+        description=(
+            "Write ca.pem, ca-key.pem and, per node (world, coordinator, recorder, router,\n"
+            "agent-0 ... agent-{N-1}), NAME.pem and NAME-key.pem (mode 0600) into DIR. An\n"
+            "existing CA in DIR is reused, so running it again rotates the node keys.\n"
+            "See docs/security.md.\n\n"
+            "examples:\n  swarm certs certs --robots 4\n"
+            "  swarm certs certs --robots 4 --san router --san 10.0.0.7"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument("dir", metavar="DIR", help="where the files go (made if missing)")
+    parser.add_argument("--robots", type=int, required=True, metavar="N", help="agents")
+    parser.add_argument("--days", type=int, default=90, help="node certificates' lifetime (90)")
+    parser.add_argument(
+        "--san", action="append", default=[], metavar="NAME",
+        help="a DNS name or IP the router is reached by besides loopback; repeatable",
+    )  # fmt: skip
+    parser.add_argument("--new-ca", action="store_true", help="a new CA even if DIR has one")
+    parser.add_argument(
+        "--only", action="append", metavar="CN",
+        help="re-issue only this node's certificate (e.g. agent-3); repeatable",
+    )  # fmt: skip
+
+    run_with(parser, "swarm.cli.certs:main")
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
@@ -213,4 +266,5 @@ NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_record,
     _add_compare,
     _add_healthcheck,
+    _add_certs,
 ]
