@@ -24,7 +24,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     result["latency"] = latency_stats(path)
     if args.json:
         print(json.dumps(result, indent=2))
-    else:
+    elif not args.quiet:
         print("\n".join(summary_lines(result)))
         if run.incomplete_ticks or run.invalid_messages or run.missing:
             print(
@@ -37,6 +37,6 @@ def run_analyze(args: argparse.Namespace) -> int:
         except OSError as exc:
             raise UserError(f"{args.plots}: {exc.strerror or exc}") from None
         # With --json, stdout is exactly the JSON document, so the file list goes to stderr.
-        for file in written:
+        for file in [] if args.quiet else written:
             print(f"plot: {file}", file=sys.stderr if args.json else sys.stdout)
     return 0

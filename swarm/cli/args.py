@@ -105,13 +105,60 @@ def run_id_from_args(args: argparse.Namespace, loaded: LoadedScenario) -> str:
     return run_id
 
 
-def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> None:
+def add_run_id(parser: argparse.ArgumentParser, help: str) -> None:
+    """``--run-id``: the key namespace; ``--run`` is its hidden, older spelling."""
+    parser.add_argument("--run-id", metavar="RUN_ID", help=help)
+    parser.add_argument("--run", dest="run_id", metavar="RUN_ID", help=argparse.SUPPRESS)
+
+
+def add_output(
+    parser: argparse.ArgumentParser, metavar: str, help: str, dest: str = "output"
+) -> None:
+    """``-o/--output``: where a command writes its result."""
+    parser.add_argument("-o", "--output", dest=dest, metavar=metavar, help=help)
+
+
+def add_plots(parser: argparse.ArgumentParser, help: str, metavar: str = "DIR") -> None:
+    """``--plots DIR``: where a command writes its figures."""
+    parser.add_argument("--plots", metavar=metavar, help=help)
+
+
+def add_verbosity(parser: argparse.ArgumentParser) -> None:
+    """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "-q", "--quiet", action="store_true",
+        help="no progress bar and no summary: only errors (and what --json asks for)",
+    )  # fmt: skip
+    group.add_argument(
+        "-v", "--verbose", action="store_true",
+        help="more detail (swarm run: each node's command line, the progress as lines)",
+    )  # fmt: skip
+
+
+def add_lowlatency(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--lowlatency",
+        action="store_true",
+        help="Zenoh's low-latency transport; every node of a run must agree "
+        f"(env {ENV_LOWLATENCY}=1)",
+    )
+
+
+def add_net_arguments(
+    parser: argparse.ArgumentParser, *, run: bool = True, router: bool = False
+) -> None:
     parser.add_argument(
         "--connect",
         action="append",
         metavar="ENDPOINT",
-        help=f"router endpoint, e.g. tcp/HOST:7447 (env {ENV_CONNECT}, comma-separated; "
-        f"default {DEFAULT_ROUTER}); repeatable",
+        help=(
+            "another router to mesh with, e.g. tcp/HOST:7447 (env "
+            f"{ENV_CONNECT}, comma-separated); repeatable"
+            if router
+            else f"router endpoint, e.g. tcp/HOST:7447 (env {ENV_CONNECT}, comma-separated; "
+            f"default {DEFAULT_ROUTER}); repeatable"
+        ),
     )
     parser.add_argument(
         "--listen",
@@ -119,14 +166,9 @@ def add_net_arguments(parser: argparse.ArgumentParser, *, run: bool = True) -> N
         metavar="ENDPOINT",
         help=f"endpoint to listen on (env {ENV_LISTEN}); repeatable",
     )
-    parser.add_argument(
-        "--lowlatency",
-        action="store_true",
-        help="Zenoh's low-latency transport; every node of a run must agree "
-        f"(env {ENV_LOWLATENCY}=1)",
-    )
+    add_lowlatency(parser)
     if run:
-        parser.add_argument("--run", metavar="RUN_ID", help=f"run id (env {ENV_RUN})")
+        add_run_id(parser, f"run id: the key namespace swarm/RUN_ID/** (env {ENV_RUN})")
 
 
 def _split(value: str | None) -> tuple[str, ...]:
@@ -150,9 +192,9 @@ def endpoints_from_args(
 
 
 def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:
-    run = args.run or env.get(ENV_RUN)
+    run = args.run_id or env.get(ENV_RUN)
     if not run:
-        raise UserError(f"no run id: pass --run RUN_ID or set {ENV_RUN}")
+        raise UserError(f"no run id: pass --run-id RUN_ID or set {ENV_RUN}")
     if not valid_run_id(run):
         raise UserError(f"run id {run!r}: use 1-64 characters of [A-Za-z0-9_-]")
     return Keys(run)

@@ -23,6 +23,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from swarm.analysis.summary import summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
-from swarm.transport.endpoints import ENV_CONNECT, ENV_RUN
+from swarm.transport.endpoints import ENV_CONNECT, ENV_LOWLATENCY, ENV_RUN
 from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
@@ -43,6 +44,7 @@ STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to e
 KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
 PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
+TAIL_LINES = 20  # with --quiet, a failed node's last log lines are shown when it exits
 
 
 def free_port() -> int:
@@ -64,6 +66,7 @@ class Node:
     buffer: bytes = b""
     status: int | None = None
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # --quiet hid
 
     @property
     def pid(self) -> int:
@@ -86,6 +89,7 @@ class Launch:
     router_ready: bool = False
     first_tick: int = 0
     zygote: Zygote | None = None
+    quiet: bool = False  # only errors: a node's lines only if it fails
 
     def start(self, node: Node, env: dict[str, str]) -> None:
         node.proc = subprocess.Popen(
@@ -135,7 +139,15 @@ class Launch:
             return
         if node.name == "router" and line.startswith(ROUTER_READY_LINE):
             self.router_ready = True
-        self.say(f"[{node.name}] {line}")
+        if self.quiet:
+            node.tail.append(line)
+        else:
+            self.say(f"[{node.name}] {line}")
+
+    def info(self, text: str) -> None:
+        """A line about the run, which --quiet leaves out."""
+        if not self.quiet:
+            self.say(text)
 
     def _progress(self, tick: int, t: float) -> None:
         if self.started == 0.0:
@@ -309,6 +321,8 @@ def main(args: argparse.Namespace) -> int:
 
     env = dict(os.environ)
     env.update({ENV_CONNECT: endpoint, ENV_RUN: run_id, "PYTHONUNBUFFERED": "1"})
+    if args.lowlatency:  # every node and the router: a run's transports must agree
+        env[ENV_LOWLATENCY] = "1"
     # One BLAS thread per node: N agents on few cores gain nothing from more, and each
     # OpenBLAS thread costs memory.
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -326,7 +340,8 @@ def main(args: argparse.Namespace) -> int:
     timeout = [f"--start-timeout={args.start_timeout!r}"]
 
     launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)
-    launch.progress_lines = not args.no_progress
+    launch.quiet = args.quiet
+    launch.progress_lines = not (args.no_progress or args.quiet)
     stop: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -351,11 +366,14 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("recorder", node_argv("record", f"--output={output}", *timeout)), env)
         launch.start_agents(n, timeout, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
-        launch.say(
+        launch.info(
             f"swarm run: run {run_id} on {endpoint}: {len(launch.nodes)} node processes "
             f"(N={n} agents + {len(launch.nodes) - n}): {names}"
         )
-        show_bar = not args.no_progress and sys.stderr.isatty()
+        if args.verbose:  # each node's command line; the progress as lines, not a bar
+            for node in launch.nodes:
+                launch.say(f"swarm run: {node.name}: {' '.join(node.argv)}")
+        show_bar = not (args.no_progress or args.quiet or args.verbose) and sys.stderr.isatty()
         if show_bar:
             tqdm.monitor_interval = 0  # no monitor thread
             launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
@@ -372,10 +390,12 @@ def main(args: argparse.Namespace) -> int:
     wall = time.monotonic() - started
     failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
     for node in failed:
+        for line in node.tail:  # what it said last, if --quiet kept it back
+            launch.say(f"[{node.name}] {line}")
         launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
     if output.exists():
-        launch.say(f"swarm run: trace {output} ({wall:.1f} s wall)")
-        if not args.no_analysis and not stop:
+        launch.info(f"swarm run: trace {output} ({wall:.1f} s wall)")
+        if not (args.no_analysis or args.quiet) and not stop:
             _analysis(output)
     if stop:
         return EXIT_INTERRUPTED

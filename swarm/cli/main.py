@@ -1,3 +1,4 @@
+# PYTHON_ARGCOMPLETE_OK
 """The ``swarm`` command line.
 
 Each subcommand is a small ``add_*`` function that declares its arguments and a handler;
@@ -12,7 +13,16 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
-from swarm.cli.args import add_network_arguments, add_scenario_arguments, formatter, run_with
+from swarm.cli.args import (
+    add_network_arguments,
+    add_output,
+    add_plots,
+    add_run_id,
+    add_scenario_arguments,
+    add_verbosity,
+    formatter,
+    run_with,
+)
 from swarm.cli.nodes import NODE_COMMANDS
 from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
 from swarm.config.scenario import ScenarioError
@@ -64,8 +74,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
-    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace file (runs/NAME.mcap)")
-    parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
+    add_output(parser, "FILE.mcap", "trace file (runs/NAME.mcap)")
+    add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     run_with(parser, "swarm.cli.simulate:run_simulate")
@@ -93,9 +103,7 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    parser.add_argument(
-        "--plots", metavar="DIR", help="write trajectories.png, size.png, distances.png to DIR"
-    )
+    add_plots(parser, "write trajectories.png, size.png, distances.png to DIR")
 
     run_with(parser, "swarm.cli.analyze:run_analyze")
 
@@ -136,7 +144,10 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--seed", type=int, metavar="S", help="the first seed (network.seed); then S+1, ..."
     )
-    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument(
+        "--mode", choices=("lockstep", "realtime"), default="lockstep",
+        help="the runs' time mode, as swarm run's --mode (lockstep)",
+    )  # fmt: skip
     parser.add_argument("--speed", type=float, help="realtime: sim s per wall s (swarm run's)")
     parser.add_argument(
         "--window",
@@ -145,12 +156,43 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         help="judge the free-space ticks of the last S seconds (100, at most half the run)",
     )
     parser.add_argument("--jobs", type=int, metavar="J", help="parallel runs (CPU count)")
-    parser.add_argument("--out", metavar="DIR", help="keep each point's trace in DIR")
+    add_output(parser, "DIR", "keep each point's trace in DIR", dest="out")
+    parser.add_argument("--out", dest="out", metavar="DIR", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-    parser.add_argument("--plots", metavar="DIR|FILE.png", help="write DIR/sweep.png (or FILE.png)")
+    add_plots(
+        parser, "write DIR/sweep.png; a path ending in .png is the figure itself",
+        metavar="DIR|FILE.png",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     run_with(parser, "swarm.cli.sweep:run_sweep")
+
+
+def _add_completion(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "completion",
+        help="print the shell code that completes swarm's commands and flags",
+        description=(
+            "Print the shell code for tab completion (argcomplete); load it from your shell's\n"
+            "start-up file. The same as `register-python-argcomplete swarm`.\n\n"
+            "examples:\n"
+            '  eval "$(swarm completion bash)"      # in ~/.bashrc\n'
+            "  swarm completion zsh > ~/.zfunc/_swarm"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument(
+        "shell", nargs="?", default="bash", choices=("bash", "zsh", "fish", "tcsh"),
+        help="the shell (bash)",
+    )  # fmt: skip
+
+    def handler(args: argparse.Namespace) -> int:
+        import argcomplete
+
+        print(argcomplete.shellcode(["swarm"], shell=args.shell), end="")
+        return 0
+
+    parser.set_defaults(handler=handler)
 
 
 # The subcommands, in the order `swarm --help` lists them.
@@ -160,7 +202,18 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_analyze,
     _add_sweep,
     _add_distributed,
+    _add_completion,
 )
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as package_version
+
+    try:
+        return package_version("swarm-formation")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -175,14 +228,23 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=formatter,
     )
+    parser.add_argument(
+        "--version", action="version", version=f"swarm {version()}", help="print the version"
+    )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:
         add(sub)
+    for command in sub.choices.values():  # the flags every command shares
+        add_verbosity(command)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions (swarm completion)
+        import argcomplete
+
+        argcomplete.autocomplete(parser)
     args = parser.parse_args(argv)
     if not hasattr(args, "handler"):
         parser.print_help()

@@ -11,8 +11,11 @@ import argparse
 from collections.abc import Callable
 
 from swarm.cli.args import (
+    add_lowlatency,
     add_net_arguments,
     add_network_arguments,
+    add_output,
+    add_run_id,
     add_scenario_arguments,
     add_start_timeout,
     add_timing_arguments,
@@ -31,7 +34,7 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=formatter,
     )
-    add_net_arguments(parser, run=False)
+    add_net_arguments(parser, run=False, router=True)
 
     run_with(parser, "swarm.cli.router:main")
 
@@ -45,7 +48,7 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
             "It serves the run's configuration and robot slots and starts once every\n"
             "agent, the coordinator and the recorder are up.\n\n"
             "examples:\n"
-            "  swarm world paper-fig5 --run demo --connect tcp/HOST:7447\n"
+            "  swarm world paper-fig5 --run-id demo --connect tcp/HOST:7447\n"
             "  SWARM_RUN=demo swarm world paper-fig5 --mode realtime --speed 10"
         ),
         formatter_class=formatter,
@@ -70,7 +73,7 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
         description=(
             "One robot's controller (eqs. 8-24). Without --id it claims a free robot slot\n"
             "from the world, so N identical replicas work.\n\n"
-            "examples:\n  swarm agent --run demo\n  swarm agent --run demo --id 3"
+            "examples:\n  swarm agent --run-id demo\n  swarm agent --run-id demo --id 3"
         ),
         formatter_class=formatter,
     )
@@ -85,7 +88,7 @@ def _add_coordinator(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "coordinator",
         help="computes r_k^alpha from every robot's repulsion (eq. 19)",
-        description="The coordinator (eqs. 19-21).\n\nexample:\n  swarm coordinator --run demo",
+        description="The coordinator (eqs. 19-21).\n\nexample:\n  swarm coordinator --run-id demo",
         formatter_class=formatter,
     )
     add_net_arguments(parser)
@@ -100,11 +103,11 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         help="record a run's messages into an MCAP trace",
         description=(
             "Subscribe to swarm/<run>/** and write the trace (readable by swarm analyze).\n\n"
-            "example:\n  swarm record --run demo -o runs/demo.mcap"
+            "example:\n  swarm record --run-id demo -o runs/demo.mcap"
         ),
         formatter_class=formatter,
     )
-    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
+    add_output(parser, "FILE.mcap", "trace (runs/NAME.mcap)")
     add_net_arguments(parser)
     add_start_timeout(parser)
 
@@ -129,9 +132,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
-    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
+    add_output(parser, "FILE.mcap", "trace (runs/NAME.mcap)")
     add_timing_arguments(parser)
-    parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
+    add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument(
         "--connect", metavar="ENDPOINT",
         help="use this running router instead of starting one",
@@ -140,6 +143,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--listen", metavar="ENDPOINT",
         help="where the started router listens (tcp/127.0.0.1:<free port>)",
     )  # fmt: skip
+    add_lowlatency(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
 
@@ -157,8 +161,8 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=formatter,
     )
-    parser.add_argument("a", metavar="A.mcap")
-    parser.add_argument("b", metavar="B.mcap")
+    parser.add_argument("a", metavar="A.mcap", help="the first trace")
+    parser.add_argument("b", metavar="B.mcap", help="the second trace")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument(
         "--tolerance", type=float, default=0.0, help="deviation that still counts as equal (0)"

@@ -56,7 +56,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     every = scene_every(scenario)
     omit_rk = rk_omitted("lockstep", scenario)
     total = scenario.n_ticks
-    show = not args.no_progress and sys.stderr.isatty()
+    show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     started = time.perf_counter()
     ticks = 0
     try:
@@ -80,6 +80,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
         raise KeyboardInterrupt
     wall = time.perf_counter() - started
+    if args.quiet:
+        return 0
     print(
         f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
         f"({ticks * scenario.sim.dt:.1f} s sim) in {wall:.1f} s wall "

@@ -78,7 +78,7 @@ def _directory(out: str | None) -> Iterator[str]:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"--out {out}: {exc.strerror or exc}") from None
+        raise UserError(f"--output {out}: {exc.strerror or exc}") from None
     yield str(path)
 
 
@@ -129,7 +129,7 @@ def sweep(args: argparse.Namespace) -> dict[str, Any]:
                          args.speed, window)  # fmt: skip
     default_jobs = (os.cpu_count() or 1) if args.mode == "lockstep" else 1
     jobs = min(args.jobs or default_jobs, len(points))
-    show = not args.no_progress and sys.stderr.isatty()
+    show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     with _directory(args.out) as directory:
         try:
             results = _run_all(config, points, directory, jobs, show)
@@ -217,9 +217,10 @@ def run_sweep(args: argparse.Namespace) -> int:
             written = write_sweep_plots(result, args.plots)
         except OSError as exc:
             raise UserError(f"--plots {args.plots}: {exc.strerror or exc}") from None
-        print("plots: " + ", ".join(str(p) for p in written), file=sys.stderr)
+        if not args.quiet:
+            print("plots: " + ", ".join(str(p) for p in written), file=sys.stderr)
     if args.json:
         print(json.dumps(result, indent=2))
-    else:
+    elif not args.quiet:
         print("\n".join(table_lines(result)))
     return 0

@@ -1,0 +1,100 @@
+"""The command line's vocabulary: every shared flag has one spelling, with help, everywhere."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from swarm.cli.main import build_parser, version
+
+Cli = Callable[..., subprocess.CompletedProcess[str]]
+
+# dest -> the one visible spelling it has on every command that takes it
+SHARED = {
+    "run_id": ("--run-id",),
+    "quiet": ("-q", "--quiet"),
+    "verbose": ("-v", "--verbose"),
+    "plots": ("--plots",),
+    "connect": ("--connect",),
+    "listen": ("--listen",),
+    "lowlatency": ("--lowlatency",),
+    "json": ("--json",),
+    "scenario": (),
+}
+HIDDEN_ALIASES = {"--run", "--out"}
+
+
+def _commands() -> Iterator[tuple[str, argparse.ArgumentParser]]:
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    yield from sub.choices.items()
+
+
+def _visible(parser: argparse.ArgumentParser) -> Iterator[argparse.Action]:
+    for action in parser._actions:
+        if action.help != argparse.SUPPRESS and not isinstance(action, argparse._HelpAction):
+            yield action
+
+
+def test_every_flag_of_every_command_has_help() -> None:
+    missing = [
+        f"swarm {name} {'/'.join(a.option_strings) or a.dest}"
+        for name, parser in _commands()
+        for a in _visible(parser)
+        if not (a.help or "").strip()
+    ]
+    assert not missing, missing
+
+
+def test_shared_flags_have_one_spelling_on_every_command() -> None:
+    spellings: dict[str, set[tuple[str, ...]]] = {}
+    by_option: dict[str, set[str]] = {}
+    for name, parser in _commands():
+        dests = set()
+        for a in _visible(parser):
+            spellings.setdefault(a.dest, set()).add(tuple(a.option_strings))
+            dests.add(a.dest)
+            for option in a.option_strings:
+                by_option.setdefault(option, set()).add(a.help or "")
+                assert option not in HIDDEN_ALIASES, (name, option)
+        assert {"quiet", "verbose"} <= dests, name
+        output = [a for a in _visible(parser) if "--output" in a.option_strings]
+        assert all(a.option_strings == ["-o", "--output"] for a in output), name
+    for dest, expected in SHARED.items():
+        assert spellings[dest] == {expected}, (dest, spellings[dest])
+    # -q and -v mean one thing: the same help wherever they appear
+    assert len(by_option["--quiet"]) == 1 and len(by_option["--verbose"]) == 1
+
+
+def test_every_command_runs_with_run_id_and_output_spellings() -> None:
+    parser = build_parser()
+    for argv in (["agent", "--run-id", "demo"], ["agent", "--run", "demo"]):
+        assert parser.parse_args(argv).run_id == "demo"
+    for flag in ("-o", "--output", "--out"):
+        assert parser.parse_args(["sweep", "paper-fig5", flag, "d"]).out == "d"
+    args = parser.parse_args(["run", "paper-fig5", "--lowlatency", "-q"])
+    assert args.lowlatency and args.quiet
+
+
+def test_version(swarm_cli: Cli) -> None:
+    result = swarm_cli("--version")
+    assert result.returncode == 0
+    assert result.stdout.strip() == f"swarm {version()}" and version() != "unknown"
+
+
+def test_completion_prints_shell_code(swarm_cli: Cli) -> None:
+    result = swarm_cli("completion", "bash")
+    assert result.returncode == 0 and "complete" in result.stdout and "swarm" in result.stdout
+
+
+@pytest.mark.timeout(120)
+def test_quiet_run_with_lowlatency_prints_nothing(swarm_cli: Cli, tmp_path: object) -> None:
+    result = swarm_cli(
+        "run", "paper-fig5", "--duration", "0.3", "--lowlatency", "-q", "-o", "q.mcap",
+        timeout=100,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == "" and result.stderr == ""
