@@ -6,6 +6,7 @@ PNGs render with the Agg canvas and no global backend or window state is touched
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -69,62 +70,94 @@ def _extent(run: RunData) -> tuple[float, float, float, float]:
     return float(x0), float(x1), float(y0), float(y1)
 
 
+# The words of docs/trace-format.md, "Vocabulary", shared by the legends and the summary.
+SHRUNK_LABEL = "shrunk ($r_1^\\alpha \\leq r_k^\\alpha < r_0^\\alpha$)"
+SPLIT_LABEL = "split ($r_k^\\alpha < r_1^\\alpha$: links broken by eq. 20)"
+DISCONNECTED_LABEL = "disconnected ($\\alpha$-graph in > 1 component)"
+
+
 def _shade(ax: Axes, analysis: dict[str, Any]) -> None:
     for key, color, label in (
-        ("shrink_intervals", SHRINK_COLOR, "shrunk ($r_1 \\leq r_k < r_0$)"),
-        ("split_intervals", SPLIT_COLOR, "split ($r_k < r_1$)"),
+        ("shrink_intervals", SHRINK_COLOR, SHRUNK_LABEL),
+        ("split_intervals", SPLIT_COLOR, SPLIT_LABEL),
     ):
         for n, (a, b) in enumerate(analysis.get(key, [])):
             ax.axvspan(a, b, color=color, alpha=0.3, lw=0, label=label if n == 0 else None)
-    # The links-broken phase outlasts the split itself: the groups travel apart until they
-    # re-link, so it is drawn as a hatch over the other shading.
+    # Disconnected is not split: a robot not yet linked (paper-fig5's robot 3 until it
+    # joins) disconnects the graph with r_k^alpha untouched, and after a split the groups
+    # travel apart until they re-link; so it is a hatch over the other shading.
     for n, (a, b) in enumerate(analysis.get("disconnected_intervals", [])):
         ax.axvspan(
             a, b, fill=False, hatch="///", edgecolor=BROKEN_COLOR, alpha=0.45, lw=0,
-            label="links broken ($\\alpha$-graph split)" if n == 0 else None,
+            label=DISCONNECTED_LABEL if n == 0 else None,
         )  # fmt: skip
 
 
-def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
+def _robot_colors(n: int) -> np.ndarray:
+    if n <= 10:
+        return colormaps["tab10"](np.arange(n) % 10)
+    return colormaps["viridis"](np.linspace(0, 1, n))
+
+
+def _obstacles(ax: Axes, run: RunData, ticks: list[int], s: int) -> None:
+    """Stationary obstacles once; moving ones where they were at each snapshot (fainter
+    the earlier), with their paths."""
+    r_beta = run.controller["r_beta"]
+    track = run.obstacle_p[::s]
+    moving = bool(np.nanmax(np.ptp(track, axis=0)) > 1e-9) if len(track) else False
+    if moving:
+        for o in range(run.n_obstacles):
+            ax.plot(*track[:, o].T, color="firebrick", lw=0.8, alpha=0.6,
+                    label="obstacle path" if o == 0 else None)  # fmt: skip
+    shown = sorted({0, *ticks}) if moving else [run.n_ticks - 1]
+    for o in range(run.n_obstacles):
+        drawn: list[np.ndarray] = []
+        for n, k in enumerate(shown):
+            centre = run.obstacle_p[k, o]
+            if np.isnan(centre).any():
+                continue
+            if drawn and min(float(np.linalg.norm(centre - d)) for d in drawn) < 0.5:
+                continue  # it has not moved since: drawn already
+            drawn.append(centre)
+            fade = 0.35 + 0.65 * (n + 1) / len(shown)
+            ax.add_patch(Circle(centre, r_beta, color="firebrick", alpha=0.08 * fade, lw=0))
+            ax.add_patch(Circle(centre, r_beta, fill=False, color="firebrick", ls="--", lw=0.8,
+                                alpha=fade))  # fmt: skip
+            label = "obstacle, its $r^\\beta$ circle" if o == 0 and n == 0 else None
+            ax.plot(*centre, "X", color="firebrick", ms=9, alpha=fade, label=label)
+    if moving:
+        ax.plot([], [], " ", label="(obstacles drawn at each snapshot)")
+
+
+def _trajectories(run: RunData, analysis: dict[str, Any]) -> Figure:
     ctrl = run.controller
     x0, x1, y0, y1 = _extent(run)
     aspect = (y1 - y0) / max(x1 - x0, 1e-9)
-    fig = Figure(figsize=(10, float(np.clip(10 * aspect, 3.5, 10)) + 1.0))
+    fig = Figure(figsize=(10, float(np.clip(10 * aspect, 2.4, 10)) + 1.6), layout="constrained")
     ax = fig.subplots()
     s = _stride(run.n_ticks)
-    colors = colormaps["tab10" if run.n_robots <= 10 else "viridis"](
-        np.linspace(0, 1, run.n_robots) if run.n_robots > 10 else np.arange(run.n_robots) % 10
-    )
+    colors = _robot_colors(run.n_robots)
     paths = np.transpose(run.p[::s], (1, 0, 2))  # (N, T', 2)
     # An (N, T', 2) array is a sequence of N lines, but the stub asks for a Sequence.
     ax.add_collection(
         LineCollection(paths, colors=colors, linewidths=0.9, alpha=0.8)  # type: ignore[arg-type]
     )
+    if run.n_robots <= 10:  # the robot key: which colour is which robot
+        for i, color in enumerate(colors):
+            ax.plot([], [], "-o", color=color, ms=4, lw=1.5, label=f"robot {i}")
+    else:
+        ax.plot([], [], "-", color=colors[run.n_robots // 2], lw=1.5,
+                label=f"robots 0-{run.n_robots - 1} (colour: index)")  # fmt: skip
     ax.plot(*run.target_p[::s].T, "--", color="green", lw=1.4, label="target path")
     ax.plot(*run.target_p[-1], "*", color="green", ms=14, label="target (end)")
-    ax.add_patch(Circle(run.target_p[-1], ctrl["r_tau"], fill=False, ls=":", color="green", lw=1.0))
+    ax.add_patch(Circle(run.target_p[-1], ctrl["r_tau"], fill=False, ls=":", color="green",
+                        lw=1.0, label="target reached within $r^\\tau$"))  # fmt: skip
+    snapshots = _snapshot_ticks(run, analysis)
     if run.n_obstacles:
-        obstacles = run.obstacle_p[::s]
-        moving = np.nanmax(np.ptp(obstacles, axis=0)) > 1e-9
-        if moving:
-            for o in range(run.n_obstacles):
-                ax.plot(*obstacles[:, o].T, color="firebrick", lw=0.8, alpha=0.6)
-        last = run.obstacle_p[-1]
-        for o, centre in enumerate(last):
-            ax.add_patch(Circle(centre, ctrl["r_beta"], color="firebrick", alpha=0.08, lw=0))
-            ax.add_patch(
-                Circle(centre, ctrl["r_beta"], fill=False, color="firebrick", ls="--", lw=0.8)
-            )
-            ax.plot(
-                *centre,
-                "X",
-                color="firebrick",
-                ms=9,
-                label="obstacle, $r^\\beta$" if o == 0 else None,
-            )
+        _obstacles(ax, run, snapshots, s)
     crowded = run.n_robots > 20
     link_width, dot = (0.4, 8) if crowded else (1.1, 22)
-    for k in _snapshot_ticks(run, analysis):
+    for k in snapshots:
         p = run.p[k]
         pairs = neighbour_pairs(p, float(run.r_alpha[k]))
         if len(pairs):
@@ -140,9 +173,9 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
             textcoords="offset points",
             fontsize=8,
         )
-    ax.plot([], [], "-o", color="black", ms=4, lw=1.1, label="formation ($\\alpha$-links)")
+    ax.plot([], [], "-o", color="black", ms=4, lw=1.1, label="snapshot: $\\alpha$-links")
     if not crowded:
-        ax.plot(*run.p[0].T, "o", mfc="none", mec="gray", ms=9, label="start")
+        ax.plot(*run.p[0].T, "o", mfc="none", mec="gray", ms=9, zorder=4, label="start")
     pad = 0.04 * max(x1 - x0, y1 - y0)
     ax.set_xlim(x0 - pad, x1 + pad)
     ax.set_ylim(y0 - pad, y1 + pad)
@@ -151,14 +184,15 @@ def _trajectories(run: RunData, analysis: dict[str, Any], path: Path) -> Path:
     ax.set_ylabel("y (m)")
     ax.set_title(f"{analysis.get('scenario') or 'run'}: trajectories")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8, framealpha=0.9)
-    return _save(fig, path)
+    # Below the axes: it hides no start point and leaves the map its whole width.
+    fig.legend(loc="outside lower center", ncol=5, fontsize=8, frameon=False)
+    return fig
 
 
 def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int]:
     """A figure for one quantity over sim time: the shrink/split shading, the run's time
     span, its axis labels; and the tick stride that keeps the lines light."""
-    fig = Figure(figsize=(9, 4.5))
+    fig = Figure(figsize=(9, 4.5), layout="constrained")
     ax = fig.subplots()
     _shade(ax, analysis)
     ax.set_xlim(run.t[0], run.t[-1])
@@ -168,7 +202,7 @@ def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int
     return fig, ax, _stride(run.n_ticks)
 
 
-def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
+def _size(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Figure:
     ctrl = run.controller
     fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.mean_link_distance[::s], color="tab:blue", lw=1.2,
@@ -176,18 +210,22 @@ def _size(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path
     ax.plot(run.t[::s], run.r_k[::s], color="black", lw=1.2, ls="--", label="$r_k^\\alpha$")
     ax.axhline(ctrl["r0_alpha"], color="gray", lw=0.8, ls=":", label="$r_0^\\alpha$, $r_1^\\alpha$")
     ax.axhline(ctrl["r1_alpha"], color="gray", lw=0.8, ls=":")
-    formed = analysis.get("formation_time_s")
+    settled = analysis.get("formation_time_s")
+    if settled is not None:
+        ax.axvline(settled, color="tab:green", lw=0.9, ls="--",
+                   label=f"links settled ({settled:.0f} s)")  # fmt: skip
+    formed = analysis.get("connected_formation_time_s")
     if formed is not None:
-        ax.axvline(formed, color="tab:green", lw=0.9, label=f"formation ({formed:.0f} s)")
+        ax.axvline(formed, color="tab:green", lw=1.2, label=f"formation ({formed:.0f} s)")
     low = min(ctrl["r1_alpha"], float(np.nanmin(run.r_k))) * 0.8
     high = ctrl["r0_alpha"] * 1.5
     ax.set_ylim(max(0.0, low), high)
     ax.set_title(f"{analysis.get('scenario') or 'run'}: swarm size")
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
-    return _save(fig, path)
+    return fig
 
 
-def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries, path: Path) -> Path:
+def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Figure:
     ctrl = run.controller
     fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.min_robot_distance[::s], color="tab:blue", lw=1.2,
@@ -207,23 +245,54 @@ def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries, path:
         f" ({analysis.get('collisions', 0)} collisions)"
     )
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
-    return _save(fig, path)
+    return fig
 
 
-def _save(fig: Figure, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+@dataclass(frozen=True)
+class PlotStyle:
+    """How the figures are written: ``--format`` and ``--no-title``."""
+
+    format: str = "png"  # png, pdf or svg
+    title: bool = True
+
+
+FORMATS = ("png", "pdf", "svg")
+DEFAULT_STYLE = PlotStyle()
+
+
+def figures(run: RunData, analysis: dict[str, Any]) -> dict[str, Figure]:
+    """The run's figures by name: trajectories, size, distances."""
+    series = tick_series(run, float(analysis.get("collision_radius", 0.0)))
+    return {
+        "trajectories": _trajectories(run, analysis),
+        "size": _size(run, analysis, series),
+        "distances": _distances(run, analysis, series),
+    }
+
+
+def legend_labels(fig: Figure) -> list[str]:
+    """Every legend entry of a figure (its axes' legends and its own)."""
+    legends = [ax.get_legend() for ax in fig.axes] + list(fig.legends)
+    return [t.get_text() for legend in legends if legend is not None for t in legend.texts]
+
+
+def save(fig: Figure, path: Path, style: PlotStyle) -> Path:
+    if not style.title:
+        for ax in fig.axes:
+            ax.set_title("")
+    fig.savefig(path, dpi=DPI, bbox_inches="tight", pad_inches=0.08)
     return path
 
 
-def write_plots(run: RunData, analysis: dict[str, Any], directory: str | Path) -> list[Path]:
-    """Write trajectories.png, size.png and distances.png into ``directory``."""
+def write_plots(
+    run: RunData, analysis: dict[str, Any], directory: str | Path, style: PlotStyle = DEFAULT_STYLE
+) -> list[Path]:
+    """Write trajectories, size and distances (.png, .pdf or .svg) into ``directory``."""
+    if style.format not in FORMATS:
+        raise ValueError(f"format {style.format!r}: expected one of {', '.join(FORMATS)}")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    radius = float(analysis.get("collision_radius", 0.0))
-    series = tick_series(run, radius)
     return [
-        _trajectories(run, analysis, directory / "trajectories.png"),
-        _size(run, analysis, series, directory / "size.png"),
-        _distances(run, analysis, series, directory / "distances.png"),
+        save(fig, directory / f"{name}.{style.format}", style)
+        for name, fig in figures(run, analysis).items()
     ]

@@ -1,4 +1,10 @@
-"""The short human summary of a run's metrics (``swarm analyze``, ``simulate``, ``run``)."""
+"""The short human summary of a run's metrics (``swarm analyze``, ``simulate``, ``run``).
+
+Its words are docs/trace-format.md's "Vocabulary", which the plots' legends use too:
+*formation* is every robot linked (links settled within 5 %), *disconnected* is an
+alpha-graph of more than one component, *split* is r_k^alpha < r_1^alpha (eq. 20 breaks the
+links).
+"""
 
 from __future__ import annotations
 
@@ -22,14 +28,15 @@ def summary_lines(a: dict[str, Any]) -> list[str]:
     return [
         f"run {a['run_id']} ({a['scenario']}): {a['robots']} robots, {a['obstacles']} obstacles,"
         f" {a['ticks']} ticks, {a['duration_s']:.1f} s",
-        f"  formation reached     {_s(a['formation_time_s'])}"
-        f" (every robot linked {_s(a['connected_formation_time_s'])};"
+        f"  formation             {_s(a['connected_formation_time_s'])}"
+        f" (every robot linked; links settled {_s(a['formation_time_s'])},"
         f" first obstacle sensed {_s(a['first_obstacle_sensed_s'])})",
         f"  formation rmse        {_m(a['formation_rmse'])}",
         f"  r_k^alpha min         {_m(a['rk_min'])} (final {_m(a['final_rk'])})",
         f"  shrunk                {_spans(a['shrink_intervals'])}",
-        f"  split                 {_spans(a['split_intervals'])}",
-        f"  components            max {a['max_components']}, final {a['final_components']}",
+        f"  split                 {_spans(a['split_intervals'])} (r_k^alpha < r_1^alpha)",
+        f"  disconnected          {_spans(a.get('disconnected_intervals', []))}"
+        f" (components: max {a['max_components']}, final {a['final_components']})",
         f"  min robot distance    {_m(a['min_robot_distance'])}"
         f" at {_s(a['min_robot_distance_time_s'])}",
         f"  min obstacle distance {_m(a['min_obstacle_distance'])}"

@@ -13,6 +13,8 @@ from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from swarm.analysis.plots import DEFAULT_STYLE, FORMATS, PlotStyle, save
+
 DPI = 130
 PANELS = (
     ("oscillation_m", "oscillation (m): std of linked pair distances, final window"),
@@ -21,6 +23,30 @@ PANELS = (
     ("time_to_target_s", "time to target (s)"),
 )
 FAIL_MARKERS = {"oscillates": "s", "split": "D", "collides": "X"}
+# Below this spread relative to its top, a metric's axis starts at 0: a 0.03966-0.03971 m
+# RMSE is one value, and a zoomed axis would draw its float noise as a trend.
+FLAT = 0.2
+
+
+def _honest_span(ax: Axes) -> None:
+    hi = ax.get_ylim()[1]
+    data = [y for line in ax.get_lines() for y in np.atleast_1d(line.get_ydata())]
+    values = np.array([y for y in data if np.isfinite(y)], dtype=float)
+    if len(values) and values.min() >= 0 and values.max() > 0:
+        top = float(values.max())
+        if top - float(values.min()) < FLAT * top:
+            ax.set_ylim(0.0, max(hi, top * 1.25))
+
+
+def _panels(points: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """The panels with something to show: no empty time-to-target panel when no run
+    reached the target."""
+    return [
+        (metric, title)
+        for metric, title in PANELS
+        if metric in ("oscillation_m", "min_robot_distance")
+        or any(p[metric] is not None for p in points)
+    ]
 
 
 def _x(result: dict[str, Any]) -> tuple[str, str]:
@@ -50,19 +76,24 @@ def _marks(ax: Axes, result: dict[str, Any], key: str) -> None:
                    label=f"measured {meas['seconds']:.4f} s")  # fmt: skip
 
 
-def write_sweep_plots(result: dict[str, Any], where: str | Path) -> list[Path]:
-    """Write the four panels against the swept quantity: to ``where`` if it names a .png
-    file, else to ``where/sweep.png``."""
+def write_sweep_plots(
+    result: dict[str, Any], where: str | Path, style: PlotStyle = DEFAULT_STYLE
+) -> list[Path]:
+    """Write the panels against the swept quantity: to ``where`` if it names a .png, .pdf or
+    .svg file, else to ``where/sweep.FORMAT``."""
     where = Path(where)
-    path = where if where.suffix == ".png" else where / "sweep.png"
+    named = where.suffix.lstrip(".") in FORMATS
+    path = where if named else where / f"sweep.{style.format}"
     path.parent.mkdir(parents=True, exist_ok=True)
     key, label = _x(result)
     points = result["points"]
+    panels = _panels(points)
     series = sorted({p["loss"] for p in points}) if key != "loss" else [None]
     colors = colormaps["viridis"](np.linspace(0.0, 0.85, max(len(series), 1)))
-    fig = Figure(figsize=(10, 7))
-    axes = fig.subplots(2, 2, sharex=True).ravel()
-    for ax, (metric, title) in zip(axes, PANELS, strict=True):
+    rows, cols = (2, 2) if len(panels) == 4 else (1, len(panels))
+    fig = Figure(figsize=(10, 7) if rows == 2 else (4.0 * cols, 4.2), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, sharex=True)).ravel()
+    for ax, (metric, title) in zip(axes, panels, strict=True):
         for color, loss in zip(colors, series, strict=True):
             mine = [p for p in points if loss is None or p["loss"] == loss]
             xs = sorted({p[key] for p in mine})
@@ -80,30 +111,32 @@ def write_sweep_plots(result: dict[str, Any], where: str | Path) -> list[Path]:
                 marker = FAIL_MARKERS.get(p["verdict"], "o")
                 ax.plot(p[key] * scale, p[metric], marker, color=color, ms=5, mfc=fill)
         if metric == "oscillation_m" and points:
-            ax.axhline(points[0]["oscillation_limit_m"], color="grey", lw=0.8,
+            ax.axhline(points[0]["oscillation_limit_m"], color="tab:orange", lw=1.0, ls="--",
                        label="oscillation limit")  # fmt: skip
             ax.set_yscale("symlog", linthresh=1e-2)
             ax.set_ylim(bottom=0.0)
         if metric == "min_robot_distance" and points:
-            ax.axhline(points[0]["collision_radius"], color="grey", lw=0.8,
+            ax.axhline(points[0]["collision_radius"], color="tab:red", lw=1.0, ls=":",
                        label="collision radius")  # fmt: skip
+        if metric in ("formation_rmse", "time_to_target_s"):
+            _honest_span(ax)
         _marks(ax, result, key)
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
-    for ax in axes[2:]:
+    for ax in axes[len(axes) - cols :]:
         ax.set_xlabel(label)
     handles, labels = axes[0].get_legend_handles_labels()
     for handle, text in zip(*axes[1].get_legend_handles_labels(), strict=True):
         if text == "collision radius":
             handles.append(handle)
             labels.append(text)
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(
         f"{result['scenario']} sweep ({result['mode']}, {result['duration_s']:g} s"
         f"{', compensated' if result['compensate'] else ''}); "
         "filled: failed (square oscillates, diamond split, X collides)",
         fontsize=10,
     )
-    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
-    fig.savefig(path, dpi=DPI)
-    return [path]
+    if not style.title:
+        fig.suptitle("")
+    return [save(fig, path, style)]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
-from swarm.analysis.plots import write_plots
+from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import summary_lines
 from swarm.config.errors import UserError
 from swarm.trace.reader import read_run
@@ -33,7 +33,8 @@ def run_analyze(args: argparse.Namespace) -> int:
             )
     if args.plots:
         try:
-            written = write_plots(run, result, Path(args.plots))
+            style = PlotStyle(args.format, not args.no_title)
+            written = write_plots(run, result, Path(args.plots), style)
         except OSError as exc:
             raise UserError(f"{args.plots}: {exc.strerror or exc}") from None
         # With --json, stdout is exactly the JSON document, so the file list goes to stderr.

@@ -123,6 +123,17 @@ def add_plots(parser: argparse.ArgumentParser, help: str, metavar: str = "DIR") 
     parser.add_argument("--plots", metavar=metavar, help=help)
 
 
+def add_figure_style(parser: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--no-title``: how ``--plots`` writes the figures."""
+    parser.add_argument(
+        "--format", choices=("png", "pdf", "svg"), default="png",
+        help="the figures' file format (png)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-title", action="store_true", help="figures without titles (for a caption)"
+    )
+
+
 def add_verbosity(parser: argparse.ArgumentParser) -> None:
     """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them)."""
     group = parser.add_mutually_exclusive_group()

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from swarm.cli.args import (
+    add_figure_style,
     add_network_arguments,
     add_output,
     add_plots,
@@ -103,7 +104,8 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    add_plots(parser, "write trajectories.png, size.png, distances.png to DIR")
+    add_plots(parser, "write trajectories, size and distances (.png, or --format) to DIR")
+    add_figure_style(parser)
 
     run_with(parser, "swarm.cli.analyze:run_analyze")
 
@@ -160,9 +162,10 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", dest="out", metavar="DIR", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     add_plots(
-        parser, "write DIR/sweep.png; a path ending in .png is the figure itself",
-        metavar="DIR|FILE.png",
+        parser, "write DIR/sweep.png (or --format); a path ending in .png, .pdf or .svg is "
+        "the figure itself", metavar="DIR|FILE.png",
     )  # fmt: skip
+    add_figure_style(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     run_with(parser, "swarm.cli.sweep:run_sweep")

@@ -20,6 +20,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from swarm.analysis.plots import PlotStyle
 from swarm.analysis.sweep import (
     DelayAxis,
     GridPoint,
@@ -214,7 +215,8 @@ def run_sweep(args: argparse.Namespace) -> int:
     result = sweep(args)
     if args.plots:
         try:
-            written = write_sweep_plots(result, args.plots)
+            style = PlotStyle(args.format, not args.no_title)
+            written = write_sweep_plots(result, args.plots, style)
         except OSError as exc:
             raise UserError(f"--plots {args.plots}: {exc.strerror or exc}") from None
         if not args.quiet:
