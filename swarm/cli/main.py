@@ -40,12 +40,21 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "scenarios",
         help="list the built-in scenarios",
-        description="List the built-in scenarios, one line each.\n\nexample:\n  swarm scenarios",
+        description=(
+            "List the built-in scenarios, one line each, or print one's TOML (a start for\n"
+            "your own; every key: docs/scenarios.md).\n\n"
+            "examples:\n  swarm scenarios\n  swarm scenarios --show paper-fig5 > my.toml"
+        ),
         formatter_class=formatter,
     )
+    parser.add_argument("--show", metavar="NAME", help="print the built-in scenario NAME's TOML")
 
     def handler(args: argparse.Namespace) -> int:
-        from swarm.config.scenario import builtin_names, load_scenario
+        from swarm.config.scenario import builtin_names, builtin_text, load_scenario
+
+        if args.show is not None:
+            print(builtin_text(args.show), end="")
+            return 0
 
         for name in builtin_names():
             scenario = load_scenario(name).scenario

@@ -31,6 +31,12 @@ NonNegative = Annotated[float, Strict(), Field(ge=0.0, allow_inf_nan=False)]
 Positive = Annotated[float, Strict(), Field(gt=0.0, allow_inf_nan=False)]
 
 
+def doc(default: Any, unit: str, text: str) -> Any:
+    """A field's default with its unit and meaning: docs/scenarios.md's reference is
+    generated from them (swarm/config/scenario_doc.py)."""
+    return Field(default, description=text, json_schema_extra={"unit": unit})
+
+
 class ScenarioError(Exception):
     """A scenario that cannot be used; str() is the one-line message for the user."""
 
@@ -44,14 +50,16 @@ class _Strict(BaseModel):
 
 
 class Meta(_Strict):
-    name: str = "unnamed"
-    description: str = ""
+    name: str = doc("unnamed", "", "the run's name: trace file and run id default to it")
+    description: str = doc("", "", "one line for `swarm scenarios`")
 
 
 class Sim(_Strict):
-    dt: Positive = 0.01
-    duration: Positive = 600.0
-    integrator: Literal["zoh", "semi_implicit_euler", "explicit_euler"] = "zoh"
+    dt: Positive = doc(0.01, "s", "time step of eq. 1 and of every node's tick")
+    duration: Positive = doc(600.0, "s", "simulated time; the run has duration / dt ticks")
+    integrator: Literal["zoh", "semi_implicit_euler", "explicit_euler"] = doc(
+        "zoh", "", "eq. 1's integration: the exact zero-order hold, or an Euler scheme"
+    )
 
     @model_validator(mode="after")
     def _countable(self) -> Sim:
@@ -63,21 +71,27 @@ class Sim(_Strict):
 class Controller(_Strict):
     """Table I (decimal commas read as points) plus what the paper omits."""
 
-    r1_alpha: Positive = 10.0
-    r0_alpha: Positive = 20.0
-    k_iv_j: NonNegative = 1.0
-    k_ip_1j: Positive = 50.0
-    k_ip_2j: Positive = 1.2
-    r_beta: Positive = 30.0
-    k_ip_o: NonNegative = 100.0
-    k_ip_delta: NonNegative = 1.0
-    r_tau: Positive = 50.0
-    k_ip_t: NonNegative = 1.6
-    k_iv_t: NonNegative = 0.9
+    r1_alpha: Positive = doc(10.0, "m", "r_1^alpha: below it (eq. 20) the links break: split")
+    r0_alpha: Positive = doc(20.0, "m", "r_0^alpha: the desired neighbour distance in free space")
+    k_iv_j: NonNegative = doc(1.0, "", "k_iv^j: velocity consensus gain between neighbours")
+    k_ip_1j: Positive = doc(50.0, "", "k_ip^1j: the neighbour potential's first gain (eq. 17)")
+    k_ip_2j: Positive = doc(1.2, "", "k_ip^2j: the neighbour potential's second gain (eq. 17)")
+    r_beta: Positive = doc(30.0, "m", "r^beta: obstacle sensing range")
+    k_ip_o: NonNegative = doc(100.0, "", "k_ip^o: obstacle repulsion gain (eq. 12)")
+    k_ip_delta: NonNegative = doc(1.0, "", "k_delta: eq. 12's linear term k_delta (r^beta - d)")
+    r_tau: Positive = doc(
+        50.0, "m", "r^tau: target radius; the analysis counts the target reached within it"
+    )
+    k_ip_t: NonNegative = doc(1.6, "", "k_ip^t: target position gain (eq. 24)")
+    k_iv_t: NonNegative = doc(0.9, "", "k_iv^t: target velocity gain (eq. 24)")
     # Not in the paper: see docs/model.md.
-    k_iv_o: NonNegative = 1.0
-    c: NonNegative = 1.0
-    target_gain: Literal["scaled", "literal"] = "scaled"
+    k_iv_o: NonNegative = doc(
+        1.0, "", "k_iv^o: obstacle velocity damping (eq. 9; not in the paper)"
+    )
+    c: NonNegative = doc(1.0, "", "c of eq. 19's mean repulsion (not in the paper)")
+    target_gain: Literal["scaled", "literal"] = doc(
+        "scaled", "", "eq. 24's k_t: k_ip^t r_0/r_k (scaled) or k_ip^t/r_k as printed (literal)"
+    )
 
     @model_validator(mode="after")
     def _ranges_ordered(self) -> Controller:
@@ -89,9 +103,12 @@ class Controller(_Strict):
 
 
 class Robots(_Strict):
-    mass: Positive = 1.0
-    positions: list[Vec2]
-    velocities: list[Vec2] | None = None
+    mass: Positive = doc(1.0, "kg", "every robot's mass m (eq. 1)")
+    positions: list[Vec2] = Field(
+        description="[[x, y], ...]: one start position per robot, at least 2",
+        json_schema_extra={"unit": "m"},
+    )
+    velocities: list[Vec2] | None = doc(None, "m/s", "[[vx, vy], ...] start velocities (0)")
 
     @model_validator(mode="after")
     def _shapes(self) -> Robots:
@@ -111,9 +128,11 @@ class Mover(_Strict):
     first waypoint before its time, moves piecewise linearly, and stops at the last one.
     """
 
-    position: Vec2 | None = None
-    velocity: Vec2 = (0.0, 0.0)
-    waypoints: list[Waypoint] | None = None
+    position: Vec2 | None = doc(None, "m", "[x, y] at t = 0 (or give waypoints)")
+    velocity: Vec2 = doc((0.0, 0.0), "m/s", "[vx, vy], constant")
+    waypoints: list[Waypoint] | None = doc(
+        None, "s, m", "[[t, x, y], ...]: t strictly increasing, at least 2 rows"
+    )
 
     @model_validator(mode="after")
     def _one_motion(self) -> Mover:
@@ -134,12 +153,14 @@ class Mover(_Strict):
 class World(_Strict):
     # Robots and obstacles are points in the paper; this is the distance below which the
     # analysis counts a collision and below which a start position is refused.
-    collision_radius: NonNegative = 1.0
+    collision_radius: NonNegative = doc(
+        1.0, "m", "closer than this is a collision (analysis) and a refused start"
+    )
 
 
 class Trace(_Strict):
     # Period of the foxglove.SceneUpdate channel; the data channels carry every tick.
-    scene_period: Positive = 0.5
+    scene_period: Positive = doc(0.5, "s", "period of the trace's foxglove.SceneUpdate channel")
 
 
 class Network(BaseModel):
@@ -153,8 +174,12 @@ class Network(BaseModel):
     # Link keys are not fixed names ("state@3"), so they are extras, each checked below.
     model_config = ConfigDict(extra="allow", frozen=True)
 
-    seed: Annotated[int, Strict(), Field(ge=0, lt=2**64)] = 0
-    compensate: Annotated[bool, Strict()] = False
+    seed: Annotated[int, Strict(), Field(ge=0, lt=2**64)] = doc(
+        0, "", "seed of the channel model's draws"
+    )
+    compensate: Annotated[bool, Strict()] = doc(
+        False, "", "agents predict stale neighbour states forward (docs/latency.md)"
+    )
 
     @model_validator(mode="after")
     def _links_parse(self) -> Network:
@@ -248,6 +273,14 @@ def builtin_names() -> list[str]:
     return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
 
 
+def builtin_text(name: str) -> str:
+    """A built-in scenario's TOML, as shipped; ScenarioError if there is no such built-in."""
+    if name not in builtin_names():
+        known = ", ".join(builtin_names())
+        raise ScenarioError(name, "scenario", f"no such built-in (built-ins: {known})")
+    return (resources.files(BUILTIN_PACKAGE) / f"{name}.toml").read_text(encoding="utf-8")
+
+
 def _read_source(name_or_path: str) -> tuple[str, str]:
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
@@ -256,8 +289,7 @@ def _read_source(name_or_path: str) -> tuple[str, str]:
         except OSError as exc:
             raise ScenarioError(str(path), "file", exc.strerror or str(exc)) from None
     if name_or_path in builtin_names():
-        res = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
-        return name_or_path, res.read_text(encoding="utf-8")
+        return name_or_path, builtin_text(name_or_path)
     known = ", ".join(builtin_names())
     raise ScenarioError(name_or_path, "scenario", f"no such file or built-in (built-ins: {known})")
 
