@@ -15,12 +15,9 @@ from tqdm import tqdm
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
-from swarm.channel.model import rk_omitted
 from swarm.cli.args import run_id_from_args, scenario_from_args
 from swarm.config.errors import UserError
-from swarm.sim.reference import simulate
-from swarm.sim.tracing import scene_every, write_reference_tick
-from swarm.trace.writer import TraceWriter, network_metadata
+from swarm.sim.record import reference_trace
 from swarm.wire.keys import Keys
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
@@ -53,28 +50,24 @@ def run_simulate(args: argparse.Namespace) -> int:
     scenario = loaded.scenario
     keys = Keys(run_id_from_args(args, loaded))
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
-    every = scene_every(scenario)
-    omit_rk = rk_omitted("lockstep", scenario)
     total = scenario.n_ticks
     show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     started = time.perf_counter()
-    ticks = 0
-    try:
-        writer = TraceWriter(
-            output, keys, loaded, producer="swarm simulate", extra_metadata=network_metadata(loaded)
-        )
-    except OSError as exc:
-        raise UserError(f"{output}: {exc.strerror or exc}") from None
     with (
         _stop_between_ticks() as stop,
-        writer,
         tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
     ):
-        for record in simulate(scenario, should_stop=stop.is_set):
-            write_reference_tick(writer, record, scenario, every, omit_rk)
-            ticks += 1
+
+        def on_tick(ticks: int) -> None:
             if ticks % PROGRESS_EVERY == 0:
                 bar.update(PROGRESS_EVERY)
+
+        try:
+            ticks = reference_trace(
+                loaded, output, keys.run, on_tick=on_tick, should_stop=stop.is_set
+            )
+        except OSError as exc:
+            raise UserError(f"{output}: {exc.strerror or exc}") from None
         bar.update(ticks % PROGRESS_EVERY)
     if stop.is_set():
         print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
