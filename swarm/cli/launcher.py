@@ -32,10 +32,12 @@ from tqdm import tqdm
 
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
 from swarm.analysis.metrics import analyze
+from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
+from swarm.trace.reader import read_run
 from swarm.transport.endpoints import ENV_CONNECT, ENV_LOWLATENCY, ENV_RUN
 from world.node import PROGRESS_TAG
 
@@ -395,8 +397,8 @@ def main(args: argparse.Namespace) -> int:
         launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
     if output.exists():
         launch.info(f"swarm run: trace {output} ({wall:.1f} s wall)")
-        if not (args.no_analysis or args.quiet) and not stop:
-            _analysis(output)
+        if not stop and (args.plots or not (args.no_analysis or args.quiet)):
+            _analysis(output, args, launch)
     if stop:
         return EXIT_INTERRUPTED
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
@@ -439,9 +441,18 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
 
-def _analysis(trace: Path) -> None:
+def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
+    """The summary (unless --no-analysis or --quiet) and, with --plots, the figures: one
+    reading of the trace for both."""
     try:
-        print("\n".join(summary_lines(analyze(trace))))
+        run = read_run(trace, commands=False)
+        result = analyze(run)
+        if not (args.no_analysis or args.quiet):
+            print("\n".join(summary_lines(result)), flush=True)
+        if args.plots:
+            style = PlotStyle(args.format, not args.no_title)
+            for path in write_plots(run, result, Path(args.plots), style):
+                launch.info(f"swarm run: plot {path}")
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
 

@@ -11,10 +11,12 @@ import argparse
 from collections.abc import Callable
 
 from swarm.cli.args import (
+    add_figure_style,
     add_lowlatency,
     add_net_arguments,
     add_network_arguments,
     add_output,
+    add_plots,
     add_run_id,
     add_scenario_arguments,
     add_start_timeout,
@@ -124,6 +126,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "log lines, and ends with the analysis summary.\n\n"
             "examples:\n"
             "  swarm run paper-fig5\n"
+            "  swarm run paper-fig5 --plots runs/paper-fig5-plots\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
             "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7"
@@ -146,6 +149,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     add_lowlatency(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
+    add_plots(parser, "analyse the trace and write its figures (as swarm analyze --plots) to DIR")
+    add_figure_style(parser)
 
     run_with(parser, "swarm.cli.launcher:main")
 
