@@ -166,7 +166,7 @@ def bench(n: int, ticks: int, extra: list[str]) -> dict[str, float]:
     t0 = time.monotonic()
     world = subprocess.Popen(
         [*SWARM, "world", "paper-fig5", "--robots", str(n), f"--duration={duration}",
-         "--no-recorder", "--start-timeout=120", *extra],
+         "--no-recorder", "--progress-lines", "--start-timeout=120", *extra],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     others = [subprocess.Popen([*SWARM, "coordinator"], env=env, stderr=subprocess.DEVNULL)]

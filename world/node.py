@@ -59,6 +59,7 @@ WIRING = Wiring(
 RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
+INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
 
 
 @dataclass
@@ -289,7 +290,7 @@ class World(Logic):
         return []
 
     def on_stop(self) -> list[Out]:
-        return self.end(False, "interrupted")
+        return self.end(False, INTERRUPTED)
 
     def progress(self, now: float) -> None:
         if now >= self._next_progress:
@@ -330,6 +331,10 @@ class StartBarrier(Logic):
         raise NodeFailure(f"start barrier timed out after {self.timeout:g} s; missing: {missing}")
 
 
+def _dropped(_event: Inbound) -> list[Out]:
+    return []
+
+
 class RecorderConfirmation(Logic):
     """After an interrupted run: the recorder's tally, for a few seconds at most."""
 
@@ -340,7 +345,15 @@ class RecorderConfirmation(Logic):
         self.finished = not world.config.recorder or world.recorder_tally is not None
 
     def handlers(self) -> dict[str, Handler]:
-        return {"tally": handlers_of(self, WIRING)["tally"]}  # of the world's, only this one
+        # Of the world's inputs only the tally counts now; the commands and repulsions still
+        # in flight when the run was stopped are expected, and dropped without a word.
+        out: dict[str, Handler] = {kind: _dropped for kind in handlers_of(self.world, WIRING)}
+        out["tally"] = self._tally
+        return out
+
+    def _tally(self, event: Inbound) -> list[Out]:
+        assert isinstance(event.message, Tally)  # the wiring routes only tallies here
+        return self.on_tally(event.message)
 
     def on_tally(self, tally: Tally) -> list[Out]:
         self.world.on_tally(tally)

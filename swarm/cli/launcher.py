@@ -334,6 +334,7 @@ def main(args: argparse.Namespace) -> int:
     world_args = [
         "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
         f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
+        "--progress-lines",
     ]  # fmt: skip
     if args.agent_rate:
         world_args.append(f"--agent-rate={args.agent_rate!r}")

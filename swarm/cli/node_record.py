@@ -13,6 +13,7 @@ from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
+from world.node import INTERRUPTED
 
 
 def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
@@ -33,9 +34,16 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
             drive(rt, recorder)
         finally:
             log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
-    complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
-    log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))
-    return EXIT_OK if complete else EXIT_FAILED
+    end, lacking = recorder.end, recorder.shortfall()
+    complete = end is not None and end.ok and not lacking
+    # A run the world stopped because it was asked to, recorded without a gap, is a
+    # success of the recorder: its trace holds every tick up to the stop.
+    stopped = end is not None and not end.ok and end.reason == INTERRUPTED and not lacking
+    note = "" if complete else " (incomplete run)"
+    if stopped and end is not None:
+        note = f" (stopped at tick {end.ticks})"
+    log(RECORDER, f"trace: {path}{note}")
+    return EXIT_OK if complete or stopped else EXIT_FAILED
 
 
 def main(args: argparse.Namespace) -> int:

@@ -23,22 +23,29 @@ from world.node import PROGRESS_TAG, WIRING, RecorderConfirmation, StartBarrier,
 
 class ReportingWorld(World):
     """The world, printing a progress line for the launcher at most every
-    ``PROGRESS_PERIOD_S``; it rides on the world's own handlers, so no thread is needed."""
+    ``PROGRESS_PERIOD_S`` when it asks (``--progress-lines``); it rides on the world's own
+    handlers, so no thread is needed."""
+
+    reporting = False
 
     def on_command(self, message: Command) -> list[Out]:
         out = super().on_command(message)
-        if out:
+        if out and self.reporting:
             self.progress(time.monotonic())
         return out
 
     def on_timer(self, now: float) -> list[Out]:
         out = super().on_timer(now)
-        self.progress(now)
+        if self.reporting:
+            self.progress(now)
         return out
 
 
-def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
+def run_world(
+    rt: Runtime, config: RunConfig, start_timeout: float, progress_lines: bool = False
+) -> int:
     world = ReportingWorld(rt.keys, config, rt.counters.sent)
+    world.reporting = progress_lines
     network = network_model(config.scenario)
     if config.mode == "realtime" and network.active:
         rt.use_channel_model(
@@ -66,7 +73,8 @@ def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
         raise
     wall = time.monotonic() - started
     ticks = world.model.tick
-    print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
+    if progress_lines:
+        print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
     if config.recorder and world.recorder_tally is None:
@@ -114,4 +122,6 @@ def main(args: argparse.Namespace) -> int:
     net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
     keys = run_from_args(args, env)
     with Runtime(net, keys, WORLD) as rt:
-        return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))
+        return node_main(
+            WORLD, lambda: run_world(rt, config, args.start_timeout, args.progress_lines)
+        )

@@ -60,6 +60,11 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     add_net_arguments(parser)
     add_timing_arguments(parser)
     parser.add_argument(
+        "--progress-lines", action="store_true",
+        help="print machine-readable progress lines (@progress TICK T) on stdout, for "
+        "a launcher (swarm run passes it)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-recorder",
         action="store_true",
         help="do not wait for a recorder, and send no obstacles' truth (benchmarks)",

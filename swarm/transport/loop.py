@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, UserError
+from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
 from swarm.config.run import RunConfig, RunConfigError
 from swarm.transport.events import Event, Inbound, Presence, Request, Stop
 from swarm.transport.runtime import POLL_S, Runtime, log
@@ -196,9 +196,9 @@ def node_main(member: str, body: Callable[[], int]) -> int:
     except NodeFailure as exc:
         log(member, f"error: {exc}")
         return EXIT_FAILED
-    except Interrupted as exc:
+    except Interrupted as exc:  # asked to stop (swarm run's Ctrl-C, a container's stop)
         log(member, f"stopped by {exc}")
-        return EXIT_INTERRUPTED
+        return EXIT_OK
     except KeyboardInterrupt:
         log(member, "interrupted")
         return EXIT_INTERRUPTED
