@@ -67,3 +67,36 @@ def test_bad_input_is_one_line_and_status_2(
     done = _compare(tmp_path / "nope.mcap", traces[0])
     assert done.returncode == 2
     assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+
+
+def test_compare_says_why_runs_differ(tmp_path: Path, traces: tuple[Path, Path, Path]) -> None:
+    a, _, c = traces
+    longer = _simulate(tmp_path / "longer.mcap", "--duration", "2")
+    done = _compare(a, longer)
+    assert done.returncode == 1
+    # the common ticks agree: the reason is the tick ranges, not a deviation
+    assert "max |deviation| 0.000e+00" in done.stdout
+    assert "why: tick ranges differ: A 0-99 (100 ticks), B 0-199 (200 ticks)" in done.stdout
+    assert "why: scenarios differ: sim.duration 1.0 vs 2.0" in done.stdout
+    assert "scenarios differ: controller.k_ip_t 1.6 vs 1.7" in _compare(a, c).stdout
+    more = _simulate(tmp_path / "five.mcap", "--robots", "5")
+    body = json.loads(_compare(a, more, "--json").stdout)
+    assert not body["same"] and body["position"]["max"] is None
+    assert any(r.startswith("robot counts differ (4 and 5)") for r in body["reasons"])
+
+
+def test_compare_json_is_json_even_when_a_value_is_missing(
+    traces: tuple[Path, Path, Path],
+) -> None:
+    from dataclasses import asdict, replace
+
+    from swarm.analysis.compare import _json_safe, compare_runs
+    from swarm.trace.reader import read_run
+
+    run = read_run(traces[0])
+    p = run.p.copy()
+    p[5, 0, 0] = float("nan")  # a value present in one run only: an infinite deviation
+    comparison = compare_runs(run, replace(run, p=p))
+    assert comparison.position.max == float("inf")
+    text = json.dumps(_json_safe(asdict(comparison)), allow_nan=False)
+    assert "Infinity" not in text and json.loads(text)["position"]["max"] is None

@@ -2,14 +2,18 @@
 
 Runs are aligned by tick (the header's tick, not the file order). For positions,
 velocities, commands and r_k^alpha it reports the largest absolute deviation over the common
-ticks and the first tick whose deviation exceeds the tolerance (0: any difference at all).
+ticks and the first tick whose deviation exceeds the tolerance (0: any difference at all),
+and says why two runs differ when the deviations alone do not: different tick ranges,
+robot counts or scenarios.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +42,7 @@ class Comparison:
     velocity: Deviation
     command: Deviation
     r_k: Deviation
+    reasons: tuple[str, ...] = ()  # why the runs differ beyond the deviations (or may)
 
     @property
     def fields(self) -> dict[str, Deviation]:
@@ -50,7 +55,8 @@ class Comparison:
 
     def same(self, tolerance: float) -> bool:
         lengths = self.ticks_a == self.ticks_b == self.common_ticks
-        return lengths and all(d.max <= tolerance for d in self.fields.values())
+        robots = self.robots_a == self.robots_b
+        return lengths and robots and all(d.max <= tolerance for d in self.fields.values())
 
 
 def _deviation(ticks: np.ndarray, a: np.ndarray, b: np.ndarray, tolerance: float) -> Deviation:
@@ -70,12 +76,10 @@ def _deviation(ticks: np.ndarray, a: np.ndarray, b: np.ndarray, tolerance: float
 def compare_runs(a: RunData, b: RunData, tolerance: float = 0.0) -> Comparison:
     common, ia, ib = np.intersect1d(a.tick, b.tick, return_indices=True)
     n_a, n_b = a.p.shape[1], b.p.shape[1]
-    if n_a != n_b:
-        raise UserError(f"the runs have different robot counts ({n_a} and {n_b})")
 
     def dev(x: np.ndarray | None, y: np.ndarray | None) -> Deviation:
-        if x is None or y is None:
-            return Deviation(float("nan"), None, None)
+        if x is None or y is None or x.shape[1:] != y.shape[1:]:
+            return Deviation(float("nan"), None, None)  # not comparable: see the reasons
         return _deviation(common, x[ia], y[ib], tolerance)
 
     return Comparison(
@@ -88,18 +92,77 @@ def compare_runs(a: RunData, b: RunData, tolerance: float = 0.0) -> Comparison:
         dev(a.v, b.v),
         dev(a.u, b.u),
         dev(a.r_k, b.r_k),
+        differences(a, b, common.size),
     )
+
+
+def _span(ticks: np.ndarray) -> str:
+    return f"{int(ticks[0])}-{int(ticks[-1])}" if ticks.size else "none"
+
+
+def _flat(config: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(config, dict):
+        out: dict[str, Any] = {}
+        for key, value in config.items():
+            out.update(_flat(value, f"{prefix}{key}."))
+        return out
+    return {prefix.rstrip("."): config}
+
+
+MAX_KEYS = 4  # scenario keys named in a reason; the rest are counted
+
+
+def differences(a: RunData, b: RunData, common: int) -> tuple[str, ...]:
+    """Why runs ``a`` and ``b`` differ (or may) beyond their deviations: tick ranges,
+    robot counts, scenarios; one sentence each."""
+    reasons = []
+    n_a, n_b = a.p.shape[1], b.p.shape[1]
+    if n_a != n_b:
+        reasons.append(
+            f"robot counts differ ({n_a} and {n_b}): positions, velocities and commands "
+            "cannot be compared"
+        )
+    if a.tick.size != b.tick.size or a.tick.size != common:
+        reasons.append(
+            f"tick ranges differ: A {_span(a.tick)} ({a.tick.size} ticks), B {_span(b.tick)}"
+            f" ({b.tick.size} ticks); {common} in common, compared"
+        )
+    fa, fb = _flat(a.config), _flat(b.config)
+    changed = sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
+    if changed:
+        named = ", ".join(f"{k} {fa.get(k)!r} vs {fb.get(k)!r}" for k in changed[:MAX_KEYS])
+        more = f" and {len(changed) - MAX_KEYS} more" if len(changed) > MAX_KEYS else ""
+        reasons.append(f"scenarios differ: {named}{more}")
+    return tuple(reasons)
+
+
+def _json_safe(value: Any) -> Any:
+    """JSON has no Infinity or NaN: a deviation that is not a number becomes null (a
+    value missing in one run, or not comparable; ``reasons`` says which)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def report(comparison: Comparison, tolerance: float) -> str:
     c = comparison
     lines = [
         f"ticks: {c.ticks_a} and {c.ticks_b}, {c.common_ticks} in common; robots: {c.robots_a}"
+        + ("" if c.robots_a == c.robots_b else f" and {c.robots_b}")
     ]
     for name, d in c.fields.items():
         first = "never" if d.first_tick is None else f"tick {d.first_tick}"
         where = "" if d.at_tick is None else f" (at tick {d.at_tick})"
-        lines.append(f"  {name:<9} max |deviation| {d.max:.3e}{where}; first differs: {first}")
+        if math.isnan(d.max):
+            lines.append(f"  {name:<9} not compared")
+            continue
+        size = "a value missing in one run" if math.isinf(d.max) else f"{d.max:.3e}"
+        lines.append(f"  {name:<9} max |deviation| {size}{where}; first differs: {first}")
+    lines += [f"  why: {reason}" for reason in c.reasons]
     verdict = "identical" if c.same(0.0) else ("equal" if c.same(tolerance) else "different")
     suffix = f" within {tolerance:g}" if verdict == "equal" else ""
     lines.append(f"runs are {verdict}{suffix}")
@@ -114,7 +177,7 @@ def main(args: argparse.Namespace) -> int:
         body = asdict(comparison)
         body["same"] = comparison.same(args.tolerance)
         body["tolerance"] = args.tolerance
-        print(json.dumps(body, indent=2))
+        print(json.dumps(_json_safe(body), indent=2, allow_nan=False))
     else:
         print(report(comparison, args.tolerance))
     return EXIT_SAME if comparison.same(args.tolerance) else EXIT_DIFFERENT
