@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from swarm.trace.reader import RunData
+
 
 def _s(x: float | None, unit: str = "s") -> str:
     return "never" if x is None else f"{x:.2f} {unit}"
@@ -46,3 +48,19 @@ def summary_lines(a: dict[str, Any]) -> list[str]:
         f"  reached target        {_s(a['time_to_target_s'])}"
         f" (final distance {_m(a['final_target_distance'])})",
     ]
+
+
+def gaps_line(run: RunData) -> str | None:
+    """How many of a trace's ticks could not be analysed, and why; None if all could (and
+    the run was in lockstep: a realtime run always says it, and how r_k^alpha was held)."""
+    realtime = run.metadata.get("mode") == "realtime"
+    if not (realtime or run.incomplete_ticks or run.invalid_messages or run.missing):
+        return None
+    seen = run.n_ticks + run.incomplete_ticks
+    why = ", ".join(f"{n} {reason}" for reason, n in run.unused.items())
+    held = "; r_k^alpha held from its last message" if realtime else ""
+    return (
+        f"  ticks analysed        {run.n_ticks} of {seen}"
+        f" ({run.incomplete_ticks} dropped{': ' + why if why else ''}{held});"
+        f" {run.invalid_messages} invalid messages, missing {run.missing or 'none'}"
+    )

@@ -10,7 +10,7 @@ from pathlib import Path
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import summary_lines
+from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.config.errors import UserError
 from swarm.trace.reader import read_run
 
@@ -26,11 +26,9 @@ def run_analyze(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result)))
-        if run.incomplete_ticks or run.invalid_messages or run.missing:
-            print(
-                f"  trace gaps            {run.incomplete_ticks} incomplete ticks dropped,"
-                f" {run.invalid_messages} invalid messages, missing {run.missing or 'none'}"
-            )
+        gaps = gaps_line(run)
+        if gaps is not None:
+            print(gaps)
     if args.plots:
         try:
             style = PlotStyle(args.format, not args.no_title)

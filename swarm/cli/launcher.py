@@ -33,7 +33,7 @@ from tqdm import tqdm
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
 from swarm.analysis.metrics import analyze
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import summary_lines
+from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
@@ -449,7 +449,8 @@ def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
         run = read_run(trace, commands=False)
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
-            print("\n".join(summary_lines(result)), flush=True)
+            gaps = gaps_line(run)
+            print("\n".join([*summary_lines(result), *([gaps] if gaps else [])]), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):

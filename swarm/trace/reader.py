@@ -87,6 +87,7 @@ class RunData:
     missing: dict[str, int] = field(default_factory=dict)  # kept ticks lacking a kind, per kind
     invalid_messages: int = 0  # payloads swarm.wire.messages.decode refused (skipped)
     duplicate_messages: int = 0  # another message for a (channel, tick) already read: skipped
+    unused: dict[str, int] = field(default_factory=dict)  # ticks dropped, by why (gaps_line)
 
     @property
     def n_ticks(self) -> int:
@@ -323,8 +324,16 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
     for kind in ("obstacles", "sensing", "command"):
         for column in by_kind[kind]:
             seen.update(column)
+    realtime = metadata.get("mode") == "realtime"
+    if realtime:
+        # Each node runs on its own clock: the world's tick k is analysed with r_k^alpha held
+        # from the coordinator's last message at or before k, and each robot's command as
+        # the world last received it (eq. 1 integrates the held command).
+        rks = _held(rks, states)
+        by_kind["command"] = [_held_per_robot(c, states) for c in by_kind["command"]]
     # A state with the wrong robot count is as unusable as a missing one.
     kept = sorted(k for k in set(states) & set(rks) if states[k][1].shape[0] == n)
+    unused = _unused(seen, states, rks, n, realtime)
     if not kept:
         raise UserError(f"{path}: no tick has both a world state and an rk message")
     ticks = np.array(kept, dtype=np.int64)
@@ -361,7 +370,52 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         missing=missing,
         invalid_messages=cols.invalid,
         duplicate_messages=cols.duplicates,
+        unused=unused,
     )
+
+
+def _held(values: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:
+    """``values`` held forward onto every state tick: the last value at or before it."""
+    if not values:
+        return {}
+    ticks = sorted(values)
+    wanted = np.fromiter(states, dtype=np.int64, count=len(states))
+    last = np.searchsorted(np.array(ticks, dtype=np.int64), wanted, side="right") - 1
+    return {
+        int(k): values[ticks[i]]
+        for k, i in zip(wanted.tolist(), last.tolist(), strict=True)
+        if i >= 0
+    }
+
+
+def _held_per_robot(column: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:
+    """A command channel held forward per robot (a channel may carry several robots)."""
+    by_robot: dict[int, dict[int, Any]] = {}
+    for tick, value in column.items():
+        by_robot.setdefault(value[0], {})[tick] = value
+    out: dict[int, Any] = {}
+    for values in by_robot.values():
+        for tick, value in _held(values, states).items():
+            out.setdefault(tick, value)
+    return out
+
+
+def _unused(
+    seen: set[int], states: dict[int, Any], rks: dict[int, Any], n: int, realtime: bool
+) -> dict[str, int]:
+    """The ticks seen in the trace that cannot be analysed, counted by why."""
+    out: dict[str, int] = {}
+    for k in seen:
+        if k not in states:
+            why = "no world state"
+        elif states[k][1].shape[0] != n:
+            why = "wrong robot count"
+        elif k not in rks:
+            why = "before the first r_k" if realtime else "no r_k message"
+        else:
+            continue
+        out[why] = out.get(why, 0) + 1
+    return dict(sorted(out.items()))
 
 
 def _merge(columns: list[dict[int, Any]]) -> dict[int, Any]:
