@@ -116,7 +116,7 @@ def write_sweep_plots(
             ax.set_yscale("symlog", linthresh=1e-2)
             ax.set_ylim(bottom=0.0)
         if metric == "min_robot_distance" and points:
-            ax.axhline(points[0]["collision_radius"], color="tab:red", lw=1.0, ls=":",
+            ax.axhline(points[0]["collision_radius"], color="tab:brown", lw=1.2, ls="-",
                        label="collision radius")  # fmt: skip
         if metric in ("formation_rmse", "time_to_target_s"):
             _honest_span(ax)
