@@ -9,8 +9,8 @@ from pathlib import Path
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
-from swarm.analysis.plots import write_plots
-from swarm.analysis.summary import summary_lines
+from swarm.analysis.plots import PlotStyle, write_plots
+from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.config.errors import UserError
 from swarm.trace.reader import read_run
 
@@ -24,19 +24,18 @@ def run_analyze(args: argparse.Namespace) -> int:
     result["latency"] = latency_stats(path)
     if args.json:
         print(json.dumps(result, indent=2))
-    else:
+    elif not args.quiet:
         print("\n".join(summary_lines(result)))
-        if run.incomplete_ticks or run.invalid_messages or run.missing:
-            print(
-                f"  trace gaps            {run.incomplete_ticks} incomplete ticks dropped,"
-                f" {run.invalid_messages} invalid messages, missing {run.missing or 'none'}"
-            )
+        gaps = gaps_line(run)
+        if gaps is not None:
+            print(gaps)
     if args.plots:
         try:
-            written = write_plots(run, result, Path(args.plots))
+            style = PlotStyle(args.format, not args.no_title)
+            written = write_plots(run, result, Path(args.plots), style)
         except OSError as exc:
             raise UserError(f"{args.plots}: {exc.strerror or exc}") from None
         # With --json, stdout is exactly the JSON document, so the file list goes to stderr.
-        for file in written:
+        for file in [] if args.quiet else written:
             print(f"plot: {file}", file=sys.stderr if args.json else sys.stdout)
     return 0

@@ -28,6 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,11 +38,13 @@ from tqdm import tqdm
 
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
 from swarm.analysis.metrics import analyze
-from swarm.analysis.summary import summary_lines
+from swarm.analysis.plots import PlotStyle, write_plots
+from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
-from swarm.transport.endpoints import ENV_CONNECT, ENV_RUN, ENV_SECURE_DIR
+from swarm.trace.reader import read_run
+from swarm.transport.endpoints import ENV_CONNECT, ENV_LOWLATENCY, ENV_RUN, ENV_SECURE_DIR
 from swarm.transport.security import check_certificates, make_certificates, members
 from world.node import PROGRESS_TAG
 
@@ -51,6 +54,7 @@ KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
 PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
 ALLOWED = " is authorized to "  # the ACL's TRACE line of an allowed message (docs/security.md)
+TAIL_LINES = 20  # with --quiet, a failed node's last log lines are shown when it exits
 
 
 def free_port() -> int:
@@ -73,6 +77,7 @@ class Node:
     status: int | None = None
     eof: bool = False  # its output is closed
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # --quiet hid
 
     @property
     def pid(self) -> int:
@@ -97,6 +102,7 @@ class Launch:
     router_ready: bool = False
     first_tick: int = 0
     zygote: Zygote | None = None
+    quiet: bool = False  # only errors: a node's lines only if it fails
 
     def start(self, node: Node, env: dict[str, str], log_sink: bool = False) -> None:
         """``log_sink``: this node reads the others' log lines on its stdin (the recorder)."""
@@ -154,7 +160,10 @@ class Launch:
             self.router_ready = True
         if node.name == "router" and ALLOWED in line:  # --log-denials: the denials only
             return
-        self.say(f"[{node.name}] {line}")
+        if self.quiet:
+            node.tail.append(line)
+        else:
+            self.say(f"[{node.name}] {line}")
         if node.name != "recorder":
             entry = f"{time.time_ns()} {node.name} {line}\n".encode()
             if self.early_logs is not None:
@@ -176,6 +185,11 @@ class Launch:
             with contextlib.suppress(OSError):
                 self.log_sink.close()
             self.log_sink = None
+
+    def info(self, text: str) -> None:
+        """A line about the run, which --quiet leaves out."""
+        if not self.quiet:
+            self.say(text)
 
     def _progress(self, tick: int, t: float) -> None:
         if self.started == 0.0:
@@ -377,6 +391,8 @@ def main(args: argparse.Namespace) -> int:
     env.pop(ENV_SECURE_DIR, None)
     if secure is not None:  # every node on mTLS; the router with the run's ACL
         env[ENV_SECURE_DIR] = secure
+    if args.lowlatency:  # every node and the router: a run's transports must agree
+        env[ENV_LOWLATENCY] = "1"
     # One BLAS thread per node: N agents on few cores gain nothing from more, and each
     # OpenBLAS thread costs memory.
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -386,6 +402,7 @@ def main(args: argparse.Namespace) -> int:
     world_args = [
         "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
         f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
+        "--progress-lines",
     ]  # fmt: skip
     if args.agent_rate:
         world_args.append(f"--agent-rate={args.agent_rate!r}")
@@ -399,7 +416,8 @@ def main(args: argparse.Namespace) -> int:
         agent_args = [*timeout, "--cert=agent-{i}"]  # each agent's id is its certificate's
 
     launch = Launch(total_ticks=scenario.n_ticks, dt=scenario.sim.dt)
-    launch.progress_lines = not args.no_progress
+    launch.quiet = args.quiet
+    launch.progress_lines = not (args.no_progress or args.quiet)
     stop: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -426,12 +444,15 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("recorder", recorder), env, log_sink=True)
         launch.start_agents(n, agent_args, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
-        launch.say(
+        launch.info(
             f"swarm run: run {run_id} on {endpoint}{' (tls)' if secure else ''}: "
             f"{len(launch.nodes)} node processes "
             f"(N={n} agents + {len(launch.nodes) - n}): {names}"
         )
-        show_bar = not args.no_progress and sys.stderr.isatty()
+        if args.verbose:  # each node's command line; the progress as lines, not a bar
+            for node in launch.nodes:
+                launch.say(f"swarm run: {node.name}: {' '.join(node.argv)}")
+        show_bar = not (args.no_progress or args.quiet or args.verbose) and sys.stderr.isatty()
         if show_bar:
             tqdm.monitor_interval = 0  # no monitor thread
             launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
@@ -451,11 +472,13 @@ def main(args: argparse.Namespace) -> int:
     wall = time.monotonic() - started
     failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
     for node in failed:
+        for line in node.tail:  # what it said last, if --quiet kept it back
+            launch.say(f"[{node.name}] {line}")
         launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
     if output.exists():
-        launch.say(f"swarm run: trace {output} ({wall:.1f} s wall)")
-        if not args.no_analysis and not stop:
-            _analysis(output)
+        launch.info(f"swarm run: trace {output} ({wall:.1f} s wall)")
+        if not stop and (args.plots or not (args.no_analysis or args.quiet)):
+            _analysis(output, args, launch)
     if stop:
         return EXIT_INTERRUPTED
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
@@ -498,9 +521,19 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
 
-def _analysis(trace: Path) -> None:
+def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
+    """The summary (unless --no-analysis or --quiet) and, with --plots, the figures: one
+    reading of the trace for both."""
     try:
-        print("\n".join(summary_lines(analyze(trace))))
+        run = read_run(trace, commands=False)
+        result = analyze(run)
+        if not (args.no_analysis or args.quiet):
+            gaps = gaps_line(run)
+            print("\n".join([*summary_lines(result), *([gaps] if gaps else [])]), flush=True)
+        if args.plots:
+            style = PlotStyle(args.format, not args.no_title)
+            for path in write_plots(run, result, Path(args.plots), style):
+                launch.info(f"swarm run: plot {path}")
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
 

@@ -12,9 +12,14 @@ import argparse
 from collections.abc import Callable
 
 from swarm.cli.args import (
+    add_figure_style,
     add_live_argument,
+    add_lowlatency,
     add_net_arguments,
     add_network_arguments,
+    add_output,
+    add_plots,
+    add_run_id,
     add_scenario_arguments,
     add_secure_argument,
     add_start_timeout,
@@ -35,10 +40,8 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=formatter,
     )
-    add_net_arguments(parser, run=False)
-    parser.add_argument(
-        "--run-id", metavar="ID", help="with --secure: the run the ACL is for (env SWARM_RUN)"
-    )
+    add_net_arguments(parser, run=False, router=True)
+    add_run_id(parser, "with --secure: the run the ACL is for (env SWARM_RUN)")
     parser.add_argument(
         "--robots", type=int, metavar="N", help="with --secure: its agents (env SWARM_ROBOTS)"
     )
@@ -59,7 +62,7 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
             "It serves the run's configuration and robot slots and starts once every\n"
             "agent, the coordinator and the recorder are up.\n\n"
             "examples:\n"
-            "  swarm world paper-fig5 --run demo --connect tcp/HOST:7447\n"
+            "  swarm world paper-fig5 --run-id demo --connect tcp/HOST:7447\n"
             "  SWARM_RUN=demo swarm world paper-fig5 --mode realtime --speed 10"
         ),
         formatter_class=formatter,
@@ -68,6 +71,11 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
     add_network_arguments(parser)
     add_net_arguments(parser)
     add_timing_arguments(parser)
+    parser.add_argument(
+        "--progress-lines", action="store_true",
+        help="print machine-readable progress lines (@progress TICK T) on stdout, for "
+        "a launcher (swarm run passes it)",
+    )  # fmt: skip
     parser.add_argument(
         "--no-recorder",
         action="store_true",
@@ -84,7 +92,7 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
         description=(
             "One robot's controller (eqs. 8-24). Without --id it claims a free robot slot\n"
             "from the world, so N identical replicas work.\n\n"
-            "examples:\n  swarm agent --run demo\n  swarm agent --run demo --id 3"
+            "examples:\n  swarm agent --run-id demo\n  swarm agent --run-id demo --id 3"
         ),
         formatter_class=formatter,
     )
@@ -104,7 +112,7 @@ def _add_coordinator(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "coordinator",
         help="computes r_k^alpha from every robot's repulsion (eq. 19)",
-        description="The coordinator (eqs. 19-21).\n\nexample:\n  swarm coordinator --run demo",
+        description="The coordinator (eqs. 19-21).\n\nexample:\n  swarm coordinator --run-id demo",
         formatter_class=formatter,
     )
     add_net_arguments(parser)
@@ -119,11 +127,11 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         help="record a run's messages into an MCAP trace",
         description=(
             "Subscribe to swarm/<run>/** and write the trace (readable by swarm analyze).\n\n"
-            "example:\n  swarm record --run demo -o runs/demo.mcap"
+            "example:\n  swarm record --run-id demo -o runs/demo.mcap"
         ),
         formatter_class=formatter,
     )
-    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
+    add_output(parser, "FILE.mcap", "trace (runs/NAME.mcap)")
     parser.add_argument(
         "--log-stdin",
         action="store_true",
@@ -146,6 +154,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "log lines, and ends with the analysis summary.\n\n"
             "examples:\n"
             "  swarm run paper-fig5\n"
+            "  swarm run paper-fig5 --plots runs/paper-fig5-plots\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
             "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7\n"
@@ -155,9 +164,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     )
     add_scenario_arguments(parser)
     add_network_arguments(parser)
-    parser.add_argument("-o", "--output", metavar="FILE.mcap", help="trace (runs/NAME.mcap)")
+    add_output(parser, "FILE.mcap", "trace (runs/NAME.mcap)")
     add_timing_arguments(parser)
-    parser.add_argument("--run-id", help="run id for the key namespace (NAME-<random>)")
+    add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument(
         "--connect", metavar="ENDPOINT",
         help="use this running router instead of starting one",
@@ -171,8 +180,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         "--log-denials", action="store_true",
         help="with --secure: the router logs every access the ACL denies (costs throughput)",
     )  # fmt: skip
+    add_lowlatency(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
+    add_plots(parser, "analyse the trace and write its figures (as swarm analyze --plots) to DIR")
+    add_figure_style(parser)
     add_live_argument(parser)
 
     run_with(parser, "swarm.cli.launcher:main")
@@ -219,8 +231,8 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=formatter,
     )
-    parser.add_argument("a", metavar="A.mcap")
-    parser.add_argument("b", metavar="B.mcap")
+    parser.add_argument("a", metavar="A.mcap", help="the first trace")
+    parser.add_argument("b", metavar="B.mcap", help="the second trace")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument(
         "--tolerance", type=float, default=0.0, help="deviation that still counts as equal (0)"

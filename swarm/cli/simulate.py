@@ -15,13 +15,10 @@ from tqdm import tqdm
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
-from swarm.channel.model import rk_omitted
 from swarm.cli.args import live_address, run_id_from_args, scenario_from_args
 from swarm.config.errors import UserError
-from swarm.sim.reference import simulate
-from swarm.sim.tracing import scene_every, write_reference_tick
+from swarm.sim.record import reference_trace
 from swarm.trace.live import LiveView
-from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
@@ -63,40 +60,35 @@ def run_simulate(args: argparse.Namespace) -> int:
     scenario = loaded.scenario
     keys = Keys(run_id_from_args(args, loaded))
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
-    every = scene_every(scenario)
-    omit_rk = rk_omitted("lockstep", scenario)
     total = scenario.n_ticks
-    show = not args.no_progress and sys.stderr.isatty()
+    show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     started = time.perf_counter()
-    ticks = 0
     live = LiveView(*live_address(args.live)) if args.live else None
     if live is not None:
         print(f"live view: {live.url} (Foxglove: Open connection)", file=sys.stderr)
-    try:
-        writer = TraceWriter(
-            output, keys, loaded, producer="swarm simulate",
-            extra_metadata=network_metadata(loaded), live=live,
-        )  # fmt: skip
-    except OSError as exc:
-        if live is not None:
-            live.close()
-        raise UserError(f"{output}: {exc.strerror or exc}") from None
     with (
         _closing(live),
         _stop_between_ticks() as stop,
-        writer,
         tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
     ):
-        for record in simulate(scenario, should_stop=stop.is_set):
-            write_reference_tick(writer, record, scenario, every, omit_rk)
-            ticks += 1
+
+        def on_tick(ticks: int) -> None:
             if ticks % PROGRESS_EVERY == 0:
                 bar.update(PROGRESS_EVERY)
+
+        try:
+            ticks = reference_trace(
+                loaded, output, keys.run, on_tick=on_tick, should_stop=stop.is_set, live=live
+            )
+        except OSError as exc:
+            raise UserError(f"{output}: {exc.strerror or exc}") from None
         bar.update(ticks % PROGRESS_EVERY)
     if stop.is_set():
         print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
         raise KeyboardInterrupt
     wall = time.perf_counter() - started
+    if args.quiet:
+        return 0
     print(
         f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
         f"({ticks * scenario.sim.dt:.1f} s sim) in {wall:.1f} s wall "
