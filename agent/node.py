@@ -21,15 +21,28 @@ import numpy as np
 from agent.controller import command_step, repulsion_step
 from agent.forces import ObstacleForce
 from agent.messages import command_message, repulsion_message
-from coordinator.adaptation import Adaptation, unsensed
+from coordinator.adaptation import Adaptation, balance_gain, interaction_range, unsensed
 from swarm.channel.model import FIRST_MESSAGE, Inbox, network_model, predict_positions, rk_omitted
 from swarm.config.run import RunConfig
 from swarm.transport.events import Presence
-from swarm.transport.loop import Logic, NodeFailure
+from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import WORLD, agent_name
-from swarm.wire.messages import Command, End, Header, Net, Out, Repulsion, Rk, Sensing, State, Tally
+from swarm.wire.messages import (
+    Command,
+    End,
+    Header,
+    Net,
+    Out,
+    Reason,
+    Repulsion,
+    Rk,
+    Sensing,
+    State,
+    Tally,
+    end_problem,
+)
 
 
 @dataclass(frozen=True)
@@ -97,6 +110,8 @@ class Agent(Logic):
         )  # fmt: skip
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
+        self.n_obstacles = len(config.scenario.obstacles)
+        self.total = config.scenario.n_ticks
         self.rows = slice(robot, robot + 1)
         self.state: State | None = None
         self.sensing: Sensing | None = None
@@ -147,8 +162,39 @@ class Agent(Logic):
         )  # fmt: skip
         return cast(np.ndarray, u[0])
 
+    # -- what a message must agree with before it can act (docs/reliability.md)
+    def _lockstep_tick(self, tick: int, what: str) -> None:
+        """Lockstep: the only tick this robot can use is the one it has not commanded yet
+        (the world publishes tick k + 1 only after every command of tick k)."""
+        due = self.commanded_tick + 1
+        if tick < due:
+            raise Rejected(f"{what} of tick {tick}: this robot is at tick {due}", Reason.STALE)
+        if tick > due:
+            raise Rejected(f"{what} of tick {tick}: this robot is at tick {due}", Reason.FUTURE)
+
+    def _check_state(self, state: State) -> None:
+        if state.p.shape[0] != self.n:
+            raise Rejected(f"a state of {state.p.shape[0]} robots in a run of {self.n}",
+                           Reason.INCONSISTENT)  # fmt: skip
+        if not self.realtime:
+            self._lockstep_tick(state.header.tick, "state")
+            held = self.state
+            if held is not None and held.header.tick == state.header.tick:
+                raise Rejected(f"a second state of tick {state.header.tick}", Reason.DUPLICATE)
+
+    def _check_rk(self, rk: Rk) -> None:
+        # eqs. 20-21 follow from r_k alone: a coordinator's r_alpha and k_d are exactly these
+        if rk.r_alpha != interaction_range(rk.r_k, self.ctrl) or rk.k_d != balance_gain(
+            rk.r_k, self.ctrl
+        ):
+            raise Rejected(f"r_alpha, k_d do not follow from r_k = {rk.r_k:g} (eqs. 20-21)",
+                           Reason.INCONSISTENT)  # fmt: skip
+        if not self.realtime:
+            self._lockstep_tick(rk.header.tick, "rk")
+
     # -- handlers
     def on_state(self, state: State) -> list[Out]:
+        self._check_state(state)
         if self.realtime and _older(state, self.state):
             return []  # jitter released an older state after a newer one: keep the newer
         self.state = state
@@ -162,6 +208,12 @@ class Agent(Logic):
         return [] if self.realtime else self._lockstep_repulsion()
 
     def on_sensing(self, sensing: Sensing) -> list[Out]:
+        m = self.n_obstacles
+        if sensing.ids.size and int(sensing.ids[-1]) >= m:  # ascending: the last is the largest
+            raise Rejected(f"sensing of obstacle {int(sensing.ids[-1])} in a run of {m}",
+                           Reason.INCONSISTENT)  # fmt: skip
+        if not self.realtime:
+            self._lockstep_tick(sensing.header.tick, "sensing")
         if self.realtime and _older(sensing, self.sensing):
             return []
         self.sensing = sensing
@@ -206,6 +258,7 @@ class Agent(Logic):
         return Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
 
     def on_rk(self, rk: Rk) -> list[Out]:
+        self._check_rk(rk)
         if self.realtime and _older(rk, self.rk):
             return []
         self.rk = rk
@@ -256,6 +309,9 @@ class Agent(Logic):
 
     # -- the end of the run
     def on_end(self, end: End) -> list[Out]:
+        problem = end_problem(end, self.total, None if self.realtime else self.commanded_tick)
+        if problem is not None:
+            raise Rejected(problem, Reason.INCONSISTENT)
         self.finished = True
         header = Header(end.header.tick, end.header.t, agent_name(self.robot), self.clock())
         return [(self.keys.tally(agent_name(self.robot)), Tally(header, dict(self.counts)))]

@@ -28,7 +28,7 @@ from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, WORLD
-from swarm.wire.messages import End, Header, Net, Out, Repulsion, Rk, Tally
+from swarm.wire.messages import End, Header, Net, Out, Reason, Repulsion, Rk, Tally, end_problem
 
 WIRING = Wiring(
     member=COORDINATOR,
@@ -87,7 +87,7 @@ class Coordinator(Logic):
         self.started = True
         robot, tick = message.robot, message.header.tick
         if robot >= self.n:
-            raise Rejected(f"robot {robot} is not in this run of {self.n}")
+            raise Rejected(f"robot {robot} is not in this run of {self.n}", Reason.SENDER)
         if self.realtime:
             if tick < self.repulsion_tick[robot]:
                 return []  # a jittered older repulsion released after a newer one
@@ -100,15 +100,19 @@ class Coordinator(Logic):
         if self.omit_rk and self.expected_count is None and tick > self.tick:
             self.tick = tick  # nobody sensed in the ticks between: no repulsion, no r_k
         if tick != self.tick:
-            raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}")
+            raise Rejected(f"repulsion for tick {tick} while gathering tick {self.tick}",
+                           Reason.STALE if tick < self.tick else Reason.FUTURE)  # fmt: skip
         if self.have[robot]:
-            raise Rejected(f"a second repulsion from robot {robot} for tick {tick}")
+            raise Rejected(f"a second repulsion from robot {robot} for tick {tick}",
+                           Reason.DUPLICATE)  # fmt: skip
         if not 1 <= message.sensing <= self.n:
-            raise Rejected(f"repulsion of tick {tick} says {message.sensing} robots sense")
+            raise Rejected(f"repulsion of tick {tick} says {message.sensing} robots sense",
+                           Reason.INCONSISTENT)  # fmt: skip
         if self.expected_count is None:
             self.expected_count = message.sensing
         elif message.sensing != self.expected_count:
-            raise Rejected(f"repulsions of tick {tick} disagree on how many robots sense")
+            raise Rejected(f"repulsions of tick {tick} disagree on how many robots sense",
+                           Reason.INCONSISTENT)  # fmt: skip
         self.magnitudes[robot] = message.magnitude_sum
         self.counts_sensed[robot] = message.count
         self.have[robot] = True
@@ -157,6 +161,11 @@ class Coordinator(Logic):
         return [(self.keys.tally(COORDINATOR), Tally(header, dict(self.counts)))]
 
     def on_end(self, end: End) -> list[Out]:
+        # gathering tick k: the world is at k (r_k not out yet) or at k - 1 (nobody sensed)
+        handled = None if self.realtime or self.omit_rk else self.tick - 1
+        problem = end_problem(end, self.config.scenario.n_ticks, handled)
+        if problem is not None:
+            raise Rejected(problem, Reason.INCONSISTENT)
         self.finished = True
         return self._tally(end.header.tick, end.header.t)
 

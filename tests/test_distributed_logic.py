@@ -23,14 +23,18 @@ from swarm.sim.reference import TickRecord, simulate
 from swarm.transport.endpoints import Endpoints as Net
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected, drive
-from swarm.transport.runtime import Runtime
+from swarm.transport.runtime import Counters, Runtime
 from swarm.wire.keys import Keys
 from swarm.wire.messages import (
+    MAX_KEY_CHARS,
+    MAX_REJECTED_KEYS,
+    OTHER_KEY,
     SCHEMA_VERSION,
     Command,
     End,
     Header,
     Out,
+    Reason,
     Repulsion,
     Tally,
     decode,
@@ -229,9 +233,9 @@ def test_bad_messages_are_counted_per_reason_and_never_raise() -> None:
         assert isinstance(event, Inbound) and event.message.header.sender == "agent/1"
         rejected = node.counters.rejected
         assert sum(rejected.values()) == 3
-        assert any("not msgpack" in r for r in rejected)
-        assert any("may not publish" in r for r in rejected)
-        assert any("schema version" in r for r in rejected)
+        key = keys.command(1)
+        assert rejected == {(Reason.NOT_MSGPACK, key): 1, (Reason.SENDER, key): 1,
+                            (Reason.MALFORMED, key): 1}  # fmt: skip
     finally:
         sender.close()
         node.close()
@@ -357,3 +361,16 @@ def test_a_recorder_that_leaves_without_its_tally_ends_the_world_after_the_grace
     world._recorder_gone_at = time.monotonic() - RECORDER_GRACE_S - 0.1  # the grace is over
     assert world.stalled(0.0) is None
     assert world.finished and world.recorder_tally is None
+
+
+def test_rejection_counts_are_bounded_whatever_keys_arrive() -> None:
+    counters = Counters()
+    for i in range(10_000):  # a key flood: every message on a key of its own
+        counters.reject(Reason.UNKNOWN_KEY, f"swarm/bad/x{i}/" + "y" * 500)
+    counters.reject(Reason.OVERSIZE, "swarm/bad/world/state")
+    assert len(counters.rejected_keys) == MAX_REJECTED_KEYS
+    assert all(len(key) <= MAX_KEY_CHARS for _, key in counters.rejected)
+    assert counters.rejected[Reason.UNKNOWN_KEY, OTHER_KEY] == 10_000 - MAX_REJECTED_KEYS
+    assert counters.rejected[Reason.OVERSIZE, OTHER_KEY] == 1  # past the cap: shared
+    by_reason = counters.rejected_by_reason()
+    assert sum(sum(per.values()) for per in by_reason.values()) == 10_001

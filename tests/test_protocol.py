@@ -18,6 +18,7 @@ import pytest
 from swarm.wire.keys import Keys, valid_run_id
 from swarm.wire.messages import (
     KINDS,
+    MAX_POSITION_M,
     SCHEMA_VERSION,
     Command,
     End,
@@ -39,7 +40,7 @@ from swarm.wire.messages import (
 H = Header(tick=42, t=0.42, sender="world", stamp_ns=1_700_000_000_123_456_789)
 # Values chosen so that a float32 or decimal detour anywhere would change their bits.
 P = np.array([[0.1, -2.0 / 3.0], [1e-300, 123456.789], [-0.0, np.pi]])
-V = np.array([[1.0 / 3.0, 0.2], [-5e-324, 7.0], [2.0**60, -1.5]])
+V = np.array([[1.0 / 3.0, 0.2], [-5e-324, 7.0], [2.0**16 + 1.0 / 7.0, -1.5]])  # under the bounds
 
 SAMPLES: dict[str, Message] = {
     "state": State(H, P, V, np.array([400.0, 300.1]), np.array([0.3, -0.2]), np.array([0, 2])),
@@ -164,6 +165,8 @@ def test_wrong_version(version: Any) -> None:
 @pytest.mark.parametrize("kind", sorted(SAMPLES))
 def test_every_missing_field(kind: str) -> None:
     for name in wire(kind):
+        if name == "rejected":
+            continue  # optional: traces written before it hold tallies without it
         data = wire(kind)
         del data[name]
         rejects(kind, pack(data))
@@ -219,6 +222,14 @@ WRONG: dict[str, list[Any]] = {
     "measured_s": [None, [0.1, float("inf")], [0.1, None], [0.1]],
     "sensing": NOT_AN_INT,
     "counts": [None, [], {"k": -1}, {"k": True}, {"k": 1.0}, {"k": "1"}, {"k": None}],
+    "rejected": [
+        None,
+        [],
+        {"future": 1},
+        {"future": {"k": -1}},
+        {"future": {"k": True}},
+        {1: {"k": 1}},
+    ],
 }
 
 
@@ -281,8 +292,10 @@ def test_finiteness_over_random_bit_patterns() -> None:
         floats[1] = value
         data = wire("state")
         data["p"] = floats.tobytes()
-        if np.isfinite(value):
+        if np.isfinite(value) and abs(value) <= MAX_POSITION_M:
             assert decode("state", pack(data)).p[0, 1] == value
+        elif np.isfinite(value):
+            assert "beyond" in rejects("state", pack(data))
         else:
             assert "not finite" in rejects("state", pack(data))
 

@@ -32,6 +32,7 @@ from swarm.wire.messages import (
     Net,
     Obstacles,
     Out,
+    Reason,
     Sensing,
     State,
     Tally,
@@ -203,7 +204,12 @@ class World(Logic):
     def on_command(self, message: Command) -> list[Out]:
         if self.ended is not None:
             return []
-        robot = message.robot
+        robot, tick = message.robot, message.header.tick
+        if robot >= self.n:
+            raise Rejected(f"robot {robot} is not in this run of {self.n}", Reason.SENDER)
+        if tick >= self.published:  # no state of that tick has gone out: nobody can answer it
+            raise Rejected(f"command for tick {tick}, before the world published it",
+                           Reason.FUTURE)  # fmt: skip
         if self.config.mode == "realtime":
             if message.header.tick < self.command_tick[robot]:
                 return []  # a jittered older command released after a newer one
@@ -211,10 +217,11 @@ class World(Logic):
             self.u[robot] = message.u
             self.last_command[robot] = time.monotonic()
             return []
-        if message.header.tick != self.model.tick:
-            raise Rejected(f"command for tick {message.header.tick} during tick {self.model.tick}")
+        if tick != self.model.tick:
+            raise Rejected(f"command for tick {tick} during tick {self.model.tick}", Reason.STALE)
         if self.have[robot]:
-            raise Rejected(f"a second command from {agent_name(robot)} for tick {self.model.tick}")
+            raise Rejected(f"a second command from {agent_name(robot)} for tick {tick}",
+                           Reason.DUPLICATE)  # fmt: skip
         if self.command_in is None:
             self.u[robot] = message.u
         else:
@@ -283,6 +290,8 @@ class World(Logic):
         return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
 
     def on_tally(self, tally: Tally) -> list[Out]:
+        if self.ended is None:
+            raise Rejected("the recorder's tally before the end of the run", Reason.UNEXPECTED)
         if tally.header.sender == RECORDER:
             self.recorder_tally = tally
             self.finished = self.ended is not None
@@ -312,7 +321,7 @@ class StartBarrier(Logic):
 
     @staticmethod
     def too_early(event: Inbound) -> list[Out]:
-        raise Rejected("received before the start barrier")
+        raise Rejected("received before the start barrier", Reason.UNEXPECTED)
 
     def on_presence(self, presence: Presence) -> list[Out]:
         self.world.on_presence(presence)

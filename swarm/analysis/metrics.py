@@ -71,6 +71,7 @@ EXTRA_KEYS = (
     "run_id",
     "incomplete_ticks",
     "invalid_messages",
+    "rejected",
 )
 
 
@@ -299,4 +300,21 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
         "run_id": run.metadata.get("run_id", ""),
         "incomplete_ticks": run.incomplete_ticks,
         "invalid_messages": run.invalid_messages,
+        "rejected": rejected_counts(run.rejected),
     }
+
+
+def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> dict[str, Any]:
+    """What the nodes rejected (their tallies): the total, per reason, per key, per node."""
+    by_reason: dict[str, int] = {}
+    by_key: dict[str, dict[str, int]] = {}
+    nodes: dict[str, int] = {}
+    for node, reasons in sorted(by_node.items()):
+        for reason, keys in reasons.items():
+            for key, n in keys.items():
+                by_reason[reason] = by_reason.get(reason, 0) + n
+                per_key = by_key.setdefault(key, {})
+                per_key[reason] = per_key.get(reason, 0) + n
+                nodes[node] = nodes.get(node, 0) + n
+    return {"total": sum(nodes.values()), "by_reason": by_reason, "by_key": by_key,
+            "by_node": nodes}  # fmt: skip

@@ -13,6 +13,7 @@ from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
+from swarm.wire.messages import Header, Tally
 
 
 def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
@@ -32,6 +33,10 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
         try:
             drive(rt, recorder)
         finally:
+            if rt.counters.rejected:  # what it refused to record, in the trace it writes
+                header = Header(0, 0.0, RECORDER, rt.clock())
+                rejected = rt.counters.rejected_by_reason()
+                writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
             log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
     complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
     log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))

@@ -13,7 +13,7 @@ from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.config.run import RunConfig
-from swarm.transport.loop import Interrupted, drive, node_main, subscribe
+from swarm.transport.loop import Interrupted, drive, limit_to, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.keys import Keys
 from swarm.wire.members import WORLD
@@ -39,6 +39,7 @@ class ReportingWorld(World):
 
 def run_world(rt: Runtime, config: RunConfig, start_timeout: float) -> int:
     world = ReportingWorld(rt.keys, config, rt.counters.sent)
+    limit_to(rt, config)
     network = network_model(config.scenario)
     if config.mode == "realtime" and network.active:
         rt.use_channel_model(

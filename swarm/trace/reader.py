@@ -44,6 +44,7 @@ from swarm.wire.messages import (
     Rk,
     Sensing,
     State,
+    Tally,
     decode,
 )
 
@@ -87,6 +88,8 @@ class RunData:
     missing: dict[str, int] = field(default_factory=dict)  # kept ticks lacking a kind, per kind
     invalid_messages: int = 0  # payloads swarm.wire.messages.decode refused (skipped)
     duplicate_messages: int = 0  # another message for a (channel, tick) already read: skipped
+    # member -> reason -> key -> messages that node rejected, from the tallies in the trace
+    rejected: dict[str, dict[str, dict[str, int]]] = field(default_factory=dict)
 
     @property
     def n_ticks(self) -> int:
@@ -165,6 +168,7 @@ class _Columns:
         self.metadata: dict[str, str] | None = None
         self.invalid = 0
         self.duplicates = 0
+        self.rejected: dict[str, dict[str, dict[str, int]]] = {}
 
     def channel(self, channel: Channel) -> None:
         self.channels[channel.id] = channel
@@ -177,7 +181,7 @@ class _Columns:
                 kind = Keys(parts[1]).kind_of(channel.topic)
             except ValueError:
                 kind = None
-        self.kind_of[channel.id] = kind if kind in self.wanted else None
+        self.kind_of[channel.id] = kind if kind in self.wanted or kind == "tally" else None
         self.values.setdefault(channel.id, {})
 
     def message(self, channel_id: int, payload: bytes) -> None:
@@ -189,6 +193,10 @@ class _Columns:
             msg = decode(kind, payload)
         except ProtocolError:
             self.invalid += 1
+            return
+        if isinstance(msg, Tally):
+            if msg.rejected:
+                self.rejected[msg.header.sender] = msg.rejected
             return
         column = self.values[channel_id]
         tick = msg.header.tick
@@ -309,7 +317,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
 
     by_kind: dict[str, list[dict[int, Any]]] = {kind: [] for kind in DECODED_KINDS}
     for cid, kind in cols.kind_of.items():
-        if kind is not None and keys.kind_of(cols.channels[cid].topic) == kind:
+        if kind in by_kind and keys.kind_of(cols.channels[cid].topic) == kind:
             by_kind[kind].append(cols.values[cid])
     states = _merge(by_kind["state"])
     rks = _merge(by_kind["rk"])
@@ -360,6 +368,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         incomplete_ticks=len(seen) - len(kept),
         missing=missing,
         invalid_messages=cols.invalid,
+        rejected=cols.rejected,
         duplicate_messages=cols.duplicates,
     )
 

@@ -23,11 +23,22 @@ from swarm.config.run import RunConfig
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter
 from swarm.transport.events import Inbound, Presence
-from swarm.transport.loop import Logic, NodeFailure
+from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
-from swarm.wire.messages import DATA_KINDS, End, Header, Obstacles, Out, Rk, State, Tally
+from swarm.wire.messages import (
+    DATA_KINDS,
+    End,
+    Header,
+    Obstacles,
+    Out,
+    Reason,
+    Rk,
+    State,
+    Tally,
+    end_problem,
+)
 
 WIRING = Wiring(
     member=RECORDER,
@@ -39,6 +50,9 @@ WIRING = Wiring(
     ),
     outputs=(Output(Key("tally", "member"), Tally),),
 )
+
+
+TALLY_GRACE_S = 2.0  # wall seconds a departed member's tally may still take to arrive
 
 
 class Recorder(Logic):
@@ -56,6 +70,10 @@ class Recorder(Logic):
         scenario = config.scenario
         self.members = [WORLD, COORDINATOR, *(agent_name(i) for i in range(scenario.n_robots))]
         self.alive: set[str] = set()
+        # member -> monotonic time its token went away: its tally, sent before it exits, comes
+        # on another subscription and may arrive after that, so it is awaited TALLY_GRACE_S
+        self.gone_at: dict[str, float] = {}
+        self.waited: set[str] = set()  # members whose grace is over
         self.tallies: dict[str, Tally] = {}
         self.end: End | None = None
         self.end_seen_at = 0.0
@@ -72,8 +90,23 @@ class Recorder(Logic):
         self.problem: str | None = None
 
     # -- data
+    def _check_tick(self, message: State | Obstacles | Rk | object, tick: int) -> None:
+        """Lockstep: the world's states come one tick after another, and nothing of tick k
+        exists before the state of tick k (every other message answers it), so a message of
+        a later tick is forged and would sit in the trace as if sent."""
+        last = -1 if self.state is None else self.state.header.tick
+        if isinstance(message, State):
+            if tick != last + 1:
+                raise Rejected(f"a state of tick {tick} after tick {last}",
+                               Reason.STALE if tick <= last else Reason.FUTURE)  # fmt: skip
+        elif tick > last:
+            raise Rejected(f"a message of tick {tick}; the world is at tick {last}",
+                           Reason.FUTURE)  # fmt: skip
+
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
+        if self.lockstep and message.kind in DATA_KINDS:
+            self._check_tick(message, message.header.tick)
         self.writer.write_raw(event.key, event.payload, message.header.stamp_ns, event.recv_ns)
         if isinstance(message, State):
             self.state = message
@@ -119,6 +152,12 @@ class Recorder(Logic):
 
     # -- the end-of-run handshake
     def on_end(self, end: End) -> list[Out]:
+        if self.end is not None:
+            raise Rejected("a second end of the run", Reason.DUPLICATE)
+        handled = -1 if self.state is None else self.state.header.tick
+        problem = end_problem(end, self.config.scenario.n_ticks, handled)
+        if problem is not None:
+            raise Rejected(problem, Reason.INCONSISTENT)
         self.end = end
         self.end_seen_at = time.monotonic()
         return self._check()
@@ -126,7 +165,11 @@ class Recorder(Logic):
     def on_tally(self, tally: Tally) -> list[Out]:
         sender = tally.header.sender
         if sender != RECORDER:
+            if sender in self.tallies:
+                raise Rejected(f"a second tally of {sender}", Reason.DUPLICATE)
             self.tallies[sender] = tally
+            if tally.rejected:  # what that node rejected goes into the trace (swarm analyze)
+                self.writer.write(self.keys.tally(sender), tally)
         return self._check()
 
     def on_presence(self, presence: Presence) -> list[Out]:
@@ -134,6 +177,7 @@ class Recorder(Logic):
             self.alive.add(presence.member)
         else:
             self.alive.discard(presence.member)
+            self.gone_at[presence.member] = time.monotonic()
             if presence.member == WORLD and self.end is None and self.writer.counts:
                 raise NodeFailure("the world left the run without ending it")
         return self._check()
@@ -142,7 +186,13 @@ class Recorder(Logic):
         """What the recorder still lacks: tallies of live members, then messages."""
         if self.end is None:
             return ["world/end"]
-        out = [f"tally of {m}" for m in self.members if m not in self.tallies and m in self.alive]
+        now = time.monotonic()
+        out = [
+            f"tally of {m}"
+            for m in self.members
+            if m not in self.tallies
+            and (m in self.alive or now - self.gone_at.get(m, -TALLY_GRACE_S) < TALLY_GRACE_S)
+        ]
         for tally in self.tallies.values():
             for key, sent in sorted(tally.counts.items()):
                 if self.keys.kind_of(key) in DATA_KINDS:
@@ -163,6 +213,18 @@ class Recorder(Logic):
         header = Header(tick, t, RECORDER, self.clock())
         data = {k: n for k, n in self.writer.counts.items() if self.keys.kind_of(k) in DATA_KINDS}
         return [(self.keys.tally(RECORDER), Tally(header, data))]
+
+    def deadline(self) -> float | None:
+        """After the end: when the wait for the tally of a member that just left is over."""
+        if self.end is None or self.finished:
+            return None
+        due = [t + TALLY_GRACE_S for m, t in self.gone_at.items()
+               if m not in self.tallies and m not in self.waited]  # fmt: skip
+        return min(due) if due else None
+
+    def on_timer(self, now: float) -> list[Out]:
+        self.waited |= {m for m, t in self.gone_at.items() if now >= t + TALLY_GRACE_S}
+        return self._check()
 
     def stalled(self, idle: float) -> str | None:
         if self.end is not None and time.monotonic() - self.end_seen_at > self.config.peer_timeout:

@@ -19,11 +19,15 @@ from swarm.config.run import RunConfig, RunConfigError
 from swarm.transport.events import Event, Inbound, Presence, Request, Stop
 from swarm.transport.runtime import POLL_S, Runtime, log
 from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
-from swarm.wire.messages import Out
+from swarm.wire.messages import Out, Reason, max_payload
 
 
 class Rejected(Exception):
     """Raised by a handler for a valid message that does not fit (a stale tick, say)."""
+
+    def __init__(self, text: str, reason: Reason = Reason.INCONSISTENT) -> None:
+        super().__init__(text)
+        self.reason = reason
 
 
 @dataclass
@@ -86,12 +90,12 @@ def drive(rt: Runtime, logic: Logic) -> None:
         kind = event.message.kind
         handler = handlers.get(kind)
         if handler is None:
-            rt.reject(kind, f"not expected by {rt.member}")
+            rt.reject(Reason.UNEXPECTED, event.key, f"a {kind} is not expected by {rt.member}")
             return
         try:
             rt.publish_all(handler(event))
         except Rejected as exc:
-            rt.reject(kind, str(exc))
+            rt.reject(exc.reason, event.key, str(exc))
         except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
             failure.append(exc)
         due = logic.deadline()
@@ -153,9 +157,17 @@ def fetch_config(rt: Runtime, timeout: float) -> RunConfig:
     """The run's configuration from the world, waiting for the world to come up."""
     body = wait_for(rt, lambda: rt.query(rt.keys.config(), {}, 1.0), timeout, "the config query")
     try:
-        return RunConfig.from_body(body)
+        config = RunConfig.from_body(body)
     except RunConfigError as exc:
         raise NodeFailure(str(exc)) from None
+    limit_to(rt, config)
+    return config
+
+
+def limit_to(rt: Runtime, config: RunConfig) -> None:
+    """What this run's messages can be: no larger than its largest, no tick past its last."""
+    scenario = config.scenario
+    rt.limit(max_payload(scenario.n_robots, len(scenario.obstacles)), scenario.n_ticks)
 
 
 def wait_for(

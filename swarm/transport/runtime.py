@@ -40,7 +40,17 @@ from swarm.transport.events import Event, Inbound, Presence, Request, Stop
 from swarm.transport.session import open_session
 from swarm.wire.control import pack, unpack
 from swarm.wire.keys import Keys
-from swarm.wire.messages import Message, ProtocolError, Tally, decode, encode
+from swarm.wire.messages import (
+    MAX_KEY_CHARS,
+    MAX_REJECTED_KEYS,
+    OTHER_KEY,
+    Message,
+    ProtocolError,
+    Reason,
+    Tally,
+    decode,
+    encode,
+)
 
 POLL_S = 0.5  # longest a node blocks before it re-checks its deadlines
 ZENOH_TIMEOUT = "Timeout"  # the error payload zenoh-python 1.x yields for a query that timed out
@@ -90,6 +100,10 @@ class Route:
 
 
 MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow it further
+# Before a node knows its run's size: the largest payload it decodes (then max_payload(N, M)).
+DEFAULT_MAX_PAYLOAD = 1 << 20
+NO_TICK_LIMIT = 2**63 - 1
+REJECT_LOG_PERIOD_S = 5.0  # at most one summary line of rejections per this many seconds
 
 
 def log(member: str, text: str) -> None:
@@ -124,7 +138,24 @@ class LogicLock:
 class Counters:
     sent: Counter[str] = field(default_factory=Counter)
     received: Counter[str] = field(default_factory=Counter)
-    rejected: Counter[str] = field(default_factory=Counter)  # "kind: reason"
+    # (reason, key): at most MAX_REJECTED_KEYS distinct keys, the rest under OTHER_KEY
+    rejected: Counter[tuple[Reason, str]] = field(default_factory=Counter)
+    rejected_keys: set[str] = field(default_factory=set)
+
+    def reject(self, reason: Reason, key: str) -> None:
+        key = key[:MAX_KEY_CHARS]
+        if key not in self.rejected_keys:
+            if len(self.rejected_keys) >= MAX_REJECTED_KEYS:
+                key = OTHER_KEY
+            else:
+                self.rejected_keys.add(key)
+        self.rejected[reason, key] += 1
+
+    def rejected_by_reason(self) -> dict[str, dict[str, int]]:
+        out: dict[str, dict[str, int]] = {}
+        for (reason, key), n in sorted(self.rejected.items()):
+            out.setdefault(reason.value, {})[key] = n
+        return out
 
 
 class Runtime:
@@ -142,7 +173,11 @@ class Runtime:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
         self._token: zenoh.LivelinessToken | None = None
-        self._logged_reasons: set[str] = set()
+        self._logged_reasons: set[Reason] = set()
+        self._unlogged: Counter[Reason] = Counter()  # rejections since the last summary line
+        self._next_reject_log = 0.0
+        self.max_payload = DEFAULT_MAX_PAYLOAD
+        self.max_tick = NO_TICK_LIMIT
         self._routes: dict[str, Route] = {}
         self._previous_handlers: dict[int, Any] = {}
         # Realtime channel model (swarm/channel/inject.py, set by use_channel_model): messages
@@ -158,6 +193,11 @@ class Runtime:
         self._kept_thread_states: set[int] = set()
         self._install_signals()
         self.session = open_session(net)
+
+    def limit(self, max_payload: int, max_tick: int) -> None:
+        """Once the run's size is known: drop any payload over ``max_payload`` bytes before
+        decoding it, and reject any message whose tick is past ``max_tick`` (the run's last)."""
+        self.max_payload, self.max_tick = max_payload, max_tick
 
     def use_channel_model(self, injector: Injector) -> None:
         """Apply the realtime channel model to what this node receives (set once, before
@@ -255,6 +295,9 @@ class Runtime:
             self._report()
             injector.closed = True
             message = Tally(message.header, dict(self.counters.sent))
+        if isinstance(message, Tally) and key == self.keys.tally(self.member):
+            # A node's tally carries what it rejected, so the trace holds it.
+            message = Tally(message.header, message.counts, self.counters.rejected_by_reason())
         publisher = self._publishers.get(key)
         if publisher is None:
             publisher = self.session.declare_publisher(
@@ -298,7 +341,7 @@ class Runtime:
                 try:
                     return unpack(reply.ok.payload.to_bytes())
                 except ProtocolError as exc:
-                    self.reject("reply", str(exc))
+                    self.reject(exc.reason, key, f"a reply: {exc}")
                     continue
             text = cast(zenoh.ReplyError, reply.err).payload.to_string()  # not ok: an error
             if text == ZENOH_TIMEOUT:
@@ -309,12 +352,22 @@ class Runtime:
         return None
 
     # -- receiving
-    def reject(self, kind: str, reason: str) -> None:
-        label = f"{kind}: {reason}"
-        self.counters.rejected[label] += 1
-        if label not in self._logged_reasons:  # log each reason once, count the rest
-            self._logged_reasons.add(label)
-            log(self.member, f"rejected a {kind} message: {reason}")
+    def reject(self, reason: Reason, key: str, detail: str) -> None:
+        """Count a rejected message under its reason and key; log the first of each reason
+        with its detail, then at most one summary line per REJECT_LOG_PERIOD_S. Memory and
+        output stay bounded whatever arrives (Counters.reject caps the keys)."""
+        self.counters.reject(reason, key)
+        if reason not in self._logged_reasons:
+            self._logged_reasons.add(reason)
+            log(self.member, f"rejected ({reason.value}) on {key[:MAX_KEY_CHARS]}: {detail[:300]}")
+            return
+        self._unlogged[reason] += 1
+        now = time.monotonic()
+        if now >= self._next_reject_log:
+            self._next_reject_log = now + REJECT_LOG_PERIOD_S
+            parts = ", ".join(f"{r.value} {n}" for r, n in sorted(self._unlogged.items()))
+            log(self.member, f"rejected {sum(self._unlogged.values())} more messages ({parts})")
+            self._unlogged.clear()
 
     def next(self, timeout: float) -> Event | None:
         """The next event from the inbox, or None when ``timeout`` seconds pass without one or
@@ -370,7 +423,7 @@ class Runtime:
             try:
                 return Request(item.key, unpack(item.payload), item.query)
             except ProtocolError as exc:
-                self.reject("query", str(exc))
+                self.reject(exc.reason, item.key, f"a query: {exc}")
                 item.query.reply_err(f"bad request: {exc}".encode())
         elif isinstance(item, _Failure):
             raise item.error
@@ -422,22 +475,28 @@ class Runtime:
         return route
 
     def _decode(self, key: str, payload: bytes, recv_ns: int) -> Inbound | None:
+        if len(payload) > self.max_payload:  # before anything reads it
+            self.reject(Reason.OVERSIZE, key, f"{len(payload)} bytes > {self.max_payload}")
+            return None
         route = self._route(key)
         kind = route.kind
         if kind is None:
-            self.reject("unknown", f"no message kind for key {key}")
+            self.reject(Reason.UNKNOWN_KEY, key, "no message kind for this key")
             return None
         try:
             message = decode(kind, payload)
         except ProtocolError as exc:
-            self.reject(kind, str(exc))
+            self.reject(exc.reason, key, str(exc))
             return None
         if message.header.sender != route.owner:
-            self.reject(kind, f"sender {message.header.sender!r} may not publish on {key}")
+            self.reject(Reason.SENDER, key, f"sender {message.header.sender!r} may not publish")
             return None
         robot = getattr(message, "robot", None)
         if robot is not None and robot != route.robot:
-            self.reject(kind, f"robot {robot} does not match key {key}")
+            self.reject(Reason.SENDER, key, f"robot {robot} does not match the key")
+            return None
+        if message.header.tick > self.max_tick:
+            self.reject(Reason.FUTURE, key, f"tick {message.header.tick} > the run's last")
             return None
         self.counters.received[key] += 1
         return Inbound(key, message, payload, recv_ns)
@@ -447,8 +506,12 @@ class Runtime:
         total = sum(self.counters.rejected.values())
         if not total:
             return "no message rejected"
-        parts = ", ".join(f"{n} x {r}" for r, n in sorted(self.counters.rejected.items()))
-        return f"{total} messages rejected ({parts})"
+        by_reason: Counter[str] = Counter()
+        for (reason, _), n in self.counters.rejected.items():
+            by_reason[reason.value] += n
+        parts = ", ".join(f"{n} {r}" for r, n in sorted(by_reason.items()))
+        keys = len(self.counters.rejected_keys)
+        return f"{total} messages rejected on {keys} keys ({parts})"
 
     def close(self) -> None:
         try:

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from enum import StrEnum
 from typing import Any, ClassVar, cast
 
 import msgpack
@@ -30,8 +31,41 @@ NO_ROBOTS = np.zeros(0, dtype=np.int64)
 NO_ROBOTS.flags.writeable = False
 
 
+# Bounds on what a valid message carries. The paper's controller has no saturation, so these
+# are sanity bounds, not physics: each is orders of magnitude above anything the built-in
+# scenarios produce (measured over 150 sim s of each with the reference: |u| <= 28.3 N,
+# |p| <= 349 m, |v| <= 4.9 m/s, r_k in [14.3, 20] m). Beyond one a message is rejected as
+# out_of_range (docs/reliability.md); a forged u = 1e300 used to be integrated.
+MAX_POSITION_M = 1e7  # |x|, |y| of a robot, an obstacle, the target; |r_k|, r^alpha
+MAX_SPEED_M_S = 1e5  # |v_x|, |v_y|
+MAX_COMMAND_N = 1e6  # |u_x|, |u_y| of eq. 8
+MAX_REPULSION_N = 1e9  # |sum_o ||F_i^o|||, and the count sum_o c_i^o
+
+
+class Reason(StrEnum):
+    """Why a received message was rejected: a fixed vocabulary, so that counts per reason stay
+    bounded whatever arrives (the detail text of one rejection is logged, never counted)."""
+
+    OVERSIZE = "oversize"  # payload larger than the largest valid message of the run
+    NOT_MSGPACK = "not_msgpack"
+    MALFORMED = "malformed"  # wrong type, shape, field set or schema version
+    NOT_FINITE = "not_finite"
+    OUT_OF_RANGE = "out_of_range"  # a magnitude beyond the documented bounds
+    SENDER = "sender"  # the sender (or robot field) does not own the key
+    UNKNOWN_KEY = "unknown_key"  # a key of the run that carries no message kind
+    STALE = "stale"  # a tick the receiver has passed
+    FUTURE = "future"  # a tick further ahead than the protocol allows
+    DUPLICATE = "duplicate"  # a second message of one sender for one tick
+    INCONSISTENT = "inconsistent"  # contradicts the run (its size, its end, eqs. 20-21)
+    UNEXPECTED = "unexpected"  # a kind this node does not take, or not now
+
+
 class ProtocolError(ValueError):
     """A payload that is not a valid message of the expected kind."""
+
+    def __init__(self, text: str, reason: Reason = Reason.MALFORMED) -> None:
+        super().__init__(text)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -133,6 +167,9 @@ class Tally:
     kind: ClassVar[str] = "tally"
     header: Header
     counts: dict[str, int]
+    # reason -> key -> messages this node rejected (Reason values; at most MAX_REJECTED_KEYS
+    # keys, the rest under OTHER_KEY). Absent in schema-2 traces written before it: {}.
+    rejected: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -154,6 +191,26 @@ class Net:
 
 NET_CHANNELS = ("state", "rk", "repulsion", "command")
 MAX_NET_BATCH = 4096
+MAX_REJECTED_KEYS = 256  # distinct keys a node counts rejections for; the rest share OTHER_KEY
+MAX_KEY_CHARS = 200  # a rejected key is counted under its first 200 characters
+OTHER_KEY = "(other keys)"
+
+
+def max_payload(n_robots: int, n_obstacles: int) -> int:
+    """Bytes of the largest valid message of a run of N robots and M obstacles, with slack:
+    anything larger is dropped before it is decoded (docs/protocol.md, "Limits").
+
+    A state is 16 bytes per robot per vector field plus its ``sensed`` list (<= 9 bytes per
+    robot); obstacles and sensing 16 bytes per obstacle per field plus ids; a ``net`` report
+    at most MAX_NET_BATCH entries of < 64 bytes; a tally one count per key (< 6N + 16 keys of
+    < 128 bytes) plus its capped rejection counts. Headers and field names add < 512 bytes.
+    """
+    state = 41 * n_robots
+    world = 41 * n_obstacles
+    net = MAX_NET_BATCH * 64
+    tally = (6 * n_robots + 16) * 128 + MAX_REJECTED_KEYS * (MAX_KEY_CHARS + 16 + 13 * 24)
+    return max(state, world, net, tally) + 4096
+
 
 Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally | Net
 Out = tuple[str, Message]  # a message and the key it goes on: what node logic returns
@@ -202,7 +259,7 @@ def _float(data: dict[str, Any], name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ProtocolError(f"{name}: expected a number, got {type(value).__name__}")
     if not math.isfinite(value):
-        raise ProtocolError(f"{name}: not finite")
+        raise ProtocolError(f"{name}: not finite", Reason.NOT_FINITE)
     return float(value)
 
 
@@ -210,7 +267,14 @@ def _nonnegative(data: dict[str, Any], name: str) -> float:
     """Sim time and counts: a negative one can only be forged or broken."""
     value = _float(data, name)
     if value < 0.0:
-        raise ProtocolError(f"{name}: {value} < 0")
+        raise ProtocolError(f"{name}: {value} < 0", Reason.OUT_OF_RANGE)
+    return value
+
+
+def _bounded(data: dict[str, Any], name: str, bound: float, low: float | None = None) -> float:
+    value = _float(data, name)
+    if not (-bound if low is None else low) <= value <= bound:
+        raise ProtocolError(f"{name}: {value:g} beyond its bounds", Reason.OUT_OF_RANGE)
     return value
 
 
@@ -238,26 +302,32 @@ def _float_bytes(data: dict[str, Any], name: str) -> bytes:
     return value
 
 
+# Top bytes of a little-endian float64 with |x| < 2^17 (the sign bit and the exponent's top 7
+# bits <= 0x40): no NaN, no infinity, nothing near a bound.
+_SMALL_TOP = bytes(b for b in range(256) if (b & 0x7F) <= 0x40)
+
+
 def _maybe_not_finite(raw: bytes) -> bool:
-    """False when every little-endian float64 in ``raw`` is surely finite.
+    """False when every little-endian float64 in ``raw`` is surely finite and below 2^17.
 
     A NaN or an infinity has all 11 exponent bits set, so the top byte of its 8 is 0x7f or
-    0xff. No finite value in a valid message comes near 2^1009, where that byte starts, so
-    this byte scan (C-level, no numpy) decides almost every message; a hit is settled by
-    numpy. It replaced numpy's check on every state; with the shared empty sensed array it
-    took ~15 us off a robot process's ~90 us decode (measured in place, docs/performance.md).
+    0xff; a value of 2^17 or more has a top byte above 0x40 (sign aside). No value of an
+    honest message comes near 2^17 = 131072 (m, m/s, N), so this byte scan (C-level, no
+    numpy) decides almost every message; a hit is settled by numpy (finiteness, then the
+    field's bound). It replaced numpy's check on every state; with the shared empty sensed
+    array it took ~15 us off a robot process's ~90 us decode (measured in place,
+    docs/performance.md).
     """
-    top = raw[7::8]
-    return b"\x7f" in top or b"\xff" in top
+    return bool(raw[7::8].translate(None, _SMALL_TOP))
 
 
-def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.ndarray]:
-    """The (rows, 2) float64 arrays of ``fields``, each ``(name, expected rows)`` with None
-    for any number and SAME for the first field's. One finiteness check covers them all: a
-    numpy call costs microseconds in a node, and a state has four vector fields."""
+def _pairs(data: dict[str, Any], *fields: tuple[str, int | None, float]) -> list[np.ndarray]:
+    """The (rows, 2) float64 arrays of ``fields``, each ``(name, expected rows, bound)`` with
+    None for any number and SAME for the first field's. One finiteness check covers them all:
+    a numpy call costs microseconds in a node, and a state has four vector fields."""
     raw: list[bytes] = []
     rows: list[int] = []
-    for name, expected in fields:
+    for name, expected, _ in fields:
         value = _float_bytes(data, name)
         n = len(value) // 16
         want = rows[0] if expected == SAME else expected
@@ -267,10 +337,13 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
         rows.append(n)
     joined = b"".join(raw)
     floats = np.frombuffer(joined, dtype=FLOAT64).reshape(-1, 2)  # read-only
-    if _maybe_not_finite(joined) and not np.isfinite(floats).all():
-        bad = next(name for (name, _), b in zip(fields, raw, strict=True)
-                   if not np.isfinite(np.frombuffer(b, dtype=FLOAT64)).all())  # fmt: skip
-        raise ProtocolError(f"{bad}: not finite")
+    if _maybe_not_finite(joined):
+        for (name, _, bound), b in zip(fields, raw, strict=True):
+            values = np.frombuffer(b, dtype=FLOAT64)
+            if not np.isfinite(values).all():
+                raise ProtocolError(f"{name}: not finite", Reason.NOT_FINITE)
+            if values.size and np.abs(values).max() > bound:
+                raise ProtocolError(f"{name}: beyond {bound:g}", Reason.OUT_OF_RANGE)
     out, at = [], 0
     for n in rows:
         out.append(floats[at : at + n])
@@ -278,7 +351,7 @@ def _pairs(data: dict[str, Any], *fields: tuple[str, int | None]) -> list[np.nda
     return out
 
 
-def _vector(data: dict[str, Any], name: str) -> np.ndarray:
+def _vector(data: dict[str, Any], name: str, bound: float) -> np.ndarray:
     """One [x, y] float64 pair, checked in Python: the world decodes N of these per tick,
     and two math.isfinite calls cost less than numpy's finiteness check on one row."""
     value = _float_bytes(data, name)
@@ -286,7 +359,9 @@ def _vector(data: dict[str, Any], name: str) -> np.ndarray:
         raise ProtocolError(f"{name}: expected one [x, y] row, got {len(value) // 16}")
     x, y = _PAIR.unpack(value)
     if not (math.isfinite(x) and math.isfinite(y)):
-        raise ProtocolError(f"{name}: not finite")
+        raise ProtocolError(f"{name}: not finite", Reason.NOT_FINITE)
+    if abs(x) > bound or abs(y) > bound:
+        raise ProtocolError(f"{name}: beyond {bound:g}", Reason.OUT_OF_RANGE)
     return np.frombuffer(value, dtype=FLOAT64)  # read-only
 
 
@@ -323,18 +398,24 @@ def from_wire(kind: str, data: Any) -> Message:
     header = _header(data)
     if cls is State:
         p, v, target_p, target_v = _pairs(
-            data, ("p", None), ("v", SAME), ("target_p", 1), ("target_v", 1)
+            data,
+            ("p", None, MAX_POSITION_M),
+            ("v", SAME, MAX_SPEED_M_S),
+            ("target_p", 1, MAX_POSITION_M),
+            ("target_v", 1, MAX_SPEED_M_S),
         )
         return State(header, p, v, target_p[0], target_v[0], _robot_set(data, "sensed", len(p)))
     if cls is Obstacles:
-        return Obstacles(header, *_pairs(data, ("p", None), ("v", SAME)))
+        return Obstacles(
+            header, *_pairs(data, ("p", None, MAX_POSITION_M), ("v", SAME, MAX_SPEED_M_S))
+        )
     if cls is Sensing:
         ids = data.get("ids")
         if not isinstance(ids, list) or not all(
             isinstance(i, int) and not isinstance(i, bool) and 0 <= i <= _MAX_ID for i in ids
         ):
             raise ProtocolError("ids: expected a list of non-negative integers")
-        p, v = _pairs(data, ("p", len(ids)), ("v", len(ids)))
+        p, v = _pairs(data, ("p", len(ids), MAX_POSITION_M), ("v", len(ids), MAX_SPEED_M_S))
         return Sensing(header, _int(data, "robot"), np.array(ids, dtype=np.int64), p, v)
     if cls is Repulsion:
         return Repulsion(
@@ -342,15 +423,15 @@ def from_wire(kind: str, data: Any) -> Message:
             _int(data, "robot"),
             # Not clamped at 0: in realtime an agent pairs the latest sensing with a newer or
             # older state, so a sensed obstacle can lie just past r^beta, where eq. 12 is < 0.
-            _float(data, "magnitude_sum"),
-            _nonnegative(data, "count"),
+            _bounded(data, "magnitude_sum", MAX_REPULSION_N),
+            _bounded(data, "count", MAX_REPULSION_N, 0.0),
             _int(data, "sensing"),
         )
     if cls is Rk:
-        r_alpha = _float(data, "r_alpha")
+        r_alpha = _bounded(data, "r_alpha", MAX_POSITION_M)
         if not r_alpha > 0.0:  # eq. 20 never gives a non-positive range
-            raise ProtocolError(f"r_alpha: {r_alpha} is not positive")
-        return Rk(header, _float(data, "r_k"), r_alpha, _float(data, "k_d"))
+            raise ProtocolError(f"r_alpha: {r_alpha} is not positive", Reason.OUT_OF_RANGE)
+        return Rk(header, _bounded(data, "r_k", MAX_POSITION_M), r_alpha, _float(data, "k_d"))
     if cls is End:
         reason = data.get("reason")
         ok = data.get("ok")
@@ -366,10 +447,18 @@ def from_wire(kind: str, data: Any) -> Message:
             for k, n in counts.items()
         ):
             raise ProtocolError("counts: expected a map of key -> non-negative integer")
-        return Tally(header, dict(counts))
+        rejected = data.get("rejected", {})
+        if not isinstance(rejected, dict) or not all(
+            isinstance(r, str) and isinstance(per, dict) and all(
+                isinstance(k, str) and type(n) is int and n >= 0 for k, n in per.items()
+            )
+            for r, per in rejected.items()
+        ):  # fmt: skip
+            raise ProtocolError("rejected: expected a map of reason -> key -> count")
+        return Tally(header, dict(counts), {r: dict(per) for r, per in rejected.items()})
     if cls is Net:
         return _net(header, data)
-    return Command(header, _int(data, "robot"), _vector(data, "u"))
+    return Command(header, _int(data, "robot"), _vector(data, "u", MAX_COMMAND_N))
 
 
 def _net(header: Header, data: dict[str, Any]) -> Net:
@@ -398,10 +487,29 @@ def _net(header: Header, data: dict[str, Any]) -> Net:
     )  # fmt: skip
 
 
+def end_problem(end: End, total: int, handled: int | None) -> str | None:
+    """Why ``end`` cannot be the end of a run of ``total`` ticks in which the receiver has
+    handled tick ``handled`` (None: it cannot tell, realtime), or None if it can be.
+
+    The world's end says it published ``ticks`` ticks and was at the last (its header's
+    tick); ``complete`` (ok) only after all of them; and a lockstep node is at that tick or
+    one before. A forged failure end at the world's current tick cannot be told from a real
+    one without authentication (docs/reliability.md).
+    """
+    tick, ticks = end.header.tick, end.ticks
+    if ticks > total or (ticks != tick + 1 and not (ticks == 0 and tick == 0)):
+        return f"an end of {ticks} ticks at tick {tick} in a run of {total}"
+    if end.ok != (ticks == total and end.reason == "complete"):
+        return f"an end {end.reason[:60]!r} (ok {end.ok}) after {ticks} of {total} ticks"
+    if handled is not None and tick not in (handled, handled + 1):
+        return f"an end at tick {tick}; this node is at tick {handled + 1}"
+    return None
+
+
 def decode(kind: str, payload: bytes) -> Message:
     """Decode and validate one payload; raises ProtocolError only."""
     try:
         data = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types on garbage
-        raise ProtocolError(f"not msgpack: {exc.__class__.__name__}") from None
+        raise ProtocolError(f"not msgpack: {exc.__class__.__name__}", Reason.NOT_MSGPACK) from None
     return from_wire(kind, data)
