@@ -17,6 +17,7 @@ import pytest
 import zenoh
 
 from swarm.config.scenario import load_scenario
+from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Command, End, Header, Rk, State, decode, encode
 from tests.test_distributed import (
@@ -116,3 +117,45 @@ def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path:
     assert by_key[keys.command(1)] == {"out_of_range": 1 + 1}
     assert by_key[keys.rk()] == {"sender": 4 + 1}
     assert rejected["total"] == 6 + 5 + 2 + 2 + 5
+
+
+@pytest.mark.parametrize("size", [1 << 20, 10 << 20], ids=["1MB", "10MB"])
+def test_large_puts_never_wedge_a_lockstep_run(tmp_path: Path, size: int) -> None:
+    port = free_port()
+    run = f"large{port}"
+    keys = Keys(run)
+    hub = router(port)
+    attacker = client(port)
+    trace = tmp_path / "run.mcap"
+    seen = threading.Event()
+    blob = bytes(size)
+
+    def on_state(sample: zenoh.Sample) -> None:
+        if not seen.is_set():
+            seen.set()
+            for key in (keys.state(), keys.command(0), keys.state(), keys.command(0)):
+                attacker.put(key, blob)
+
+    sub = attacker.declare_subscriber(keys.state(), on_state)
+    try:
+        done = subprocess.run(
+            [*SWARM, "run", *ARGS, "-o", str(trace), "--run-id", run,
+             f"--connect=tcp/127.0.0.1:{port}", "--no-progress", "--no-analysis"],
+            capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
+        )  # fmt: skip
+    finally:
+        sub.undeclare()
+        attacker.close()
+        stop_all([hub])
+    assert done.returncode == 0, done.stderr
+    assert seen.is_set()
+    reference = simulate(tmp_path / "ref.mcap", ARGS)
+    assert max_position_deviation(reference, trace) <= 1e-9
+    rejected = read_run(trace).rejected
+    # Every receiver dropped, undecoded, what reached it (Zenoh may drop a put on the way: a
+    # put is CongestionControl.DROP); nothing else was rejected.
+    assert rejected and all(set(reasons) == {"oversize"} for reasons in rejected.values())
+    expected = {"world": {keys.command(0)}, "recorder": {keys.command(0), keys.state()}}
+    for node, reasons in rejected.items():
+        assert set(reasons["oversize"]) <= expected.get(node, {keys.state()})
+        assert all(1 <= n <= 2 for n in reasons["oversize"].values())

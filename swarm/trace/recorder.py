@@ -52,6 +52,7 @@ WIRING = Wiring(
 )
 
 
+MAX_TICKED_KEYS = 65536  # keys of a run: 6N + 8 at most, and the runtime's own cap on routes
 TALLY_GRACE_S = 2.0  # wall seconds a departed member's tally may still take to arrive
 
 
@@ -74,6 +75,7 @@ class Recorder(Logic):
         # on another subscription and may arrive after that, so it is awaited TALLY_GRACE_S
         self.gone_at: dict[str, float] = {}
         self.waited: set[str] = set()  # members whose grace is over
+        self.last_tick: dict[str, int] = {}  # lockstep: the last tick recorded per key
         self.tallies: dict[str, Tally] = {}
         self.end: End | None = None
         self.end_seen_at = 0.0
@@ -90,23 +92,25 @@ class Recorder(Logic):
         self.problem: str | None = None
 
     # -- data
-    def _check_tick(self, message: State | Obstacles | Rk | object, tick: int) -> None:
-        """Lockstep: the world's states come one tick after another, and nothing of tick k
-        exists before the state of tick k (every other message answers it), so a message of
-        a later tick is forged and would sit in the trace as if sent."""
-        last = -1 if self.state is None else self.state.header.tick
-        if isinstance(message, State):
-            if tick != last + 1:
-                raise Rejected(f"a state of tick {tick} after tick {last}",
-                               Reason.STALE if tick <= last else Reason.FUTURE)  # fmt: skip
-        elif tick > last:
-            raise Rejected(f"a message of tick {tick}; the world is at tick {last}",
-                           Reason.FUTURE)  # fmt: skip
+    def _check_tick(self, key: str, kind: str, tick: int) -> None:
+        """Lockstep: one publisher's ticks on one key only increase, and by exactly one on the
+        keys sent every tick (state, obstacles, each command). Across publishers nothing is
+        ordered (a congested link delays the state behind an agent's command), so each key
+        is judged on its own. A message that fits is recorded; a forged one that fits too
+        (the right sender and the next tick) is impersonation, for an ACL to stop."""
+        last = self.last_tick.get(key, -1)
+        every_tick = kind in ("state", "obstacles", "command")
+        if tick <= last:
+            raise Rejected(f"tick {tick} after tick {last}", Reason.STALE)
+        if every_tick and tick != last + 1:
+            raise Rejected(f"tick {tick} after tick {last}", Reason.FUTURE)
+        if len(self.last_tick) < MAX_TICKED_KEYS or key in self.last_tick:
+            self.last_tick[key] = tick
 
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
         if self.lockstep and message.kind in DATA_KINDS:
-            self._check_tick(message, message.header.tick)
+            self._check_tick(event.key, message.kind, message.header.tick)
         self.writer.write_raw(event.key, event.payload, message.header.stamp_ns, event.recv_ns)
         if isinstance(message, State):
             self.state = message

@@ -48,14 +48,23 @@ ZENOH_RUNTIME = (
 )
 
 
-def use_zenoh_runtime() -> None:
+# The router keeps Zenoh's own rx/tx pools: with everything handed to one app thread, a
+# forwarded BLOCK message waiting for room in a link's tx queue (full with the fragments of a
+# 1-10 MB put) blocked the one thread that drains that queue, and the run wedged until Zenoh
+# closed the link (issue 14; tests/test_hostile.py). Two app workers as well.
+ROUTER_ZENOH_RUNTIME = "(app: (worker_threads: 2))"
+
+
+def use_zenoh_runtime(mode: str = "client") -> None:
     """This process's Zenoh thread settings, unless the environment gives its own; call it
     before the first ``zenoh.open``."""
-    os.environ.setdefault(ENV_ZENOH_RUNTIME, ZENOH_RUNTIME)
+    os.environ.setdefault(
+        ENV_ZENOH_RUNTIME, ROUTER_ZENOH_RUNTIME if mode == "router" else ZENOH_RUNTIME
+    )
 
 
 def open_session(net: Endpoints) -> zenoh.Session:
-    use_zenoh_runtime()
+    use_zenoh_runtime(net.mode)
     try:
         return zenoh.open(zenoh_config(net))
     except zenoh.ZError as exc:
