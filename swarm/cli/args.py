@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import secrets
 import sys
@@ -158,9 +159,21 @@ def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:
     return Keys(run)
 
 
+def positive(text: str) -> float:
+    """A flag's number of seconds, Hz or ratio: finite and > 0 (NaN, inf, 0 and -1 would
+    make a wait that never ends or never starts)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive finite number")
+    return value
+
+
 def add_start_timeout(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--start-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
+        "--start-timeout", type=positive, default=START_TIMEOUT_S, metavar="S",
         help=f"seconds to wait for the world at the start ({START_TIMEOUT_S:g})",
     )  # fmt: skip
 
@@ -172,20 +185,23 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         help="lockstep: every tick waits for every node; realtime: the wall clock (lockstep)",
     )  # fmt: skip
     parser.add_argument(
-        "--speed", type=float, default=1.0, help="realtime: sim seconds per wall second (1)"
+        "--speed", type=positive, default=1.0, help="realtime: sim seconds per wall second (1)"
     )
     parser.add_argument(
-        "--agent-rate", type=float, metavar="HZ", help="realtime: agent rate, Hz of sim time (1/dt)"
+        "--agent-rate",
+        type=positive,
+        metavar="HZ",
+        help="realtime: agent rate, Hz of sim time (1/dt)",
     )
     parser.add_argument(
-        "--coordinator-rate", type=float, metavar="HZ", help="realtime: coordinator rate (1/dt)"
+        "--coordinator-rate", type=positive, metavar="HZ", help="realtime: coordinator rate (1/dt)"
     )
     parser.add_argument(
-        "--start-timeout", type=float, default=START_TIMEOUT_S, metavar="S",
+        "--start-timeout", type=positive, default=START_TIMEOUT_S, metavar="S",
         help=f"seconds to wait for every member at the start ({START_TIMEOUT_S:g})",
     )  # fmt: skip
     parser.add_argument(
-        "--peer-timeout", type=float, default=PEER_TIMEOUT_S, metavar="S",
+        "--peer-timeout", type=positive, default=PEER_TIMEOUT_S, metavar="S",
         help="seconds a running node waits for a silent peer before it stops the run "
         f"({PEER_TIMEOUT_S:g})",
     )  # fmt: skip

@@ -10,6 +10,7 @@ from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import NodeFailure, drive, fetch_config, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import agent_name
@@ -55,7 +56,9 @@ def main(args: argparse.Namespace) -> int:
     env = environment()
     if args.id is not None and args.id < 0:
         raise UserError(f"--id {args.id}: robot ids start at 0")
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S)
+    )
     keys = run_from_args(args, env)
     member = "agent" if args.id is None else agent_name(args.id)
     with Runtime(net, keys, member) as rt:

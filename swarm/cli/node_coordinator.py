@@ -10,6 +10,7 @@ from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import COORDINATOR
@@ -33,7 +34,9 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S)
+    )
     keys = run_from_args(args, env)
     with Runtime(net, keys, COORDINATOR) as rt:
         return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

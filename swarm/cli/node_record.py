@@ -10,6 +10,7 @@ from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.trace.recorder import WIRING, Recorder, summary
 from swarm.trace.writer import TraceWriter, network_metadata
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
@@ -45,7 +46,9 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
 
 def main(args: argparse.Namespace) -> int:
     env = environment()
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S)
+    )
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
     with Runtime(net, keys, RECORDER) as rt:

@@ -13,6 +13,7 @@ from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.config.run import RunConfig
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import Interrupted, drive, limit_to, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.keys import Keys
@@ -112,7 +113,9 @@ def main(args: argparse.Namespace) -> int:
         args.peer_timeout,
         not args.no_recorder,
     )
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S)
+    )
     keys = run_from_args(args, env)
     with Runtime(net, keys, WORLD) as rt:
         return node_main(WORLD, lambda: run_world(rt, config, args.start_timeout))

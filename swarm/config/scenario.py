@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal, cast
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
+from swarm.config.bounds import MAX_ROBOTS, MAX_TICKS
 from swarm.config.channel import SpecError, parse_latency, parse_link_key, parse_spec
 
 BUILTIN_PACKAGE = "swarm.config.scenarios"
@@ -57,6 +58,11 @@ class Sim(_Strict):
     def _countable(self) -> Sim:
         if not math.isfinite(self.duration / self.dt):
             raise ValueError(f"duration / dt ({self.duration} / {self.dt}) is not a finite count")
+        if round(self.duration / self.dt) > MAX_TICKS:
+            raise ValueError(
+                f"duration / dt = {self.duration / self.dt:.3g} ticks; at most {MAX_TICKS:,} "
+                "(hours of lockstep run: a smaller dt or a shorter duration?)"
+            )
         return self
 
 
@@ -95,6 +101,9 @@ class Robots(_Strict):
 
     @model_validator(mode="after")
     def _shapes(self) -> Robots:
+        if len(self.positions) > MAX_ROBOTS:
+            raise ValueError(f"at most {MAX_ROBOTS} robots (each is an OS process), "
+                             f"got {len(self.positions)}")  # fmt: skip
         if len(self.positions) < 2:
             raise ValueError(f"need at least 2 robots, got {len(self.positions)}")
         if self.velocities is not None and len(self.velocities) != len(self.positions):
@@ -255,6 +264,8 @@ def _read_source(name_or_path: str) -> tuple[str, str]:
             return str(path), path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ScenarioError(str(path), "file", exc.strerror or str(exc)) from None
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(str(path), "file", f"not UTF-8 text (byte {exc.start})") from None
     if name_or_path in builtin_names():
         res = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
         return name_or_path, res.read_text(encoding="utf-8")
@@ -336,6 +347,13 @@ def _scale_robots(data: dict[str, Any], n: int) -> None:
         return  # validation reports the missing robots
     if n < 2:
         raise ScenarioError("--robots", "robots", f"need at least 2 robots, got {n}")
+    if n > MAX_ROBOTS:
+        raise ScenarioError(
+            "--robots",
+            "robots",
+            f"at most {MAX_ROBOTS} robots, got {n} "
+            "(each is an OS process, and the start placement is O(N^2))",
+        )
     controller = data.get("controller", {})
     spacing = float(controller.get("r1_alpha", Controller().r1_alpha))
     obstacle_points: list[Vec2] = []

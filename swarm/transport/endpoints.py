@@ -9,6 +9,7 @@ ENV_LISTEN = "SWARM_LISTEN"
 ENV_RUN = "SWARM_RUN"
 ENV_LOWLATENCY = "SWARM_LOWLATENCY"
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+CONNECT_TIMEOUT_S = 5.0  # a node's own limit for reaching its router (at most --start-timeout)
 
 
 @dataclass(frozen=True)
@@ -19,6 +20,6 @@ class Endpoints:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     lowlatency: bool = False
-    # how long a client tries to reach its router; the nodes started by `swarm run` use their
-    # --start-timeout, since 100 interpreters starting on 2 cores can take longer than 5 s
-    connect_timeout: float = 5.0
+    # how long a client tries to reach its router (the router is listening before `swarm run`
+    # starts a node; waiting out --start-timeout for an unreachable one took 60 s, issue 14)
+    connect_timeout: float = CONNECT_TIMEOUT_S

@@ -192,7 +192,37 @@ class Runtime:
         self._sink: Callable[[Inbound], None] | None = None
         self._kept_thread_states: set[int] = set()
         self._install_signals()
-        self.session = open_session(net)
+        self.session = self._open(net)
+
+    def _open(self, net: Endpoints) -> zenoh.Session:
+        """The session, opened on a helper thread so that SIGINT/SIGTERM end the wait for an
+        unreachable router at once (zenoh.open blocks up to the connect timeout in Rust)."""
+        result: list[zenoh.Session | Exception] = []
+
+        def opening() -> None:
+            try:
+                result.append(open_session(net))
+            except Exception as exc:  # a UserError: re-raised here
+                result.append(exc)
+
+        thread = threading.Thread(target=opening, name="zenoh-open", daemon=True)
+        thread.start()
+        while thread.is_alive():
+            try:
+                item = self._inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if isinstance(item, Stop):
+                for signum, previous in self._previous_handlers.items():
+                    signal.signal(signum, previous)
+                raise KeyboardInterrupt  # node_main: "interrupted", status 130
+            self._inbox.put(item)  # nothing else can arrive before the session exists
+        thread.join()
+        if isinstance(result[0], Exception):
+            for signum, previous in self._previous_handlers.items():
+                signal.signal(signum, previous)
+            raise result[0]
+        return result[0]
 
     def limit(self, max_payload: int, max_tick: int) -> None:
         """Once the run's size is known: drop any payload over ``max_payload`` bytes before
