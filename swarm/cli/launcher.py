@@ -51,6 +51,21 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _gone(pid: int) -> bool:
+    """Whether a process that is not the launcher's child has ended (or is a zombie)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
 def _die_with_parent() -> None:  # runs in the child between fork and exec
     with contextlib.suppress(Exception):
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -86,6 +101,8 @@ class Launch:
     router_ready: bool = False
     first_tick: int = 0
     zygote: Zygote | None = None
+    zygote_eof: bool = False  # its control pipe is closed: no more exit reports will come
+    zygote_reported: bool = False
 
     def start(self, node: Node, env: dict[str, str]) -> None:
         node.proc = subprocess.Popen(
@@ -160,6 +177,7 @@ class Launch:
                 line = key.fileobj.readline()  # type: ignore[union-attr]
                 if not line:
                     self.selector.unregister(key.fileobj)
+                    self.zygote_eof = True
                 else:
                     self._zygote_line(line.decode())
                 continue
@@ -181,6 +199,25 @@ class Launch:
         for node in self.nodes:
             if node.status is None and node.proc is not None:
                 node.status = node.proc.poll()
+        if self.zygote_eof:
+            self._orphans()
+
+    def _orphans(self) -> None:
+        """The zygote is gone (it reports its agents' exits, the launcher cannot wait for
+        them): an agent it did not report is watched by its pid. Killed with -9, the zygote
+        takes its agents along (PR_SET_PDEATHSIG), and this is how the run learns it."""
+        orphans = [n for n in self.nodes if n.proc is None and n.status is None]
+        zygote = self.zygote
+        if not orphans or zygote is None:
+            return
+        if not self.zygote_reported:
+            self.zygote_reported = True
+            code = zygote.proc.wait()
+            self.say(f"swarm run: the agent zygote (pid {zygote.proc.pid}) exited with status "
+                     f"{code} before {len(orphans)} of its agents; they end with it")  # fmt: skip
+        for node in orphans:
+            if _gone(node.pid):
+                node.status = EXIT_FAILED
 
     def alive(self, names: set[str] | None = None) -> list[Node]:
         return [n for n in self.nodes if n.status is None and (names is None or n.name in names)]
@@ -395,8 +432,16 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
             stopping_since = now
             launch.say("swarm run: stopping the run")
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
+        if len(stop) > 1:  # a second Ctrl-C: everything ends now
+            launch.say("swarm run: second signal: killing every node")
+            launch.signal_all(signal.SIGKILL, launch.alive(members))
+            if launch.zygote is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(launch.zygote.proc.pid, signal.SIGKILL)
+            launch.wait(lambda: launch.alive(members), KILL_GRACE_S)
+            break
         overdue = stopping_since is not None and now - stopping_since > STOP_GRACE_S
-        if (len(stop) > 1 or overdue) and terminated_since is None:
+        if overdue and terminated_since is None:
             terminated_since = now
             launch.signal_all(signal.SIGTERM, launch.alive(members))
         if world_done and terminated_since is None:
