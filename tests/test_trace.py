@@ -226,14 +226,21 @@ def test_a_state_for_a_tick_seen_twice_keeps_the_first(tmp_path: Path) -> None:
     assert np.array_equal(run.p[0], first.p)
 
 
-def test_a_truncated_file_is_one_line_user_error(trace: Path, tmp_path: Path) -> None:
+def test_a_truncated_file_is_read_up_to_its_last_whole_record(trace: Path, tmp_path: Path) -> None:
     data = trace.read_bytes()
-    for size in (4, 100, len(data) // 2, len(data) - 10):
+    whole = read_run(trace)
+    assert not whole.truncated
+    for size in (4, 100):  # nothing readable: one line
         cut = tmp_path / f"cut{size}.mcap"
         cut.write_bytes(data[:size])
         with pytest.raises(UserError) as caught:
             read_run(cut)
         assert "\n" not in str(caught.value) and str(cut) in str(caught.value)
+    # The footer cut off (a writer killed after its last flush): every tick is there.
+    cut = tmp_path / "cut-footer.mcap"
+    cut.write_bytes(data[:-10])
+    run = read_run(cut)
+    assert run.truncated and run.n_ticks == whole.n_ticks
     # Half a record and then a valid summary: what an interrupt inside the writer leaves.
     for size in (300, len(data) // 3, len(data) // 2):
         spliced = tmp_path / f"spliced{size}.mcap"

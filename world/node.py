@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -21,7 +21,7 @@ from swarm.channel.model import Inbox, network_model
 from swarm.config.run import RunConfig
 from swarm.transport.events import Inbound, Presence, Request
 from swarm.transport.loop import Logic, NodeFailure, Rejected
-from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
+from swarm.transport.wiring import Handler, Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
 from swarm.wire.messages import (
@@ -178,7 +178,10 @@ class World(Logic):
         member = presence.member
         needed = member.startswith("agent/") or member in (COORDINATOR, RECORDER)
         if self.started and not presence.alive and self.ended is None and needed:
-            return self.end(False, f"{member} left the run at tick {self.model.tick}")
+            out = self.end(False, f"{member} left the run at tick {self.model.tick}")
+            if member == RECORDER:  # no tally will come: stop waiting after the grace
+                self._recorder_gone_at = time.monotonic()
+            return out
         return []
 
     def on_request(self, request: Request) -> dict[str, Any] | str:
@@ -349,7 +352,8 @@ class RecorderConfirmation(Logic):
         self.finished = not world.config.recorder or world.recorder_tally is not None
 
     def handlers(self) -> dict[str, Handler]:
-        return {"tally": handlers_of(self, WIRING)["tally"]}  # of the world's, only this one
+        # of the world's inputs only the tally (handlers_of would look for every handler)
+        return {"tally": lambda event: self.on_tally(cast(Tally, event.message))}
 
     def on_tally(self, tally: Tally) -> list[Out]:
         self.world.on_tally(tally)

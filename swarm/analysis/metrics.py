@@ -72,6 +72,7 @@ EXTRA_KEYS = (
     "incomplete_ticks",
     "invalid_messages",
     "rejected",
+    "truncated",
 )
 
 
@@ -301,6 +302,7 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
         "incomplete_ticks": run.incomplete_ticks,
         "invalid_messages": run.invalid_messages,
         "rejected": rejected_counts(run.rejected),
+        "truncated": run.truncated,
     }
 
 

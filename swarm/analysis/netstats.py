@@ -14,11 +14,16 @@ and ``loss_rate`` = lost / decided. Sensing counts with state: one decision cove
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
-from mcap.reader import make_reader
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader
+from mcap.records import Channel
+from mcap.records import Message as McapMessage
 
 from swarm.config.errors import UserError
 from swarm.wire.keys import Keys
@@ -47,13 +52,22 @@ def percentiles(values: list[float]) -> dict[str, float] | None:
             "max": round(float(a.max()), 9)}  # fmt: skip
 
 
+def _messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
+    try:
+        yield from NonSeekingReader(f).iter_messages()
+    except (McapError, EOFError, struct.error):
+        return  # the cut at the end of a truncated trace
+
+
 def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
     """The trace's valid net messages, and the transport latency (s) per channel class."""
     nets: list[Net] = []
     transport: dict[str, list[float]] = {c: [] for c in NET_CHANNELS}
     try:
         with Path(path).open("rb") as f:
-            for _, channel, message in make_reader(f).iter_messages():
+            # streamed, not through the summary: a truncated trace (its writer killed) has
+            # none, and holds its messages up to the cut
+            for _, channel, message in _messages(f):
                 kind = _kind(channel.topic)
                 if kind == "net":
                     try:

@@ -22,6 +22,9 @@ def run_analyze(args: argparse.Namespace) -> int:
     run = read_run(path, commands=False)
     result = analyze(run)
     result["latency"] = latency_stats(path)
+    if run.truncated:  # the JSON says it too ("truncated"); stderr keeps stdout the document
+        print(f"swarm analyze: {path}: truncated (no footer; its writer was killed or the disk "
+              f"filled): {run.n_ticks} complete ticks read", file=sys.stderr)  # fmt: skip
     if args.json:
         print(json.dumps(result, indent=2))
     else:

@@ -341,6 +341,7 @@ def main(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise UserError("--speed must be positive")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
+    _check_writable(output)
     n = scenario.n_robots
     endpoint = args.connect or args.listen or f"tcp/127.0.0.1:{free_port()}"
 
@@ -419,15 +420,42 @@ def main(args: argparse.Namespace) -> int:
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
 
 
+def _check_writable(output: Path) -> None:
+    """Fail before any process starts if the trace cannot be written (one line, status 2):
+    otherwise the recorder's failure left the world waiting out its start barrier."""
+    existed = output.exists()
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        with output.open("ab"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{output}: {exc.strerror or exc}") from None
+    if not existed:
+        output.unlink()
+
+
 def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
     members = {n.name for n in launch.nodes if n.name != "router"}
     stopping_since: float | None = None
     terminated_since: float | None = None
+    failed_early: Node | None = None
     while launch.alive(members):
         launch.pump(0.2)
         now = time.monotonic()
         world_done = not launch.alive({"world"})
+        # A node that exits on bad input (a full disk, a bad flag: status 2), or any node
+        # that fails before the first tick, cannot take part: the world would find out only
+        # at its start barrier. Later losses the world sees itself (the member's token).
+        early = launch.started == 0.0
+        failed = [n for n in launch.nodes if n.name != "router" and n.status not in (None, 0)
+                  and (n.status == EXIT_USAGE or early)]  # fmt: skip
+        if failed and failed_early is None and not world_done and stopping_since is None:
+            failed_early = failed[0]
+            launch.say(f"swarm run: {failed_early.name} exited with status "
+                       f"{failed_early.status}; stopping the run")  # fmt: skip
+            stopping_since = now
+            launch.signal_all(signal.SIGINT, launch.alive({"world"}))
         if stop and stopping_since is None:
             stopping_since = now
             launch.say("swarm run: stopping the run")
@@ -461,6 +489,8 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
         launch.wait(lambda: launch.alive({"router"}), KILL_GRACE_S)
     launch.pump(0)
     world = next((n for n in launch.nodes if n.name == "world"), None)
+    if any(n.status == EXIT_USAGE for n in launch.nodes):
+        return EXIT_USAGE  # bad input (a full disk, an unwritable trace): as the node said
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,11 +34,14 @@ def run_recorder(rt: Runtime, output: Path | None, start_timeout: float) -> int:
         log(RECORDER, f"recording run {rt.keys.run} to {path}")
         try:
             drive(rt, recorder)
+        except OSError as exc:  # a full disk: one line, status 2; the file keeps its flushes
+            raise UserError(f"{path}: {exc.strerror or exc}") from None
         finally:
             if rt.counters.rejected:  # what it refused to record, in the trace it writes
                 header = Header(0, 0.0, RECORDER, rt.clock())
                 rejected = rt.counters.rejected_by_reason()
-                writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
+                with contextlib.suppress(OSError):  # a full disk: nothing more goes in
+                    writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
             log(RECORDER, summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}")
     complete = recorder.end is not None and recorder.end.ok and not recorder.shortfall()
     log(RECORDER, f"trace: {path}" + ("" if complete else " (incomplete run)"))

@@ -90,6 +90,7 @@ class RunData:
     duplicate_messages: int = 0  # another message for a (channel, tick) already read: skipped
     # member -> reason -> key -> messages that node rejected, from the tallies in the trace
     rejected: dict[str, dict[str, dict[str, int]]] = field(default_factory=dict)
+    truncated: bool = False  # the file ends before its footer: read up to its last whole record
 
     @property
     def n_ticks(self) -> int:
@@ -139,11 +140,9 @@ def _records(f: BinaryIO) -> Iterator[tuple[int, bytes]]:
             raise _Truncated
         opcode, length = _RECORD_HEAD.unpack(head)
         if f.tell() + length > size:
-            # Past the end: a cut file, or a garbled length (e.g. half a record followed by
-            # more records); never try to allocate it.
-            raise McapError(
-                f"record 0x{opcode:02x} of {length} bytes runs past the end of the file"
-            )
+            # Past the end: a cut file (a writer killed, a full disk), or a garbled length;
+            # never try to allocate it. What came before is kept.
+            raise _Truncated
         if opcode in (OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_FOOTER):
             yield opcode, _read(f, length)
             if opcode == OP_FOOTER:
@@ -169,6 +168,7 @@ class _Columns:
         self.invalid = 0
         self.duplicates = 0
         self.rejected: dict[str, dict[str, dict[str, int]]] = {}
+        self.truncated = False  # the file ends before its footer
 
     def channel(self, channel: Channel) -> None:
         self.channels[channel.id] = channel
@@ -261,9 +261,9 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
                     if record.name == METADATA_NAME:
                         columns.metadata = dict(record.metadata)
         except _Truncated:
-            raise UserError(
-                f"{path}: truncated MCAP file (ends before its footer; was the writer killed?)"
-            ) from None
+            # A writer killed with -9 or stopped by a full disk: the file holds the chunks it
+            # flushed (at least every second, swarm/trace/writer.py); read those.
+            columns.truncated = True
         # The mcap package raises its own errors, struct and Unicode errors on a cut or
         # garbled record, and zstandard/lz4 errors on a corrupt chunk: all mean the same.
         except (McapError, struct.error, EOFError, ValueError, OSError, OverflowError) as exc:
@@ -369,6 +369,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         missing=missing,
         invalid_messages=cols.invalid,
         rejected=cols.rejected,
+        truncated=cols.truncated,
         duplicate_messages=cols.duplicates,
     )
 

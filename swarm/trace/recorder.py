@@ -112,6 +112,7 @@ class Recorder(Logic):
         if self.lockstep and message.kind in DATA_KINDS:
             self._check_tick(event.key, message.kind, message.header.tick)
         self.writer.write_raw(event.key, event.payload, message.header.stamp_ns, event.recv_ns)
+        self.writer.flush_if_due()
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:

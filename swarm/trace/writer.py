@@ -14,6 +14,7 @@ Writing streams through MCAP chunks, so memory stays bounded, and :meth:`TraceWr
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -31,6 +32,7 @@ from swarm.wire.messages import SCHEMA_VERSION, Message, encode
 METADATA_NAME = "swarm.run"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
+FLUSH_PERIOD_S = 1.0  # the recorder writes its chunk out at least this often (docs/reliability.md)
 TRACE_FORMAT_VERSION = 2  # 2: sensing, repulsion and r_k only where docs/protocol.md sends them
 
 
@@ -83,6 +85,7 @@ class TraceWriter:
             name=SCENE_SCHEMA_NAME, encoding="jsonschema", data=_scene_jsonschema()
         )
         self._closed = False
+        self._flush_due = time.monotonic() + FLUSH_PERIOD_S
         now = time.time_ns()
         self._writer.add_metadata(
             METADATA_NAME, run_metadata(keys, loaded, producer, extra_metadata)
@@ -130,11 +133,24 @@ class TraceWriter:
         payload = json.dumps(scene, separators=(",", ":")).encode()
         self.write_raw(self.keys.scene(), payload, publish_ns)
 
+    def flush_if_due(self, period_s: float = FLUSH_PERIOD_S) -> None:
+        """End the chunk in progress and write it out if ``period_s`` has passed since the
+        last time: a writer killed with -9 leaves a file readable up to then."""
+        now = time.monotonic()
+        if now >= self._flush_due:
+            self._flush_due = now + period_s
+            self._writer.flush()
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
-            self._writer.finish()
-            self._file.close()
+            try:
+                self._writer.finish()
+            except OSError:
+                pass  # a full disk: the file holds what was flushed (swarm analyze reads it)
+            finally:
+                with contextlib.suppress(OSError):
+                    self._file.close()
 
     def __enter__(self) -> TraceWriter:
         return self

@@ -1,0 +1,86 @@
+"""Recorder faults with real processes: killed, stopped, an unwritable trace, a full disk."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import uuid
+from pathlib import Path
+
+import pytest
+
+from tests.test_distributed import SWARM, gone, node_pids
+from tests.test_launcher_faults import finish, started_run
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def analyze_json(trace: Path) -> dict:
+    done = subprocess.run([*SWARM, "analyze", str(trace), "--json"], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+def test_kill_9_of_the_recorder_leaves_a_readable_trace(tmp_path: Path) -> None:
+    trace = tmp_path / "run.mcap"
+    launcher, lines = started_run(trace)
+    pids = node_pids("".join(lines))
+    os.kill(pids["recorder"], signal.SIGKILL)
+    output = finish(launcher, lines)
+    assert launcher.returncode == 1, output
+    assert "recorder left the run at tick" in output
+    assert "did not confirm" not in output
+    assert all(gone(pid) for pid in pids.values()), output
+    result = analyze_json(trace)
+    assert result["truncated"] is True and result["ticks"] > 0
+
+
+def test_sigterm_to_the_recorder_closes_a_complete_file(tmp_path: Path) -> None:
+    trace = tmp_path / "run.mcap"
+    launcher, lines = started_run(trace)
+    pids = node_pids("".join(lines))
+    os.kill(pids["recorder"], signal.SIGTERM)
+    output = finish(launcher, lines)
+    assert launcher.returncode == 1, output  # the run lost its recorder
+    assert "recorder left the run at tick" in output
+    result = analyze_json(trace)
+    assert result["truncated"] is False and result["ticks"] > 0
+
+
+def test_an_unwritable_trace_path_stops_before_any_node_starts(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    done = subprocess.run([*SWARM, "run", "paper-fig5", "-o", str(blocker / "run.mcap")],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().count("\n") == 0 and "run.mcap" in done.stderr
+    assert "node processes" not in done.stderr
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mount = tmp_path / f"disk-{uuid.uuid4().hex[:6]}"
+    mount.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mount)], check=True)
+    try:
+        yield mount
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
+def test_a_full_disk_is_one_line_status_2_and_a_readable_trace(small_disk: Path) -> None:
+    trace = small_disk / "run.mcap"
+    done = subprocess.run(
+        [*SWARM, "run", "paper-fig5", "--duration", "300", "-o", str(trace), "--no-progress"],
+        capture_output=True, text=True, timeout=200,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert "No space left on device" in done.stderr
+    assert "Traceback" not in done.stderr
+    result = analyze_json(trace)
+    assert result["truncated"] is True and result["ticks"] > 0
