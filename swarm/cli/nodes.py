@@ -167,6 +167,26 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     run_with(parser, "swarm.analysis.compare:main")
 
 
+def _add_fuzz(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "fuzz",
+        help="send random and adversarial messages on every key of a running swarm",
+        description=(
+            "Put messages every node must reject on every key of a running swarm: random\n"
+            "bytes, wrong fields and types, out-of-range and non-finite values, wrong\n"
+            "senders, ticks past the run, oversized payloads, unknown keys. Prints the\n"
+            "messages sent per key as one JSON line (docs/reliability.md).\n\n"
+            "example:\n  swarm fuzz --connect tcp/127.0.0.1:7447 --run-id demo --count 10000"
+        ),
+        formatter_class=formatter,
+    )
+    add_net_arguments(parser, run=False)
+    parser.add_argument("--run-id", "--run", dest="run", metavar="RUN_ID", required=True)
+    parser.add_argument("--count", type=int, default=1000, help="messages to send (1000)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
+    run_with(parser, "swarm.cli.fuzz:main")
+
+
 NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_run,
     _add_router,
@@ -175,4 +195,5 @@ NODE_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_coordinator,
     _add_record,
     _add_compare,
+    _add_fuzz,
 ]
