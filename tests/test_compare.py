@@ -67,3 +67,13 @@ def test_bad_input_is_one_line_and_status_2(
     done = _compare(tmp_path / "nope.mcap", traces[0])
     assert done.returncode == 2
     assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+
+
+def test_compare_json_is_strict_json_when_a_deviation_is_infinite() -> None:
+    import json as _json
+
+    from swarm.analysis.compare import _finite
+
+    body = {"position": {"max": float("inf"), "first_tick": 3}, "r_k": [1.0, float("-inf")]}
+    text = _json.dumps(_finite(body), allow_nan=False)
+    assert "Infinity" not in text and _json.loads(text)["position"]["max"] == "missing_in_one"

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -106,6 +108,16 @@ def report(comparison: Comparison, tolerance: float) -> str:
     return "\n".join(lines)
 
 
+def _finite(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return "missing_in_one" if value > 0 else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
 def main(args: argparse.Namespace) -> int:
     if not args.tolerance >= 0:
         raise UserError("--tolerance must be >= 0")
@@ -114,7 +126,9 @@ def main(args: argparse.Namespace) -> int:
         body = asdict(comparison)
         body["same"] = comparison.same(args.tolerance)
         body["tolerance"] = args.tolerance
-        print(json.dumps(body, indent=2))
+        # JSON has no infinity: a value present in one run only (an infinite deviation) is
+        # "missing_in_one" (strict JSON parsers refused the bare Infinity, issue 14)
+        print(json.dumps(_finite(body), indent=2, allow_nan=False))
     else:
         print(report(comparison, args.tolerance))
     return EXIT_SAME if comparison.same(args.tolerance) else EXIT_DIFFERENT
