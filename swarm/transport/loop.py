@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, UserError
 from swarm.config.run import RunConfig, RunConfigError
 from swarm.transport.events import Event, Inbound, Presence, Request, Stop
-from swarm.transport.runtime import POLL_S, Runtime, log
+from swarm.transport.runtime import POLL_S, RouterLost, Runtime, log
 from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
 from swarm.wire.messages import Out, Reason, max_payload
 
@@ -205,7 +205,7 @@ def node_main(member: str, body: Callable[[], int]) -> int:
     """Run a node's body: one-line errors, the right exit status, never a traceback."""
     try:
         return body()
-    except NodeFailure as exc:
+    except (NodeFailure, RouterLost) as exc:
         log(member, f"error: {exc}")
         return EXIT_FAILED
     except Interrupted as exc:

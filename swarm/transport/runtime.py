@@ -103,6 +103,7 @@ MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow
 # Before a node knows its run's size: the largest payload it decodes (then max_payload(N, M)).
 DEFAULT_MAX_PAYLOAD = 1 << 20
 NO_TICK_LIMIT = 2**63 - 1
+ROUTER_LOSS_S = 0.5  # how long the world's departure is checked against the router's loss
 REJECT_LOG_PERIOD_S = 5.0  # at most one summary line of rejections per this many seconds
 
 
@@ -112,6 +113,10 @@ def log(member: str, text: str) -> None:
 
 
 # -- the runtime -----------------------------------------------------------------------------
+
+
+class RouterLost(Exception):
+    """The client's router is gone; str() is the one-line reason."""
 
 
 class LogicLock:
@@ -169,6 +174,7 @@ class Runtime:
         self.clock = clock
         self.counters = Counters()
         self.express = net.lowlatency
+        self.session_mode = net.mode
         self._inbox: queue.SimpleQueue[_Item] = queue.SimpleQueue()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._declared: list[Any] = []
@@ -447,6 +453,8 @@ class Runtime:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
         if isinstance(item, _Data):
             return self._admit(item.key, item.payload, item.recv_ns)
+        if isinstance(item, Presence) and not item.alive and self._router_lost(item.member):
+            raise RouterLost("lost the connection to the router (every member seemed to leave)")
         if isinstance(item, Presence | Stop):
             return item
         if isinstance(item, _Query):
@@ -458,6 +466,24 @@ class Runtime:
         elif isinstance(item, _Failure):
             raise item.error
         return None
+
+    def _router_lost(self, member: str) -> bool:
+        """A client whose router has gone sees every token vanish: not a member leaving.
+        The tokens' removal can reach this thread before the session has dropped the
+        router, so the world's departure (which ends every other node) is checked again for
+        up to ROUTER_LOSS_S; no other departure waits."""
+        if self.session_mode != "client":
+            return False
+        deadline = time.monotonic() + (ROUTER_LOSS_S if member == "world" else 0.0)
+        while True:
+            try:
+                if not list(self.session.info.routers_zid()):
+                    return True
+            except zenoh.ZError:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
 
     def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
         """A sample on Zenoh's thread, lock held: decoded, then handled, held or dropped."""
