@@ -77,3 +77,17 @@ def test_kill_9_of_the_router_is_named_by_every_node(tmp_path: Path) -> None:
     # world may first see an agent go ("agent/0 left the run at tick K")
     assert output.count("error: lost the connection to the router") >= 4 + 2, output
     assert all(gone(pid) for pid in pids.values()), output
+
+
+def test_sigterm_to_every_agent_at_once_leaves_no_message_after_a_tally(tmp_path: Path) -> None:
+    launcher, lines = started_run(tmp_path / "run.mcap")
+    pids = node_pids("".join(lines))
+    for i in range(4):
+        os.kill(pids[f"agent#{i}"], signal.SIGTERM)
+    output = finish(launcher, lines)
+    assert launcher.returncode == 1, output
+    assert output.count("stopped by SIGTERM") == 4, output
+    # a message after its tally would be one more recorded than the tally says were sent:
+    # the recorder would report "still missing: KEY: sent N, recorded N + 1"
+    assert "still missing" not in output and "(incomplete run)" in output
+    assert all(gone(pid) for pid in pids.values()), output

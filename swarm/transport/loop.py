@@ -150,6 +150,11 @@ def _handle(
         rt.answer(event, logic.on_request(event))
     elif isinstance(event, Stop):
         rt.publish_all(logic.on_stop())
+        # Nothing after the tally: a message whose callback waits for the lock right now
+        # must find the loop over (under a SIGTERM to every agent at once, one published a
+        # command after its tally, issue 14).
+        logic.finished = True
+        rt._sink = None
         raise Interrupted(event.signal)
 
 
