@@ -63,6 +63,21 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _gone(pid: int) -> bool:
+    """Whether a process that is not the launcher's child has ended (or is a zombie)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
 def _die_with_parent() -> None:  # runs in the child between fork and exec
     with contextlib.suppress(Exception):
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
@@ -103,6 +118,8 @@ class Launch:
     first_tick: int = 0
     zygote: Zygote | None = None
     quiet: bool = False  # only errors: a node's lines only if it fails
+    zygote_eof: bool = False  # its control pipe is closed: no more exit reports will come
+    zygote_reported: bool = False
 
     def start(self, node: Node, env: dict[str, str], log_sink: bool = False) -> None:
         """``log_sink``: this node reads the others' log lines on its stdin (the recorder)."""
@@ -214,6 +231,7 @@ class Launch:
                 line = key.fileobj.readline()  # type: ignore[union-attr]
                 if not line:
                     self.selector.unregister(key.fileobj)
+                    self.zygote_eof = True
                 else:
                     self._zygote_line(line.decode())
                 continue
@@ -237,6 +255,25 @@ class Launch:
         for node in self.nodes:
             if node.status is None and node.proc is not None:
                 node.status = node.proc.poll()
+        if self.zygote_eof:
+            self._orphans()
+
+    def _orphans(self) -> None:
+        """The zygote is gone (it reports its agents' exits, the launcher cannot wait for
+        them): an agent it did not report is watched by its pid. Killed with -9, the zygote
+        takes its agents along (PR_SET_PDEATHSIG), and this is how the run learns it."""
+        orphans = [n for n in self.nodes if n.proc is None and n.status is None]
+        zygote = self.zygote
+        if not orphans or zygote is None:
+            return
+        if not self.zygote_reported:
+            self.zygote_reported = True
+            code = zygote.proc.wait()
+            self.say(f"swarm run: the agent zygote (pid {zygote.proc.pid}) exited with status "
+                     f"{code} before {len(orphans)} of its agents; they end with it")  # fmt: skip
+        for node in orphans:
+            if _gone(node.pid):
+                node.status = EXIT_FAILED
 
     def alive(self, names: set[str] | None = None) -> list[Node]:
         return [n for n in self.nodes if n.status is None and (names is None or n.name in names)]
@@ -380,6 +417,7 @@ def main(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise UserError("--speed must be positive")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
+    _check_writable(output)
     n = scenario.n_robots
     endpoint = args.connect or args.listen or f"tcp/127.0.0.1:{free_port()}"
 
@@ -484,21 +522,56 @@ def main(args: argparse.Namespace) -> int:
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
 
 
+def _check_writable(output: Path) -> None:
+    """Fail before any process starts if the trace cannot be written (one line, status 2):
+    otherwise the recorder's failure left the world waiting out its start barrier."""
+    existed = output.exists()
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        with output.open("ab"):
+            pass
+    except OSError as exc:
+        raise UserError(f"{output}: {exc.strerror or exc}") from None
+    if not existed:
+        output.unlink()
+
+
 def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
     members = {n.name for n in launch.nodes if n.name != "router"}
     stopping_since: float | None = None
     terminated_since: float | None = None
+    failed_early: Node | None = None
     while launch.alive(members):
         launch.pump(0.2)
         now = time.monotonic()
         world_done = not launch.alive({"world"})
+        # A node that exits on bad input (a full disk, a bad flag: status 2), or any node
+        # that fails before the first tick, cannot take part: the world would find out only
+        # at its start barrier. Later losses the world sees itself (the member's token).
+        early = launch.started == 0.0
+        failed = [n for n in launch.nodes if n.name != "router" and n.status not in (None, 0)
+                  and (n.status == EXIT_USAGE or early)]  # fmt: skip
+        if failed and failed_early is None and not world_done and stopping_since is None:
+            failed_early = failed[0]
+            launch.say(f"swarm run: {failed_early.name} exited with status "
+                       f"{failed_early.status}; stopping the run")  # fmt: skip
+            stopping_since = now
+            launch.signal_all(signal.SIGINT, launch.alive({"world"}))
         if stop and stopping_since is None:
             stopping_since = now
             launch.say("swarm run: stopping the run")
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
+        if len(stop) > 1:  # a second Ctrl-C: everything ends now
+            launch.say("swarm run: second signal: killing every node")
+            launch.signal_all(signal.SIGKILL, launch.alive(members))
+            if launch.zygote is not None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(launch.zygote.proc.pid, signal.SIGKILL)
+            launch.wait(lambda: launch.alive(members), KILL_GRACE_S)
+            break
         overdue = stopping_since is not None and now - stopping_since > STOP_GRACE_S
-        if (len(stop) > 1 or overdue) and terminated_since is None:
+        if overdue and terminated_since is None:
             terminated_since = now
             launch.signal_all(signal.SIGTERM, launch.alive(members))
         if world_done and terminated_since is None:
@@ -518,6 +591,8 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
         launch.wait(lambda: launch.alive({"router"}), KILL_GRACE_S)
     launch.pump(0)
     world = next((n for n in launch.nodes if n.name == "world"), None)
+    if any(n.status == EXIT_USAGE for n in launch.nodes):
+        return EXIT_USAGE  # bad input (a full disk, an unwritable trace): as the node said
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
 

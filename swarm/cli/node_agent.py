@@ -11,7 +11,7 @@ from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
-from swarm.transport.endpoints import ENV_SECURE_DIR
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
 from swarm.transport.loop import NodeFailure, drive, fetch_config, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
 from swarm.transport.security import robot_of_common_name
@@ -89,7 +89,9 @@ def main(args: argparse.Namespace) -> int:
     env = environment()
     if args.id is not None and args.id < 0:
         raise UserError(f"--id {args.id}: robot ids start at 0")
-    net = replace(endpoints_from_args(args, env), connect_timeout=args.start_timeout)
+    net = replace(
+        endpoints_from_args(args, env), connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S)
+    )
     wanted = args.id
     if net.secure is not None:
         wanted = robot_of_certificate(net.secure, args.cert, args.id)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import queue
 import sys
 import threading
@@ -15,9 +16,11 @@ from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.trace.live import LiveView
 from swarm.trace.recorder import WIRING, Recorder, summary
 from swarm.trace.writer import TraceWriter, network_metadata
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
+from swarm.wire.messages import Header, Tally
 from world.node import INTERRUPTED
 
 
@@ -60,10 +63,17 @@ def run_recorder(
         recorder.note(RECORDER, started)
         try:
             drive(rt, recorder)
+        except OSError as exc:  # a full disk: one line, status 2; the file keeps its flushes
+            raise UserError(f"{path}: {exc.strerror or exc}") from None
         finally:
             # the other nodes' stop lines come after the handshake: wait for the launcher's
             # end of input (it closes it once every other node has exited)
             recorder.drain_logs(wait_s=config.peer_timeout + 5.0)
+            if rt.counters.rejected:  # what it refused to record, in the trace it writes
+                header = Header(0, 0.0, RECORDER, rt.clock())
+                rejected = rt.counters.rejected_by_reason()
+                with contextlib.suppress(OSError):  # a full disk: nothing more goes in
+                    writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
             last_line = summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}"
             log(RECORDER, last_line)
             recorder.note(RECORDER, last_line)
@@ -82,7 +92,9 @@ def run_recorder(
 def main(args: argparse.Namespace) -> int:
     env = environment()
     net = replace(
-        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=RECORDER
+        endpoints_from_args(args, env),
+        connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S),
+        identity=RECORDER,
     )
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None

@@ -13,10 +13,11 @@ from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.config.run import RunConfig
-from swarm.transport.loop import Interrupted, drive, node_main, subscribe
+from swarm.transport.endpoints import CONNECT_TIMEOUT_S
+from swarm.transport.loop import Interrupted, drive, limit_to, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.keys import Keys
-from swarm.wire.members import WORLD
+from swarm.wire.members import RECORDER, WORLD
 from swarm.wire.messages import DATA_KINDS, Command, Out
 from world.node import PROGRESS_TAG, WIRING, RecorderConfirmation, StartBarrier, World
 
@@ -46,6 +47,7 @@ def run_world(
 ) -> int:
     world = ReportingWorld(rt.keys, config, rt.counters.sent)
     world.reporting = progress_lines
+    limit_to(rt, config)
     network = network_model(config.scenario)
     if config.mode == "realtime" and network.active:
         rt.use_channel_model(
@@ -78,7 +80,10 @@ def run_world(
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
     if config.recorder and world.recorder_tally is None:
-        log(WORLD, "error: the recorder left without confirming the end of the run")
+        if world.failure is not None and world.failure.startswith(RECORDER):
+            log(WORLD, f"error: {world.failure}; the trace ends there")
+        else:
+            log(WORLD, "error: the recorder left without confirming the end of the run")
         return EXIT_FAILED
     if world.recorder_tally is not None:
         missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
@@ -120,7 +125,9 @@ def main(args: argparse.Namespace) -> int:
         not args.no_recorder,
     )
     net = replace(
-        endpoints_from_args(args, env), connect_timeout=args.start_timeout, identity=WORLD
+        endpoints_from_args(args, env),
+        connect_timeout=min(args.start_timeout, CONNECT_TIMEOUT_S),
+        identity=WORLD,
     )
     keys = run_from_args(args, env)
     with Runtime(net, keys, WORLD) as rt:

@@ -163,6 +163,12 @@ class McapWriter:
             self._finish_chunk()
 
     # -- chunks
+    def flush(self) -> None:
+        """Write the open chunk out now, so that a reader of the file gets it even if this
+        writer is killed before :meth:`finish` (the recorder calls it every second)."""
+        self._finish_chunk()
+        self._stream.flush()
+
     def _reset_chunk(self) -> None:
         self._chunk = []
         self._chunk_bytes = 0

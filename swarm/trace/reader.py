@@ -44,6 +44,7 @@ from swarm.wire.messages import (
     Rk,
     Sensing,
     State,
+    Tally,
     decode,
 )
 
@@ -88,6 +89,9 @@ class RunData:
     invalid_messages: int = 0  # payloads swarm.wire.messages.decode refused (skipped)
     duplicate_messages: int = 0  # another message for a (channel, tick) already read: skipped
     unused: dict[str, int] = field(default_factory=dict)  # ticks dropped, by why (gaps_line)
+    # member -> reason -> key -> messages that node rejected, from the tallies in the trace
+    rejected: dict[str, dict[str, dict[str, int]]] = field(default_factory=dict)
+    truncated: bool = False  # the file ends before its footer: read up to its last whole record
 
     @property
     def n_ticks(self) -> int:
@@ -137,11 +141,9 @@ def _records(f: BinaryIO) -> Iterator[tuple[int, bytes]]:
             raise _Truncated
         opcode, length = _RECORD_HEAD.unpack(head)
         if f.tell() + length > size:
-            # Past the end: a cut file, or a garbled length (e.g. half a record followed by
-            # more records); never try to allocate it.
-            raise McapError(
-                f"record 0x{opcode:02x} of {length} bytes runs past the end of the file"
-            )
+            # Past the end: a cut file (a writer killed, a full disk), or a garbled length;
+            # never try to allocate it. What came before is kept.
+            raise _Truncated
         if opcode in (OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_FOOTER):
             yield opcode, _read(f, length)
             if opcode == OP_FOOTER:
@@ -167,6 +169,8 @@ class _Columns:
         self.metadata: dict[str, str] | None = None
         self.invalid = 0
         self.duplicates = 0
+        self.rejected: dict[str, dict[str, dict[str, int]]] = {}
+        self.truncated = False  # the file ends before its footer
 
     def channel(self, channel: Channel) -> None:
         self.channels[channel.id] = channel
@@ -175,7 +179,7 @@ class _Columns:
         # the metadata is known; a stable topic (/world/state) is the file's own run's.
         run, kind = topic_kind(channel.topic)
         self.run_of[channel.id] = run
-        self.kind_of[channel.id] = kind if kind in self.wanted else None
+        self.kind_of[channel.id] = kind if kind in self.wanted or kind == "tally" else None
         self.values.setdefault(channel.id, {})
 
     def message(self, channel_id: int, payload: bytes) -> None:
@@ -187,6 +191,10 @@ class _Columns:
             msg = decode(kind, payload)
         except ProtocolError:
             self.invalid += 1
+            return
+        if isinstance(msg, Tally):
+            if msg.rejected:
+                self.rejected[msg.header.sender] = msg.rejected
             return
         column = self.values[channel_id]
         tick = msg.header.tick
@@ -251,9 +259,9 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
                     if record.name == METADATA_NAME:
                         columns.metadata = dict(record.metadata)
         except _Truncated:
-            raise UserError(
-                f"{path}: truncated MCAP file (ends before its footer; was the writer killed?)"
-            ) from None
+            # A writer killed with -9 or stopped by a full disk: the file holds the chunks it
+            # flushed (at least every second, swarm/trace/writer.py); read those.
+            columns.truncated = True
         # The mcap package raises its own errors, struct and Unicode errors on a cut or
         # garbled record, and zstandard/lz4 errors on a corrupt chunk: all mean the same.
         except (McapError, struct.error, EOFError, ValueError, OSError, OverflowError) as exc:
@@ -366,6 +374,8 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         incomplete_ticks=len(seen) - len(kept),
         missing=missing,
         invalid_messages=cols.invalid,
+        rejected=cols.rejected,
+        truncated=cols.truncated,
         duplicate_messages=cols.duplicates,
         unused=unused,
     )

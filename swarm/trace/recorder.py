@@ -40,7 +40,7 @@ from swarm.trace.plottable import (
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.transport.events import Inbound, Presence
-from swarm.transport.loop import Logic, NodeFailure
+from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
@@ -51,10 +51,12 @@ from swarm.wire.messages import (
     Header,
     Obstacles,
     Out,
+    Reason,
     Rk,
     Sensing,
     State,
     Tally,
+    end_problem,
 )
 
 WIRING = Wiring(
@@ -119,6 +121,10 @@ class TickParts:
                         r_k, r_alpha, k_d)  # fmt: skip
 
 
+MAX_TICKED_KEYS = 65536  # keys of a run: 6N + 8 at most, and the runtime's own cap on routes
+TALLY_GRACE_S = 2.0  # wall seconds a departed member's tally may still take to arrive
+
+
 class Recorder(Logic):
     wiring = WIRING
 
@@ -140,6 +146,11 @@ class Recorder(Logic):
         scenario = config.scenario
         self.members = [WORLD, COORDINATOR, *(agent_name(i) for i in range(scenario.n_robots))]
         self.alive: set[str] = set()
+        # member -> monotonic time its token went away: its tally, sent before it exits, comes
+        # on another subscription and may arrive after that, so it is awaited TALLY_GRACE_S
+        self.gone_at: dict[str, float] = {}
+        self.waited: set[str] = set()  # members whose grace is over
+        self.last_tick: dict[str, int] = {}  # lockstep: the last tick recorded per key
         self.tallies: dict[str, Tally] = {}
         self.end: End | None = None
         self.end_seen_at = 0.0
@@ -162,13 +173,31 @@ class Recorder(Logic):
         self.summaries = 0
 
     # -- data
+    def _check_tick(self, key: str, kind: str, tick: int) -> None:
+        """Lockstep: one publisher's ticks on one key only increase, and by exactly one on the
+        keys sent every tick (state, obstacles, each command). Across publishers nothing is
+        ordered (a congested link delays the state behind an agent's command), so each key
+        is judged on its own. A message that fits is recorded; a forged one that fits too
+        (the right sender and the next tick) is impersonation, for an ACL to stop."""
+        last = self.last_tick.get(key, -1)
+        every_tick = kind in ("state", "obstacles", "command")
+        if tick <= last:
+            raise Rejected(f"tick {tick} after tick {last}", Reason.STALE)
+        if every_tick and tick != last + 1:
+            raise Rejected(f"tick {tick} after tick {last}", Reason.FUTURE)
+        if len(self.last_tick) < MAX_TICKED_KEYS or key in self.last_tick:
+            self.last_tick[key] = tick
+
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
         header = message.header
         self.last_t = max(self.last_t, header.t)
         log_ns = sim_ns(header.t) if self.lockstep else event.recv_ns
         self.drain_logs()
+        if self.lockstep and message.kind in DATA_KINDS:
+            self._check_tick(event.key, message.kind, header.tick)
         self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
+        self.writer.flush_if_due()
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:
@@ -291,6 +320,12 @@ class Recorder(Logic):
 
     # -- the end-of-run handshake
     def on_end(self, end: End) -> list[Out]:
+        if self.end is not None:
+            raise Rejected("a second end of the run", Reason.DUPLICATE)
+        handled = -1 if self.state is None else self.state.header.tick
+        problem = end_problem(end, self.config.scenario.n_ticks, handled)
+        if problem is not None:
+            raise Rejected(problem, Reason.INCONSISTENT)
         self.end = end
         self.end_seen_at = time.monotonic()
         return self._check()
@@ -298,7 +333,11 @@ class Recorder(Logic):
     def on_tally(self, tally: Tally) -> list[Out]:
         sender = tally.header.sender
         if sender != RECORDER:
+            if sender in self.tallies:
+                raise Rejected(f"a second tally of {sender}", Reason.DUPLICATE)
             self.tallies[sender] = tally
+            if tally.rejected:  # what that node rejected goes into the trace (swarm analyze)
+                self.writer.write(self.keys.tally(sender), tally)
         return self._check()
 
     def on_presence(self, presence: Presence) -> list[Out]:
@@ -306,6 +345,7 @@ class Recorder(Logic):
             self.alive.add(presence.member)
         else:
             self.alive.discard(presence.member)
+            self.gone_at[presence.member] = time.monotonic()
             if presence.member == WORLD and self.end is None and self.writer.counts:
                 raise NodeFailure("the world left the run without ending it")
         return self._check()
@@ -314,7 +354,13 @@ class Recorder(Logic):
         """What the recorder still lacks: tallies of live members, then messages."""
         if self.end is None:
             return ["world/end"]
-        out = [f"tally of {m}" for m in self.members if m not in self.tallies and m in self.alive]
+        now = time.monotonic()
+        out = [
+            f"tally of {m}"
+            for m in self.members
+            if m not in self.tallies
+            and (m in self.alive or now - self.gone_at.get(m, -TALLY_GRACE_S) < TALLY_GRACE_S)
+        ]
         for tally in self.tallies.values():
             for key, sent in sorted(tally.counts.items()):
                 if self.keys.kind_of(key) in DATA_KINDS:
@@ -335,6 +381,18 @@ class Recorder(Logic):
         header = Header(tick, t, RECORDER, self.clock())
         data = {k: n for k, n in self.writer.counts.items() if self.keys.kind_of(k) in DATA_KINDS}
         return [(self.keys.tally(RECORDER), Tally(header, data))]
+
+    def deadline(self) -> float | None:
+        """After the end: when the wait for the tally of a member that just left is over."""
+        if self.end is None or self.finished:
+            return None
+        due = [t + TALLY_GRACE_S for m, t in self.gone_at.items()
+               if m not in self.tallies and m not in self.waited]  # fmt: skip
+        return min(due) if due else None
+
+    def on_timer(self, now: float) -> list[Out]:
+        self.waited |= {m for m, t in self.gone_at.items() if now >= t + TALLY_GRACE_S}
+        return self._check()
 
     def stalled(self, idle: float) -> str | None:
         if self.end is not None and time.monotonic() - self.end_seen_at > self.config.peer_timeout:
