@@ -27,7 +27,7 @@ from swarm.cli.args import (
 )
 from swarm.cli.nodes import NODE_COMMANDS
 from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
-from swarm.config.scenario import ScenarioError
+from swarm.config.scenario import ScenarioError, builtin_names, builtin_text, load_scenario
 
 
 class _Parser(argparse.ArgumentParser):
@@ -51,8 +51,6 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--show", metavar="NAME", help="print the built-in scenario NAME's TOML")
 
     def handler(args: argparse.Namespace) -> int:
-        from swarm.config.scenario import builtin_names, builtin_text, load_scenario
-
         if args.show is not None:
             print(builtin_text(args.show), end="")
             return 0
