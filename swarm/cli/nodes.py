@@ -264,7 +264,6 @@ def _add_healthcheck(sub: argparse._SubParsersAction) -> None:
         "--timeout", type=float, default=3.0, metavar="S",
         help="seconds to wait for the session and the token (3)",
     )  # fmt: skip
-    parser.add_argument("-q", "--quiet", action="store_true", help="print nothing when healthy")
 
     run_with(parser, "swarm.cli.healthcheck:main")
 
