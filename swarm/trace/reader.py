@@ -315,7 +315,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
 
     by_kind: dict[str, list[dict[int, Any]]] = {kind: [] for kind in DECODED_KINDS}
     for cid, kind in cols.kind_of.items():
-        if kind is not None and cols.run_of[cid] in (None, keys.run):
+        if kind in by_kind and cols.run_of[cid] in (None, keys.run):  # tallies: rejected
             by_kind[kind].append(cols.values[cid])
     states = _merge(by_kind["state"])
     rks = _merge(by_kind["rk"])
