@@ -26,11 +26,11 @@ import msgpack
 import numpy as np
 import zenoh
 
-from swarm.cli.args import endpoints_from_args, environment
+from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
 from swarm.config.run import RunConfig, RunConfigError
 from swarm.transport.runtime import Runtime
-from swarm.wire.keys import Keys, valid_run_id
+from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
 from swarm.wire.messages import (
     Command,
@@ -197,13 +197,13 @@ def run_fuzz(rt: Runtime, count: int, seed: int) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not valid_run_id(args.run or ""):
-        raise UserError("--run-id: expected 1-64 characters of [A-Za-z0-9_-]")
     if args.count < 0:
         raise UserError("--count must be >= 0")
-    net = endpoints_from_args(args, environment())
-    with Runtime(net, Keys(args.run), "fuzz") as rt:
+    env = environment()
+    net = endpoints_from_args(args, env)
+    keys = run_from_args(args, env)
+    with Runtime(net, keys, "fuzz") as rt:
         report = run_fuzz(rt, args.count, args.seed)
     print(json.dumps(report), flush=True)
-    print(f"swarm fuzz: sent {args.count} messages to run {args.run}", file=sys.stderr)
+    print(f"swarm fuzz: sent {args.count} messages to run {keys.run}", file=sys.stderr)
     return EXIT_OK

@@ -281,8 +281,7 @@ def _add_fuzz(sub: argparse._SubParsersAction) -> None:
         ),
         formatter_class=formatter,
     )
-    add_net_arguments(parser, run=False)
-    parser.add_argument("--run-id", "--run", dest="run", metavar="RUN_ID", required=True)
+    add_net_arguments(parser)
     parser.add_argument("--count", type=int, default=1000, help="messages to send (1000)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (0)")
     run_with(parser, "swarm.cli.fuzz:main")
