@@ -86,7 +86,14 @@ def test_sigterm_to_every_agent_at_once_leaves_no_message_after_a_tally(tmp_path
         os.kill(pids[f"agent#{i}"], signal.SIGTERM)
     output = finish(launcher, lines)
     assert launcher.returncode == 1, output
-    assert output.count("stopped by SIGTERM") == 4, output
+    # Each agent stops on its signal, or, if the world's end (the first agent to go ends the
+    # run) reaches it before its own signal is handled, ends the run as asked: both close
+    # with a tally, and nothing may follow it.
+    agents_closing = [
+        line for line in output.splitlines()
+        if line.startswith("[agent#") and ("stopped by SIGTERM" in line or "] done;" in line)
+    ]  # fmt: skip
+    assert len(agents_closing) == 4 and "stopped by SIGTERM" in output, output
     # a message after its tally would be one more recorded than the tally says were sent:
     # the recorder would report "still missing: KEY: sent N, recorded N + 1"
     assert "still missing" not in output and "(incomplete run)" in output

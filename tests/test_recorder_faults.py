@@ -66,7 +66,9 @@ def small_disk(tmp_path: Path):
         pytest.skip("mounting a tmpfs needs root")
     mount = tmp_path / f"disk-{uuid.uuid4().hex[:6]}"
     mount.mkdir()
-    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mount)], check=True)
+    # 2 MiB: a 300 s run's trace needs several times that, and the first second's flushed
+    # chunks (with the typed Foxglove channels, ~0.5 MB) fit before the disk is full
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mount)], check=True)
     try:
         yield mount
     finally:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import queue
 import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
-from typing import BinaryIO
 
 from swarm.cli.args import endpoints_from_args, environment, live_address, run_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
@@ -24,14 +24,24 @@ from swarm.wire.messages import Header, Tally
 from world.node import INTERRUPTED
 
 
-def read_lines(stream: BinaryIO) -> queue.SimpleQueue[str | None]:
-    """The lines of ``stream`` (the launcher's node logs), read by a daemon thread; None
-    after the last one."""
+def read_lines(fd: int) -> queue.SimpleQueue[str | None]:
+    """The lines on file descriptor ``fd`` (the launcher's node logs), read by a daemon
+    thread; None after the last one.
+
+    It reads the raw descriptor, not ``sys.stdin.buffer``: a daemon thread blocked inside a
+    buffered reader holds its lock, and an interpreter that exits meanwhile (a full disk's
+    one-line error, say) aborts with "could not acquire lock for <_io.BufferedReader>"."""
     lines: queue.SimpleQueue[str | None] = queue.SimpleQueue()
 
     def pump() -> None:
-        for raw in stream:
-            lines.put(raw.decode("utf-8", errors="replace"))
+        pending = b""
+        while chunk := os.read(fd, 65536):
+            pending += chunk
+            *whole, pending = pending.split(b"\n")
+            for raw in whole:
+                lines.put(raw.decode("utf-8", errors="replace") + "\n")
+        if pending:
+            lines.put(pending.decode("utf-8", errors="replace"))
         lines.put(None)
 
     threading.Thread(target=pump, name="node-logs", daemon=True).start()
@@ -55,7 +65,7 @@ def run_recorder(
     except OSError as exc:
         raise UserError(f"{path}: {exc.strerror or exc}") from None
     with writer:
-        logs = read_lines(sys.stdin.buffer) if log_stdin else None
+        logs = read_lines(sys.stdin.fileno()) if log_stdin else None
         recorder = Recorder(rt.keys, config, writer, logs=logs)
         rt.announce()
         started = f"recording run {rt.keys.run} to {path}"
@@ -66,17 +76,21 @@ def run_recorder(
         except OSError as exc:  # a full disk: one line, status 2; the file keeps its flushes
             raise UserError(f"{path}: {exc.strerror or exc}") from None
         finally:
-            # the other nodes' stop lines come after the handshake: wait for the launcher's
-            # end of input (it closes it once every other node has exited)
-            recorder.drain_logs(wait_s=config.peer_timeout + 5.0)
+            # What goes into the trace after the run: none of it may raise over the reason
+            # the run ended (a full disk fails every write from here on, so each is tried).
+            with contextlib.suppress(OSError):
+                # the other nodes' stop lines come after the handshake: wait for the
+                # launcher's end of input (it closes it once every other node has exited)
+                recorder.drain_logs(wait_s=config.peer_timeout + 5.0)
             if rt.counters.rejected:  # what it refused to record, in the trace it writes
                 header = Header(0, 0.0, RECORDER, rt.clock())
                 rejected = rt.counters.rejected_by_reason()
-                with contextlib.suppress(OSError):  # a full disk: nothing more goes in
+                with contextlib.suppress(OSError):
                     writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
             last_line = summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}"
             log(RECORDER, last_line)
-            recorder.note(RECORDER, last_line)
+            with contextlib.suppress(OSError):
+                recorder.note(RECORDER, last_line)
     end, lacking = recorder.end, recorder.shortfall()
     complete = end is not None and end.ok and not lacking
     # A run the world stopped because it was asked to, recorded without a gap, is a
