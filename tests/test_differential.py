@@ -17,12 +17,14 @@ from hypothesis import event, given
 
 from coordinator.adaptation import unsensed
 from swarm.channel.model import network_model
+from swarm.config.scenario import LoadedScenario, validate_scenario
 from swarm.sim.composition import Composition
 from swarm.sim.reference import simulate
 from tests.strategies import Case, cases
 
 
-def assert_composition_equals_reference(case: Case) -> None:
+def assert_composition_equals_reference(case: Case) -> bool:
+    """Every tick bit for bit; returns whether some robot sensed an obstacle."""
     scenario = case.loaded.scenario
     without_rk = unsensed(scenario.controller).r_k  # r_k of a tick nobody senses in
     reference = simulate(scenario)
@@ -39,7 +41,12 @@ def assert_composition_equals_reference(case: Case) -> None:
         assert r_k == record.adaptation.r_k, f"r_k differs at {where}: {r_k} vs reference"
         count += 1
     assert count == scenario.n_ticks
-    # what the cases covered, for --hypothesis-show-statistics
+    return sensed
+
+
+def _record_coverage(case: Case, sensed: bool) -> None:
+    """What the drawn cases covered, for --hypothesis-show-statistics."""
+    scenario = case.loaded.scenario
     event("some robot senses an obstacle" if sensed else "nothing sensed")
     event(f"{scenario.n_robots} robots")
     event("channel model active" if network_model(scenario).active else "perfect channels")
@@ -47,9 +54,42 @@ def assert_composition_equals_reference(case: Case) -> None:
 
 @given(cases(network=True))
 def test_composed_nodes_equal_the_reference_under_a_channel_model(case: Case) -> None:
-    assert_composition_equals_reference(case)
+    _record_coverage(case, assert_composition_equals_reference(case))
 
 
 @given(cases(network=False))
 def test_composed_nodes_equal_the_reference_without_a_channel_model(case: Case) -> None:
+    _record_coverage(case, assert_composition_equals_reference(case))
+
+
+# Cases the property test found, kept as they were drawn (the shrinker ran out of time).
+# 12 robots under an 11-tick, 55 %-lossy state delay with compensation: the delayed loop is
+# unstable, |u| passed 1e6 N within 1.3 s, and the wire's sanity bound of that size rejected
+# commands the reference integrated (the bounds are now 1e150, swarm/wire/messages.py).
+UNSTABLE_DELAYED_LOOP = {
+    "meta": {"name": "random"},
+    "sim": {"dt": 0.01, "duration": 1.27},
+    "controller": {"r_beta": 10.0},
+    "robots": {
+        "positions": [
+            [0.0, 0.0], [12.0, 3.84], [24.0, -3.99], [36.0, 0.2], [0.2, 8.0], [12.0, 10.63],
+            [22.55, 14.0], [36.7, 10.36], [-1.99, 26.3], [14.3, 24.0], [24.0, 27.71],
+            [39.84, 20.13],
+        ]
+    },
+    "obstacles": [],
+    "target": {"position": [0.0, 0.0], "velocity": [0.0, 0.0]},
+    "network": {
+        "command": "8ticks",
+        "repulsion": "none",
+        "state": "11ticks,loss=55%",
+        "seed": 124,
+        "compensate": True,
+    },
+}  # fmt: skip
+
+
+def test_found_case_an_unstable_delayed_loop_stays_equal_to_the_reference() -> None:
+    scenario = validate_scenario(UNSTABLE_DELAYED_LOOP, "regression")
+    case = Case(LoadedScenario(scenario, "regression", ""), UNSTABLE_DELAYED_LOOP)
     assert_composition_equals_reference(case)

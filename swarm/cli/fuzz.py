@@ -133,7 +133,7 @@ class Fuzzer:
 
     def out_of_range(self) -> tuple[str, bytes]:
         key, data = self._wire()
-        huge = self.rng.choice([1e300, -1e300, 1e30, 2e7])
+        huge = self.rng.choice([1e300, -1e300, 1e200, -2e151])  # beyond the 1e150 bounds
         for name, value in data.items():
             if isinstance(value, bytes) and value:
                 data[name] = np.full(len(value) // 8, huge).tobytes()

@@ -32,14 +32,19 @@ NO_ROBOTS.flags.writeable = False
 
 
 # Bounds on what a valid message carries. The paper's controller has no saturation, so these
-# are sanity bounds, not physics: each is orders of magnitude above anything the built-in
-# scenarios produce (measured over 150 sim s of each with the reference: |u| <= 28.3 N,
-# |p| <= 349 m, |v| <= 4.9 m/s, r_k in [14.3, 20] m). Beyond one a message is rejected as
-# out_of_range (docs/reliability.md); a forged u = 1e300 used to be integrated.
-MAX_POSITION_M = 1e7  # |x|, |y| of a robot, an obstacle, the target; |r_k|, r^alpha
-MAX_SPEED_M_S = 1e5  # |v_x|, |v_y|
-MAX_COMMAND_N = 1e6  # |u_x|, |u_y| of eq. 8
-MAX_REPULSION_N = 1e9  # |sum_o ||F_i^o|||, and the count sum_o c_i^o
+# are sanity bounds, not physics. The built-in scenarios stay far below them (measured over
+# 150 sim s of each with the reference: |u| <= 28.3 N, |p| <= 349 m, |v| <= 4.9 m/s, r_k in
+# [14.3, 20] m), but a loop that a long delay makes unstable grows without limit, and the
+# reference integrates whatever it computes: the differential tests found a 12-robot swarm
+# under an 11-tick lossy state delay past |u| = 1e6 N within 1.3 s. So the bounds sit where
+# no run that the reference still computes in finite numbers reaches them in its first
+# minutes, yet far below what a forged value needs to do harm (u = 1e300 was integrated, and
+# put a robot 1e302 m away). Beyond one a message is rejected as out_of_range
+# (docs/reliability.md).
+MAX_POSITION_M = 1e150  # |x|, |y| of a robot, an obstacle, the target; |r_k|, r^alpha
+MAX_SPEED_M_S = 1e150  # |v_x|, |v_y|
+MAX_COMMAND_N = 1e150  # |u_x|, |u_y| of eq. 8
+MAX_REPULSION_N = 1e150  # |sum_o ||F_i^o|||, and the count sum_o c_i^o
 
 
 class Reason(StrEnum):
