@@ -20,7 +20,7 @@ from swarm.config.scenario import load_scenario
 from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Command, End, Header, Rk, State, decode, encode
-from tests.test_distributed import (
+from tests.system.test_distributed import (
     RUN_TIMEOUT_S,
     SWARM,
     free_port,

@@ -204,7 +204,7 @@ def test_bad_network_flags_are_one_line_naming_the_flag(
 
 
 def test_a_network_table_in_toml_loads_and_round_trips(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[1] / "swarm/config/scenarios/paper-fig5.toml").read_text()
+    text = (Path(__file__).parents[2] / "swarm/config/scenarios/paper-fig5.toml").read_text()
     path = tmp_path / "net.toml"
     path.write_text(
         text + '\n[network]\nseed = 7\ncompensate = true\nstate = "50ms+-10ms,loss=2%"\n'
@@ -228,7 +228,7 @@ def test_a_network_table_in_toml_loads_and_round_trips(tmp_path: Path) -> None:
 
 
 def test_a_bad_network_table_names_the_file_and_the_key(tmp_path: Path) -> None:
-    text = (Path(__file__).parents[1] / "swarm/config/scenarios/paper-fig5.toml").read_text()
+    text = (Path(__file__).parents[2] / "swarm/config/scenarios/paper-fig5.toml").read_text()
     path = tmp_path / "bad.toml"
     path.write_text(text + '\n[network]\n"state@9" = "1tick"\n')
     with pytest.raises(ScenarioError, match=r"bad\.toml: .*state@9: robot 9 is not in this run"):

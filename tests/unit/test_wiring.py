@@ -15,7 +15,7 @@ from swarm.wire.keys import Keys
 from world.node import WIRING as WORLD
 
 NODES = (WORLD, AGENT, COORDINATOR, RECORDER)
-DOC = (Path(__file__).parents[1] / "docs/protocol.md").read_text()
+DOC = (Path(__file__).parents[2] / "docs/protocol.md").read_text()
 
 
 def _doc_rows() -> list[tuple[re.Pattern[str], str, str]]:

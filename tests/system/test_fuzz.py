@@ -17,7 +17,15 @@ from swarm.trace.reader import read_run
 from swarm.trace.recorder import WIRING as RECORDER_WIRING
 from swarm.transport.wiring import subscribes
 from swarm.wire.keys import Keys
-from tests.test_distributed import SWARM, free_port, gone, node_pids, router, simulate, stop_all
+from tests.system.test_distributed import (
+    SWARM,
+    free_port,
+    gone,
+    node_pids,
+    router,
+    simulate,
+    stop_all,
+)
 from world.node import WIRING as WORLD_WIRING
 
 pytestmark = pytest.mark.timeout(400)

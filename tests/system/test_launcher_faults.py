@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_distributed import SWARM, gone, node_pids
+from tests.system.test_distributed import SWARM, gone, node_pids
 
 pytestmark = pytest.mark.timeout(180)
 

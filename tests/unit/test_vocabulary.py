@@ -61,7 +61,7 @@ def test_plots_in_svg_and_pdf_without_titles(fig5: Path, tmp_path: Path) -> None
 
 def test_moving_obstacles_are_drawn_at_each_snapshot(tmp_path: Path) -> None:
     trace, toml = tmp_path / "moving.mcap", tmp_path / "moving.toml"
-    fig5 = (Path(__file__).parents[1] / "swarm/config/scenarios/paper-fig5.toml").read_text()
+    fig5 = (Path(__file__).parents[2] / "swarm/config/scenarios/paper-fig5.toml").read_text()
     head = fig5.split("[[obstacles]]")[0]
     toml.write_text(
         head + "[[obstacles]]\nposition = [150.0, 40.0]\nvelocity = [-5.0, 0.0]\n\n"

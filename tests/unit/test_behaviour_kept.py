@@ -17,7 +17,7 @@ import pytest
 from swarm.config.scenario import load_scenario
 from swarm.sim.reference import simulate
 
-GOLDEN = json.loads((Path(__file__).parent / "golden/reference-digests.json").read_text())
+GOLDEN = json.loads((Path(__file__).parents[1] / "golden/reference-digests.json").read_text())
 
 
 @pytest.mark.slow

@@ -243,7 +243,7 @@ def test_the_layout_names_only_topics_and_fields_a_trace_has(
     simulated: Path, lockstep: Path
 ) -> None:
     """Every message path of docs/foxglove-layout.json resolves in a recorded trace."""
-    layout = json.loads((Path(__file__).parent.parent / "docs/foxglove-layout.json").read_text())
+    layout = json.loads((Path(__file__).parents[2] / "docs/foxglove-layout.json").read_text())
     configs = layout["configById"]
     assert {key.split("!")[0] for key in configs} == {"3D", "Plot", "RosOut"}
     summary = _typed(lockstep)["/swarm/summary"][0][1]

@@ -14,7 +14,7 @@ from swarm.analysis.metrics import EXTRA_KEYS, KEYS, analyze, intervals, tick_se
 from swarm.cli import main
 from swarm.trace.reader import RunData
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "trace-format.md"
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "trace-format.md"
 
 
 def make_run(

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.test_distributed import SWARM, gone, node_pids
-from tests.test_launcher_faults import finish, started_run
+from tests.system.test_distributed import SWARM, gone, node_pids
+from tests.system.test_launcher_faults import finish, started_run
 
 pytestmark = pytest.mark.timeout(240)
 

@@ -10,7 +10,7 @@ from swarm.config.scenario import Scenario, builtin_names, builtin_text
 from swarm.config.scenario_doc import BEGIN, END, rewrite
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
-DOC = Path(__file__).parents[1] / "docs" / "scenarios.md"
+DOC = Path(__file__).parents[2] / "docs" / "scenarios.md"
 
 
 def test_the_generated_reference_is_current() -> None:
