@@ -1,17 +1,18 @@
-"""Shared fixtures: Table I's controller, and the real CLI run as a subprocess."""
+"""Shared fixtures: Table I's controller, the real CLI run as a subprocess, and the reaper of
+the processes a test starts (tests/processes.py)."""
 
 from __future__ import annotations
 
 import os
 import subprocess
-import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
 
 from swarm.config.scenario import Controller
+from tests.processes import SWARM, Reaper
 
 
 @pytest.fixture
@@ -26,7 +27,7 @@ def swarm_cli(tmp_path: Path) -> Callable[..., subprocess.CompletedProcess[str]]
 
     def run(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
-            [sys.executable, "-m", "swarm.cli", *args],
+            [*SWARM, *args],
             cwd=tmp_path,
             capture_output=True,
             text=True,
@@ -35,6 +36,16 @@ def swarm_cli(tmp_path: Path) -> Callable[..., subprocess.CompletedProcess[str]]
         )
 
     return run
+
+
+@pytest.fixture
+def reaper() -> Iterator[Reaper]:
+    """Starts a test's processes in their own groups; ends every group left when it ends."""
+    processes = Reaper()
+    try:
+        yield processes
+    finally:
+        processes.reap()
 
 
 # Hypothesis profiles for the property tests: "ci" (the default) keeps CI's time bounded;

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from collections import Counter
@@ -40,6 +39,7 @@ from swarm.wire.messages import (
     decode,
     encode,
 )
+from tests.processes import free_port
 from world.messages import sensing_robots
 from world.node import RECORDER_GRACE_S, World
 
@@ -203,14 +203,8 @@ def test_a_coordinator_that_hears_nothing_while_nobody_senses_keeps_waiting() ->
     assert "no repulsion" in (waiting.stalled(11.0) or "")
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_bad_messages_are_counted_per_reason_and_never_raise() -> None:
-    port = _port()
+    port = free_port()
     router = Runtime(Net("router", (), (f"tcp/127.0.0.1:{port}",)), Keys("bad"), "router")
     keys = Keys("bad")
     net = Net("client", (f"tcp/127.0.0.1:{port}",))
@@ -268,7 +262,7 @@ class _WorldThatEndsOnACommand(Logic):
 
 def _drive_on_one_command(fail: bool) -> tuple[_WorldThatEndsOnACommand, list[BaseException]]:
     """drive() a world node over a real router while one agent command arrives."""
-    port = _port()
+    port = free_port()
     keys = Keys("inline")
     router = Runtime(Net("router", (), (f"tcp/127.0.0.1:{port}",)), keys, "router")
     node = Runtime(Net("client", (f"tcp/127.0.0.1:{port}",)), keys, "world")

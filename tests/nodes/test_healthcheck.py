@@ -4,7 +4,6 @@ exit 0 when the member's liveliness token is up, 1 when it is not, within its ti
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -16,15 +15,10 @@ from swarm.transport.endpoints import Endpoints
 from swarm.transport.session import open_session
 from swarm.wire.keys import Keys
 from swarm.wire.members import agent_name
+from tests.processes import free_port
 
 RUN = "health-test"
 TIMEOUT_S = 2.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="module")

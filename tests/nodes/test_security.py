@@ -9,7 +9,6 @@ import datetime as dt
 import json
 import os
 import re
-import socket
 import stat
 import subprocess
 import sys
@@ -25,18 +24,13 @@ from cryptography.hazmat.primitives import serialization
 
 from swarm.transport import security
 from swarm.wire.keys import Keys
+from tests.processes import free_port
 
 RUN = "sec"
 ROBOTS = 6
 KEYS = Keys(RUN)
 CONNECT_TIMEOUT_MS = 1500
 SETTLE_S = 0.4  # declarations reach the router and the other clients
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def base_config(mode: str, *, connect: tuple[str, ...] = (), listen: tuple[str, ...] = ()) -> Any:

@@ -1,17 +1,14 @@
 """The distributed runtime with real processes and real Zenoh sessions on loopback.
 
 Every test has its own run id and its own free port; every process started here is stopped
-in a ``finally``. Runs are shortened (a few sim seconds) to keep CI small.
+in a ``finally`` or by the ``reaper`` fixture (tests/conftest.py).
+Runs are shortened (a few sim seconds) to keep CI small.
 """
 
 from __future__ import annotations
 
-import os
 import re
-import signal
-import socket
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,109 +17,29 @@ import pytest
 from swarm.analysis.metrics import analyze
 from swarm.config.scenario import builtin_names
 from swarm.trace.reader import read_run
-from swarm.wire.keys import topic_kind
-from swarm.wire.messages import DATA_KINDS
-
-SWARM = [sys.executable, "-m", "swarm.cli"]
-RUN_TIMEOUT_S = 120
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def node_env(port: int, run: str) -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(SWARM_CONNECT=f"tcp/127.0.0.1:{port}", SWARM_RUN=run, OPENBLAS_NUM_THREADS="1")
-    return env
-
-
-def start(args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [*SWARM, *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-
-
-def stop_all(procs: list[subprocess.Popen[str]]) -> None:
-    for proc in procs:
-        if proc.poll() is None:
-            proc.terminate()
-    for proc in procs:
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
-def router(port: int) -> subprocess.Popen[str]:
-    proc = start(["router", f"--listen=tcp/127.0.0.1:{port}"])
-    line = proc.stdout.readline()  # type: ignore[union-attr]
-    assert "router listening" in line, line
-    return proc
-
-
-def swarm_run(args: list[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*SWARM, "run", *args, "--no-progress"],
-        capture_output=True,
-        text=True,
-        timeout=RUN_TIMEOUT_S,
-        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
-    )
-
-
-def simulate(out: Path, args: list[str]) -> Path:
-    done = subprocess.run(
-        [*SWARM, "simulate", *args, "-o", str(out), "--no-progress"],
-        capture_output=True,
-        text=True,
-        timeout=RUN_TIMEOUT_S,
-    )
-    assert done.returncode == 0, done.stderr
-    return out
-
-
-def max_position_deviation(a: Path, b: Path) -> float:
-    done = subprocess.run([*SWARM, "compare", str(a), str(b), "--json"], capture_output=True,
-                          text=True, timeout=60)  # fmt: skip
-    import json
-
-    body = json.loads(done.stdout)
-    assert body["common_ticks"] == body["ticks_a"] == body["ticks_b"] > 0
-    return body["position"]["max"]
-
-
-def node_pids(output: str) -> dict[str, int]:
-    match = re.search(r"(\d+) node processes \(.*?\): (.*)", output)
-    assert match, output
-    pids = dict(item.split("=") for item in match.group(2).split(", "))
-    assert len(pids) == int(match.group(1))
-    return {name: int(pid) for name, pid in pids.items()}
-
-
-def gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    # a zombie of ours would still answer; the launcher reaps its children
-    with open(f"/proc/{pid}/stat") as f:
-        return f.read().split()[2] == "Z"
+from tests.processes import (
+    RUN_TIMEOUT_S,
+    SWARM,
+    InterruptedRun,
+    Reaper,
+    channel_layout,
+    free_port,
+    gone,
+    max_position_deviation,
+    node_env,
+    node_pids,
+    router,
+    simulate,
+    start,
+    stop_all,
+    swarm_run,
+)
 
 
 def fig9_args() -> list[str]:
     if "paper-fig9" in builtin_names():
         return ["paper-fig9", "--duration", "1.5"]
     return ["paper-fig5", "--robots", "7", "--duration", "1.5"]
-
-
-def channel_layout(trace: Path) -> dict[str, int]:
-    """Messages per wire channel, keyed by topic (the key without the run id), no "/"."""
-    counts = read_run(trace).channel_counts
-    return {k.lstrip("/"): n for k, n in counts.items() if topic_kind(k)[1] in DATA_KINDS}
 
 
 @pytest.mark.parametrize(
@@ -247,25 +164,12 @@ def test_slot_claims_refuse_duplicate_and_out_of_range_ids() -> None:
         stop_all(procs)
 
 
-def test_sigint_stops_every_node_and_leaves_a_readable_trace(tmp_path: Path) -> None:
+def test_sigint_stops_every_node_and_leaves_a_readable_trace(
+    tmp_path: Path, reaper: Reaper
+) -> None:
     trace = tmp_path / "stopped.mcap"
-    launcher = subprocess.Popen(
-        [*SWARM, "run", "paper-fig5", "-o", str(trace), "--no-analysis"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    lines: list[str] = []
-    try:
-        for line in launcher.stderr:  # type: ignore[union-attr]
-            lines.append(line)
-            if line.startswith("progress:"):
-                break
-        launcher.send_signal(signal.SIGINT)
-        _, rest = launcher.communicate(timeout=60)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
-    output = "".join(lines) + rest
+    launcher = InterruptedRun(reaper, ["paper-fig5", "-o", str(trace), "--no-analysis"])
+    output = launcher.interrupt()
     assert launcher.returncode == 130, output
     pids = node_pids(output)
     assert all(gone(pid) for pid in pids.values()), output

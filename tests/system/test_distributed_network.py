@@ -15,7 +15,7 @@ import pytest
 
 from swarm.analysis.compare import compare_runs
 from swarm.trace.reader import read_run
-from tests.system.test_distributed import channel_layout, gone, node_pids, simulate, swarm_run
+from tests.processes import channel_layout, gone, node_pids, simulate, swarm_run
 
 FIG5 = ["paper-fig5", "--duration", "3"]
 NETWORK = [

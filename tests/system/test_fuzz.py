@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 from pathlib import Path
 
@@ -17,8 +16,10 @@ from swarm.trace.reader import read_run
 from swarm.trace.recorder import WIRING as RECORDER_WIRING
 from swarm.transport.wiring import subscribes
 from swarm.wire.keys import Keys
-from tests.system.test_distributed import (
+from tests.processes import (
     SWARM,
+    InterruptedRun,
+    Reaper,
     free_port,
     gone,
     node_pids,
@@ -41,38 +42,30 @@ def receivers(keys: Keys, key: str, n: int) -> int:
     return sum(subscribes(wiring, keys, config, robot, key) for wiring, robot in nodes)
 
 
-def test_ten_thousand_fuzzed_messages_leave_the_run_unchanged(tmp_path: Path) -> None:
+def test_ten_thousand_fuzzed_messages_leave_the_run_unchanged(
+    tmp_path: Path, reaper: Reaper
+) -> None:
     port = free_port()
     run = f"fuzz{port}"
     keys = Keys(run)
     endpoint = f"tcp/127.0.0.1:{port}"
     hub = router(port)
     trace = tmp_path / "run.mcap"
-    launcher = subprocess.Popen(
-        [*SWARM, "run", "paper-fig5", "--duration", "600", "-o", str(trace), "--run-id", run,
-         f"--connect={endpoint}", "--no-analysis"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    lines: list[str] = []
     try:
-        for line in launcher.stderr:  # type: ignore[union-attr]
-            lines.append(line)
-            if line.startswith("progress:"):
-                break
+        launcher = InterruptedRun(reaper, [
+            "paper-fig5", "--duration", "600", "-o", str(trace), "--run-id", run,
+            f"--connect={endpoint}", "--no-analysis",
+        ])  # fmt: skip
         fuzz = subprocess.run(
             [*SWARM, "fuzz", f"--connect={endpoint}", "--run-id", run, "--count", str(COUNT),
              "--seed", "14"],
             capture_output=True, text=True, timeout=300,
         )  # fmt: skip
         assert fuzz.returncode == 0, fuzz.stderr
-        launcher.send_signal(signal.SIGINT)  # after fuzz's last round trip through the router
-        _, rest = launcher.communicate(timeout=120)
+        # after fuzz's last round trip through the router
+        output = launcher.interrupt(timeout=120)
     finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
         stop_all([hub])
-    output = "".join(lines) + rest
     assert launcher.returncode == 130, output  # stopped by the SIGINT, by nothing else
     assert "Traceback" not in output and "error:" not in output, output
     assert all(gone(pid) for pid in node_pids(output).values())

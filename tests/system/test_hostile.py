@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import subprocess
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from swarm.config.scenario import load_scenario
 from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Command, End, Header, Rk, State, decode, encode
-from tests.system.test_distributed import (
+from tests.processes import (
     RUN_TIMEOUT_S,
     SWARM,
     free_port,
@@ -73,27 +74,30 @@ def forged(keys: Keys, tick: int) -> list[tuple[str, bytes]]:
     ]
 
 
-def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path: Path) -> None:
+def run_under_attack(
+    tmp_path: Path, name: str, attack: Callable[[zenoh.Session, Keys, int], None]
+) -> tuple[Keys, Path]:
+    """A lockstep run of ARGS with its own router, while a client that is no member of the
+    run calls ``attack(client, keys, tick)`` once, on the first state it sees; the run must
+    end with status 0, equal to the reference. Its keys and its trace."""
     port = free_port()
-    run = f"hostile{port}"
-    keys = Keys(run)
+    keys = Keys(f"{name}{port}")
     hub = router(port)
     attacker = client(port)
     trace = tmp_path / "run.mcap"
-    sent = threading.Event()
+    attacked = threading.Event()
 
     def on_state(sample: zenoh.Sample) -> None:
-        if sent.is_set():
+        if attacked.is_set():
             return
-        sent.set()
+        attacked.set()
         state = decode("state", sample.payload.to_bytes())  # the first state it sees
-        for key, payload in forged(keys, state.header.tick):
-            attacker.put(key, payload)
+        attack(attacker, keys, state.header.tick)
 
     sub = attacker.declare_subscriber(keys.state(), on_state)
     try:
         done = subprocess.run(
-            [*SWARM, "run", *ARGS, "-o", str(trace), "--run-id", run,
+            [*SWARM, "run", *ARGS, "-o", str(trace), "--run-id", keys.run,
              f"--connect=tcp/127.0.0.1:{port}", "--no-progress", "--no-analysis"],
             capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
         )  # fmt: skip
@@ -102,9 +106,18 @@ def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path:
         attacker.close()
         stop_all([hub])
     assert done.returncode == 0, done.stderr
-    assert sent.is_set()
+    assert attacked.is_set()
     reference = simulate(tmp_path / "ref.mcap", ARGS)
     assert max_position_deviation(reference, trace) <= 1e-9
+    return keys, trace
+
+
+def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path: Path) -> None:
+    def put_forged(attacker: zenoh.Session, keys: Keys, tick: int) -> None:
+        for key, payload in forged(keys, tick):
+            attacker.put(key, payload)
+
+    keys, trace = run_under_attack(tmp_path, "hostile", put_forged)
     analysis = subprocess.run([*SWARM, "analyze", str(trace), "--json"], capture_output=True,
                               text=True, timeout=60)  # fmt: skip
     assert analysis.returncode == 0, analysis.stderr
@@ -121,36 +134,13 @@ def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path:
 
 @pytest.mark.parametrize("size", [1 << 20, 10 << 20], ids=["1MB", "10MB"])
 def test_large_puts_never_wedge_a_lockstep_run(tmp_path: Path, size: int) -> None:
-    port = free_port()
-    run = f"large{port}"
-    keys = Keys(run)
-    hub = router(port)
-    attacker = client(port)
-    trace = tmp_path / "run.mcap"
-    seen = threading.Event()
     blob = bytes(size)
 
-    def on_state(sample: zenoh.Sample) -> None:
-        if not seen.is_set():
-            seen.set()
-            for key in (keys.state(), keys.command(0), keys.state(), keys.command(0)):
-                attacker.put(key, blob)
+    def put_large(attacker: zenoh.Session, keys: Keys, tick: int) -> None:
+        for key in (keys.state(), keys.command(0), keys.state(), keys.command(0)):
+            attacker.put(key, blob)
 
-    sub = attacker.declare_subscriber(keys.state(), on_state)
-    try:
-        done = subprocess.run(
-            [*SWARM, "run", *ARGS, "-o", str(trace), "--run-id", run,
-             f"--connect=tcp/127.0.0.1:{port}", "--no-progress", "--no-analysis"],
-            capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
-        )  # fmt: skip
-    finally:
-        sub.undeclare()
-        attacker.close()
-        stop_all([hub])
-    assert done.returncode == 0, done.stderr
-    assert seen.is_set()
-    reference = simulate(tmp_path / "ref.mcap", ARGS)
-    assert max_position_deviation(reference, trace) <= 1e-9
+    keys, trace = run_under_attack(tmp_path, "large", put_large)
     rejected = read_run(trace).rejected
     # Every receiver dropped, undecoded, what reached it (Zenoh may drop a put on the way: a
     # put is CongestionControl.DROP); nothing else was rejected.

@@ -10,30 +10,22 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
 import struct
 import subprocess
-import sys
 import time
 
 import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-SWARM = [sys.executable, "-m", "swarm.cli"]
+from tests.processes import SWARM, Reaper, free_port
+
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01  # binary opcode of the protocol
 CONNECT_DEADLINE_S = 60.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _connect(port: int, proc: subprocess.Popen[bytes]) -> ClientConnection:
+def _connect(port: int, proc: subprocess.Popen[str]) -> ClientConnection:
     """The first successful handshake; the server comes up with the recorder."""
     deadline = time.monotonic() + CONNECT_DEADLINE_S
     while True:
@@ -48,9 +40,11 @@ def _connect(port: int, proc: subprocess.Popen[bytes]) -> ClientConnection:
 
 
 @pytest.mark.timeout(240)
-def test_a_foxglove_client_receives_the_robots_of_a_running_swarm(tmp_path: object) -> None:
+def test_a_foxglove_client_receives_the_robots_of_a_running_swarm(
+    tmp_path: object, reaper: Reaper
+) -> None:
     port = free_port()
-    proc = subprocess.Popen(
+    proc = reaper.start(
         [
             *SWARM,
             "run",
@@ -66,44 +60,34 @@ def test_a_foxglove_client_receives_the_robots_of_a_running_swarm(tmp_path: obje
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        start_new_session=True,
         env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
     )
-    try:
-        with _connect(port, proc) as ws:
-            assert ws.subprotocol in SUBPROTOCOLS
-            channels: dict[str, dict[str, object]] = {}
-            while "/viz/scene" not in channels:
-                message = json.loads(ws.recv(timeout=30))
-                if message["op"] == "advertise":
-                    channels.update({c["topic"]: c for c in message["channels"]})
-            scene = channels["/viz/scene"]
-            assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "json"
-            assert {"/swarm/summary", "/viz/robots", "/log"} <= set(channels)
-            subscribe = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}
-            ws.send(json.dumps(subscribe))
-            scenes = 0
-            try:
-                while scenes < 10:
-                    frame = ws.recv(timeout=60)
-                    if isinstance(frame, str):
-                        continue  # status, advertise, unadvertise...
-                    opcode, subscription, _log_time = struct.unpack_from("<BIQ", frame)
-                    if opcode != MESSAGE_DATA:
-                        continue
-                    assert subscription == 7
-                    update = json.loads(frame[13:])
-                    robots = update["entities"][0]
-                    assert robots["id"] == "robots" and len(robots["spheres"]) == 4
-                    scenes += 1
-            except ConnectionClosed:
-                pass
-            assert scenes >= 10
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+    with _connect(port, proc) as ws:
+        assert ws.subprotocol in SUBPROTOCOLS
+        channels: dict[str, dict[str, object]] = {}
+        while "/viz/scene" not in channels:
+            message = json.loads(ws.recv(timeout=30))
+            if message["op"] == "advertise":
+                channels.update({c["topic"]: c for c in message["channels"]})
+        scene = channels["/viz/scene"]
+        assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "json"
+        assert {"/swarm/summary", "/viz/robots", "/log"} <= set(channels)
+        subscribe = {"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}
+        ws.send(json.dumps(subscribe))
+        scenes = 0
+        try:
+            while scenes < 10:
+                frame = ws.recv(timeout=60)
+                if isinstance(frame, str):
+                    continue  # status, advertise, unadvertise...
+                opcode, subscription, _log_time = struct.unpack_from("<BIQ", frame)
+                if opcode != MESSAGE_DATA:
+                    continue
+                assert subscription == 7
+                update = json.loads(frame[13:])
+                robots = update["entities"][0]
+                assert robots["id"] == "robots" and len(robots["spheres"]) == 4
+                scenes += 1
+        except ConnectionClosed:
+            pass
+        assert scenes >= 10

@@ -17,7 +17,7 @@ import pytest
 from swarm.analysis.netstats import latency_stats, net_decisions
 from swarm.channel.model import NetworkModel
 from swarm.trace.reader import read_run
-from tests.system.test_distributed import SWARM, gone, node_pids, simulate, swarm_run
+from tests.processes import SWARM, gone, node_pids, simulate, swarm_run
 
 SPEED = 2.0
 LOSS = 0.2

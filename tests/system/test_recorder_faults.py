@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.system.test_distributed import SWARM, gone, node_pids
+from tests.processes import SWARM, gone, node_pids
 from tests.system.test_launcher_faults import finish, started_run
 
 pytestmark = pytest.mark.timeout(240)

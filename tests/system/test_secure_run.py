@@ -12,7 +12,6 @@ import contextlib
 import datetime as dt
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -24,15 +23,10 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 
 from swarm.transport import security
+from tests.processes import free_port
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
 FAST_S = 5.0  # "within a few seconds": a certificate error never waits for a connection
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start(args: list[str], cwd: Path, **kwargs: object) -> subprocess.Popen[str]:

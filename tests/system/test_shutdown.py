@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import signal
-import subprocess
 
 import pytest
-from test_distributed import SWARM, free_port, node_env, router, start, stop_all
+
+from tests.processes import InterruptedRun, Reaper, free_port, node_env, router, start, stop_all
 
 
 @pytest.mark.timeout(180)
@@ -45,24 +45,9 @@ def test_hand_run_nodes_print_no_progress_lines_and_stop_with_0_on_sigint() -> N
 
 
 @pytest.mark.timeout(180)
-def test_ctrl_c_of_swarm_run_ends_every_node_with_0(tmp_path: object) -> None:
-    launcher = subprocess.Popen(
-        [*SWARM, "run", "paper-fig5", "-o", "/dev/null", "--no-analysis"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    lines: list[str] = []
-    try:
-        for line in launcher.stderr:  # type: ignore[union-attr]
-            lines.append(line)
-            if line.startswith("progress:"):
-                break
-        launcher.send_signal(signal.SIGINT)
-        _, rest = launcher.communicate(timeout=60)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
-    output = "".join(lines) + rest
+def test_ctrl_c_of_swarm_run_ends_every_node_with_0(reaper: Reaper) -> None:
+    launcher = InterruptedRun(reaper, ["paper-fig5", "-o", "/dev/null", "--no-analysis"])
+    output = launcher.interrupt()
     assert launcher.returncode == 130, output  # the launcher itself was interrupted
     assert "exited with status" not in output and "rejected a" not in output, output
     assert "@progress" not in output

@@ -19,24 +19,10 @@ import pytest
 
 from swarm.analysis.metrics import analyze
 from swarm.cli import main
+from tests.cli.test_sweep import PAIR
 from tests.unit.test_analysis import make_run, triangle
 
 GOLDEN = Path(__file__).parents[1] / "golden"
-
-PAIR = """
-[meta]
-name = "pair"
-
-[sim]
-dt = 0.01
-duration = 40.0
-
-[robots]
-positions = [[0.0, 0.0], [22.0, 0.0]]
-
-[target]
-position = [1000.0, 0.0]
-"""
 
 
 def cli_stdout(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
