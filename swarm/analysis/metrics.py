@@ -1,6 +1,7 @@
 """Metrics of one run, from its trace: what Section V of the paper reads off Figs. 5-9.
 
-:func:`analyze` returns a JSON-ready dict (the keys are :data:`KEYS` then :data:`EXTRA_KEYS`,
+:func:`analyze` returns an :class:`Analysis`, whose :meth:`Analysis.to_json` is the document of
+``swarm analyze --json`` (the keys are :data:`KEYS` then :data:`EXTRA_KEYS`, in that order,
 described in docs/trace-format.md, "Analysis"). Everything is vectorised over ticks; the pairwise
 distances are computed in blocks of ticks so N = 100 robots fit in memory.
 
@@ -24,7 +25,7 @@ Definitions (r_k = r_k^alpha and r^alpha from the coordinator's rk message of th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,7 @@ from swarm.trace.reader import RunData, read_run
 FORMATION_TOLERANCE = 0.05  # links within +-5 % of r_k^alpha count as "in formation"
 MERGE_GAP_S = 1.0  # shrink/split runs closer than this are one episode
 CHUNK_ELEMENTS = 2_000_000  # pair distances per block of ticks (~16 MB of float64)
+OPT_DIGITS = 6  # every float of the analysis is rounded to this, to drop float noise
 
 KEYS = (
     "formation_time_s",
@@ -52,29 +54,89 @@ KEYS = (
     "time_to_target_s",
     "final_target_distance",
 )
+
+
+# [start, end] of an episode, in s of sim time (rounded as every float here). Always finite:
+# the times are the states' headers, which the wire codec refuses when they are not.
+Span = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """What the nodes rejected (their tallies in the trace): the total, per reason, per key
+    (then per reason), per node."""
+
+    total: int
+    by_reason: dict[str, int]
+    by_key: dict[str, dict[str, int]]
+    by_node: dict[str, int]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"total": self.total, "by_reason": dict(self.by_reason),
+                "by_key": {k: dict(v) for k, v in self.by_key.items()},
+                "by_node": dict(self.by_node)}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Analysis:
+    """The metrics of one run. The fields are the JSON keys, in the JSON's order: the
+    issue's metrics (:data:`KEYS`), then the extras for the summary and for scenario checks
+    (:data:`EXTRA_KEYS`). Floats are rounded and None where a metric does not apply."""
+
+    formation_time_s: float | None
+    min_robot_distance: float | None
+    min_robot_distance_time_s: float | None
+    min_obstacle_distance: float | None
+    min_obstacle_distance_time_s: float | None
+    collisions: int
+    rk_min: float | None
+    shrink_intervals: tuple[Span, ...]
+    split_intervals: tuple[Span, ...]
+    formation_rmse: float | None
+    max_components: int
+    time_to_target_s: float | None
+    final_target_distance: float | None
+    # extras
+    connected_formation_time_s: float | None
+    first_obstacle_sensed_s: float | None
+    robot_collisions: int
+    obstacle_collisions: int
+    collision_radius: float
+    final_rk: float | None
+    final_components: int
+    # When the links are broken (the paper's "robots become free robots"): the split
+    # (r_k < r_1) breaks them, and they stay broken until the groups re-link.
+    disconnected_intervals: tuple[Span, ...]
+    time_shrunk_s: float | None
+    time_split_s: float | None
+    ticks: int
+    duration_s: float | None
+    robots: int
+    obstacles: int
+    scenario: str
+    run_id: str
+    incomplete_ticks: int
+    invalid_messages: int
+    rejected: Rejected
+    truncated: bool
+    # A new metric is a field here (last, so the JSON's order is kept), a value in analyze().
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON-ready dict of ``swarm analyze --json``: spans as [a, b] lists, nested
+        records as their own ``to_json()``."""
+        return {f.name: _json_value(getattr(self, f.name)) for f in fields(self)}
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_json_value(v) for v in value]
+    if hasattr(value, "to_json"):
+        return value.to_json()
+    return value
+
+
 # Also returned, for the summary and for scenario checks (docs/trace-format.md).
-EXTRA_KEYS = (
-    "connected_formation_time_s",
-    "first_obstacle_sensed_s",
-    "robot_collisions",
-    "obstacle_collisions",
-    "collision_radius",
-    "final_rk",
-    "final_components",
-    "disconnected_intervals",
-    "time_shrunk_s",
-    "time_split_s",
-    "ticks",
-    "duration_s",
-    "robots",
-    "obstacles",
-    "scenario",
-    "run_id",
-    "incomplete_ticks",
-    "invalid_messages",
-    "rejected",
-    "truncated",
-)
+EXTRA_KEYS = tuple(f.name for f in fields(Analysis))[len(KEYS) :]
 
 
 @dataclass(frozen=True)
@@ -198,7 +260,7 @@ def _first(mask: np.ndarray) -> int | None:
     return int(hits[0]) if hits.size else None
 
 
-def _opt(x: float | None, digits: int = 6) -> float | None:
+def _opt(x: float | None, digits: int = OPT_DIGITS) -> float | None:
     """A JSON-ready float (None for missing/NaN), rounded to drop float noise."""
     if x is None or not math.isfinite(float(x)):
         return None
@@ -214,8 +276,8 @@ def formation_start(good: np.ndarray, first_sensed: int | None) -> int | None:
     return int(bad[-1]) + 1 if bad.size else 0
 
 
-def analyze(run: RunData | str | Path) -> dict[str, Any]:
-    """The metrics of one run (a trace path or a RunData); every value is JSON-ready."""
+def analyze(run: RunData | str | Path) -> Analysis:
+    """The metrics of one run (a trace path or a RunData)."""
     if not isinstance(run, RunData):
         run = read_run(run, commands=False)
     ctrl = run.controller
@@ -247,49 +309,51 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
     shrink = (run.r_k >= r1) & (run.r_k < r0)
     split = run.r_k < r1
     dt = run.dt
-    return {
-        "formation_time_s": _opt(t[start]) if start is not None else None,
-        "min_robot_distance": _opt(s.min_robot_distance[k_rr]) if k_rr is not None else None,
-        "min_robot_distance_time_s": _opt(t[k_rr]) if k_rr is not None else None,
-        "min_obstacle_distance": _opt(s.min_obstacle_distance[k_ro]) if k_ro is not None else None,
-        "min_obstacle_distance_time_s": _opt(t[k_ro]) if k_ro is not None else None,
-        "collisions": s.robot_contacts + s.obstacle_contacts,
-        "rk_min": _opt(run.r_k.min()),
-        "shrink_intervals": [[_opt(a), _opt(b)] for a, b in intervals(shrink, t)],
-        "split_intervals": [[_opt(a), _opt(b)] for a, b in intervals(split, t)],
-        "formation_rmse": _opt(rmse),
-        "max_components": int(s.components.max()),
-        "time_to_target_s": _opt(t[reached]) if reached is not None else None,
-        "final_target_distance": _opt(s.target_distance[-1]),
+    return Analysis(
+        formation_time_s=_opt(t[start]) if start is not None else None,
+        min_robot_distance=_opt(s.min_robot_distance[k_rr]) if k_rr is not None else None,
+        min_robot_distance_time_s=_opt(t[k_rr]) if k_rr is not None else None,
+        min_obstacle_distance=_opt(s.min_obstacle_distance[k_ro]) if k_ro is not None else None,
+        min_obstacle_distance_time_s=_opt(t[k_ro]) if k_ro is not None else None,
+        collisions=s.robot_contacts + s.obstacle_contacts,
+        rk_min=_opt(run.r_k.min()),
+        shrink_intervals=_spans(intervals(shrink, t)),
+        split_intervals=_spans(intervals(split, t)),
+        formation_rmse=_opt(rmse),
+        max_components=int(s.components.max()),
+        time_to_target_s=_opt(t[reached]) if reached is not None else None,
+        final_target_distance=_opt(s.target_distance[-1]),
         # extras
-        "connected_formation_time_s": (
+        connected_formation_time_s=(
             _opt(t[connected_start]) if connected_start is not None else None
         ),
-        "first_obstacle_sensed_s": _opt(t[first_sensed]) if first_sensed is not None else None,
-        "robot_collisions": s.robot_contacts,
-        "obstacle_collisions": s.obstacle_contacts,
-        "collision_radius": collision_radius,
-        "final_rk": _opt(run.r_k[-1]),
-        "final_components": int(s.components[-1]),
-        # When the links are broken (the paper's "robots become free robots"): the split
-        # (r_k < r_1) breaks them, and they stay broken until the groups re-link.
-        "disconnected_intervals": [[_opt(a), _opt(b)] for a, b in intervals(s.components > 1, t)],
-        "time_shrunk_s": _opt(np.count_nonzero(shrink) * dt),
-        "time_split_s": _opt(np.count_nonzero(split) * dt),
-        "ticks": run.n_ticks,
-        "duration_s": _opt(t[-1] - t[0] + dt),
-        "robots": run.n_robots,
-        "obstacles": run.n_obstacles,
-        "scenario": run.metadata.get("scenario", ""),
-        "run_id": run.metadata.get("run_id", ""),
-        "incomplete_ticks": run.incomplete_ticks,
-        "invalid_messages": run.invalid_messages,
-        "rejected": rejected_counts(run.rejected),
-        "truncated": run.truncated,
-    }
+        first_obstacle_sensed_s=_opt(t[first_sensed]) if first_sensed is not None else None,
+        robot_collisions=s.robot_contacts,
+        obstacle_collisions=s.obstacle_contacts,
+        collision_radius=collision_radius,
+        final_rk=_opt(run.r_k[-1]),
+        final_components=int(s.components[-1]),
+        disconnected_intervals=_spans(intervals(s.components > 1, t)),
+        time_shrunk_s=_opt(np.count_nonzero(shrink) * dt),
+        time_split_s=_opt(np.count_nonzero(split) * dt),
+        ticks=run.n_ticks,
+        duration_s=_opt(t[-1] - t[0] + dt),
+        robots=run.n_robots,
+        obstacles=run.n_obstacles,
+        scenario=run.metadata.get("scenario", ""),
+        run_id=run.metadata.get("run_id", ""),
+        incomplete_ticks=run.incomplete_ticks,
+        invalid_messages=run.invalid_messages,
+        rejected=rejected_counts(run.rejected),
+        truncated=run.truncated,
+    )
 
 
-def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> dict[str, Any]:
+def _spans(runs: list[list[float]]) -> tuple[Span, ...]:
+    return tuple((round(a, OPT_DIGITS), round(b, OPT_DIGITS)) for a, b in runs)
+
+
+def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> Rejected:
     """What the nodes rejected (their tallies): the total, per reason, per key, per node."""
     by_reason: dict[str, int] = {}
     by_key: dict[str, dict[str, int]] = {}
@@ -301,5 +365,4 @@ def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> dict[str, 
                 per_key = by_key.setdefault(key, {})
                 per_key[reason] = per_key.get(reason, 0) + n
                 nodes[node] = nodes.get(node, 0) + n
-    return {"total": sum(nodes.values()), "by_reason": by_reason, "by_key": by_key,
-            "by_node": nodes}  # fmt: skip
+    return Rejected(sum(nodes.values()), by_reason, by_key, nodes)

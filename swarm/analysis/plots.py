@@ -17,7 +17,7 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from swarm.analysis.metrics import TickSeries, tick_series
+from swarm.analysis.metrics import Analysis, TickSeries, tick_series
 from swarm.trace.reader import RunData
 from swarm.trace.scene import neighbour_pairs
 
@@ -33,11 +33,11 @@ def _stride(t: int) -> int:
     return max(1, t // MAX_POINTS)
 
 
-def _snapshot_ticks(run: RunData, analysis: dict[str, Any]) -> list[int]:
+def _snapshot_ticks(run: RunData, analysis: Analysis) -> list[int]:
     """Evenly spaced instants plus the closest approach to an obstacle, keeping only those
     whose formations do not overlap on the plot (the last instant always stays)."""
     candidates = np.linspace(0, run.n_ticks - 1, SNAPSHOTS).round().astype(int).tolist()
-    when = analysis.get("min_obstacle_distance_time_s")
+    when = analysis.min_obstacle_distance_time_s
     if when is not None:
         candidates.append(min(run.n_ticks - 1, int(np.searchsorted(run.t, when))))
     centre = run.p.mean(axis=1)
@@ -76,17 +76,17 @@ SPLIT_LABEL = "split ($r_k^\\alpha < r_1^\\alpha$: links broken by eq. 20)"
 DISCONNECTED_LABEL = "disconnected ($\\alpha$-graph in > 1 component)"
 
 
-def _shade(ax: Axes, analysis: dict[str, Any]) -> None:
-    for key, color, label in (
-        ("shrink_intervals", SHRINK_COLOR, SHRUNK_LABEL),
-        ("split_intervals", SPLIT_COLOR, SPLIT_LABEL),
+def _shade(ax: Axes, analysis: Analysis) -> None:
+    for spans, color, label in (
+        (analysis.shrink_intervals, SHRINK_COLOR, SHRUNK_LABEL),
+        (analysis.split_intervals, SPLIT_COLOR, SPLIT_LABEL),
     ):
-        for n, (a, b) in enumerate(analysis.get(key, [])):
+        for n, (a, b) in enumerate(spans):
             ax.axvspan(a, b, color=color, alpha=0.3, lw=0, label=label if n == 0 else None)
     # Disconnected is not split: a robot not yet linked (paper-fig5's robot 3 until it
     # joins) disconnects the graph with r_k^alpha untouched, and after a split the groups
     # travel apart until they re-link; so it is a hatch over the other shading.
-    for n, (a, b) in enumerate(analysis.get("disconnected_intervals", [])):
+    for n, (a, b) in enumerate(analysis.disconnected_intervals):
         ax.axvspan(
             a, b, fill=False, hatch="///", edgecolor=BROKEN_COLOR, alpha=0.45, lw=0,
             label=DISCONNECTED_LABEL if n == 0 else None,
@@ -129,7 +129,7 @@ def _obstacles(ax: Axes, run: RunData, ticks: list[int], s: int) -> None:
         ax.plot([], [], " ", label="(obstacles drawn at each snapshot)")
 
 
-def _trajectories(run: RunData, analysis: dict[str, Any]) -> Figure:
+def _trajectories(run: RunData, analysis: Analysis) -> Figure:
     ctrl = run.controller
     x0, x1, y0, y1 = _extent(run)
     aspect = (y1 - y0) / max(x1 - x0, 1e-9)
@@ -182,14 +182,14 @@ def _trajectories(run: RunData, analysis: dict[str, Any]) -> Figure:
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{analysis.get('scenario') or 'run'}: trajectories")
+    ax.set_title(f"{analysis.scenario or 'run'}: trajectories")
     ax.grid(alpha=0.3)
     # Below the axes: it hides no start point and leaves the map its whole width.
     fig.legend(loc="outside lower center", ncol=5, fontsize=8, frameon=False)
     return fig
 
 
-def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int]:
+def _time_axes(run: RunData, analysis: Analysis) -> tuple[Figure, Any, int]:
     """A figure for one quantity over sim time: the shrink/split shading, the run's time
     span, its axis labels; and the tick stride that keeps the lines light."""
     fig = Figure(figsize=(9, 4.5), layout="constrained")
@@ -202,7 +202,7 @@ def _time_axes(run: RunData, analysis: dict[str, Any]) -> tuple[Figure, Any, int
     return fig, ax, _stride(run.n_ticks)
 
 
-def _size(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Figure:
+def _size(run: RunData, analysis: Analysis, series: TickSeries) -> Figure:
     ctrl = run.controller
     fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.mean_link_distance[::s], color="tab:blue", lw=1.2,
@@ -210,22 +210,22 @@ def _size(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Figure:
     ax.plot(run.t[::s], run.r_k[::s], color="black", lw=1.2, ls="--", label="$r_k^\\alpha$")
     ax.axhline(ctrl["r0_alpha"], color="gray", lw=0.8, ls=":", label="$r_0^\\alpha$, $r_1^\\alpha$")
     ax.axhline(ctrl["r1_alpha"], color="gray", lw=0.8, ls=":")
-    settled = analysis.get("formation_time_s")
+    settled = analysis.formation_time_s
     if settled is not None:
         ax.axvline(settled, color="tab:green", lw=0.9, ls="--",
                    label=f"links settled ({settled:.0f} s)")  # fmt: skip
-    formed = analysis.get("connected_formation_time_s")
+    formed = analysis.connected_formation_time_s
     if formed is not None:
         ax.axvline(formed, color="tab:green", lw=1.2, label=f"formation ({formed:.0f} s)")
     low = min(ctrl["r1_alpha"], float(np.nanmin(run.r_k))) * 0.8
     high = ctrl["r0_alpha"] * 1.5
     ax.set_ylim(max(0.0, low), high)
-    ax.set_title(f"{analysis.get('scenario') or 'run'}: swarm size")
+    ax.set_title(f"{analysis.scenario or 'run'}: swarm size")
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     return fig
 
 
-def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Figure:
+def _distances(run: RunData, analysis: Analysis, series: TickSeries) -> Figure:
     ctrl = run.controller
     fig, ax, s = _time_axes(run, analysis)
     ax.plot(run.t[::s], series.min_robot_distance[::s], color="tab:blue", lw=1.2,
@@ -234,15 +234,14 @@ def _distances(run: RunData, analysis: dict[str, Any], series: TickSeries) -> Fi
         ax.plot(run.t[::s], series.min_obstacle_distance[::s], color="firebrick", lw=1.2,
                 label="min robot-obstacle")  # fmt: skip
     ax.axhline(ctrl["r1_alpha"], color="gray", lw=0.9, ls="--", label="$r_1^\\alpha$")
-    radius = analysis.get("collision_radius", 0.0)
+    radius = analysis.collision_radius
     ax.axhline(radius, color="black", lw=0.9, ls=":", label=f"collision radius ({radius:g} m)")
     ax.set_yscale("log")  # contacts near the radius and ranges of 100s of m on one axis
     lows = [series.min_robot_distance, series.min_obstacle_distance]
     lowest = min(float(np.nanmin(x)) for x in lows if np.isfinite(x).any())
     ax.set_ylim(max(min(lowest, radius if radius > 0 else lowest) * 0.5, 1e-3), None)
     ax.set_title(
-        f"{analysis.get('scenario') or 'run'}: closest approaches"
-        f" ({analysis.get('collisions', 0)} collisions)"
+        f"{analysis.scenario or 'run'}: closest approaches ({analysis.collisions} collisions)"
     )
     ax.legend(loc="upper right", fontsize=8, framealpha=0.9)
     return fig
@@ -260,9 +259,9 @@ FORMATS = ("png", "pdf", "svg")
 DEFAULT_STYLE = PlotStyle()
 
 
-def figures(run: RunData, analysis: dict[str, Any]) -> dict[str, Figure]:
+def figures(run: RunData, analysis: Analysis) -> dict[str, Figure]:
     """The run's figures by name: trajectories, size, distances."""
-    series = tick_series(run, float(analysis.get("collision_radius", 0.0)))
+    series = tick_series(run, float(analysis.collision_radius))
     return {
         "trajectories": _trajectories(run, analysis),
         "size": _size(run, analysis, series),
@@ -285,7 +284,7 @@ def save(fig: Figure, path: Path, style: PlotStyle) -> Path:
 
 
 def write_plots(
-    run: RunData, analysis: dict[str, Any], directory: str | Path, style: PlotStyle = DEFAULT_STYLE
+    run: RunData, analysis: Analysis, directory: str | Path, style: PlotStyle = DEFAULT_STYLE
 ) -> list[Path]:
     """Write trajectories, size and distances (.png, .pdf or .svg) into ``directory``."""
     if style.format not in FORMATS:

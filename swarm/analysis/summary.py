@@ -8,8 +8,9 @@ links).
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
 
+from swarm.analysis.metrics import Analysis, Span
 from swarm.trace.reader import RunData
 
 
@@ -21,32 +22,31 @@ def _m(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f} m"
 
 
-def _spans(spans: list[list[float]]) -> str:
+def _spans(spans: Sequence[Span]) -> str:
     return ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in spans) if spans else "none"
 
 
-def summary_lines(a: dict[str, Any]) -> list[str]:
-    """A short human summary of an :func:`swarm.analysis.metrics.analyze` dict."""
+def summary_lines(a: Analysis) -> list[str]:
+    """A short human summary of what :func:`swarm.analysis.metrics.analyze` found."""
     return [
-        f"run {a['run_id']} ({a['scenario']}): {a['robots']} robots, {a['obstacles']} obstacles,"
-        f" {a['ticks']} ticks, {a['duration_s']:.1f} s",
-        f"  formation             {_s(a['connected_formation_time_s'])}"
-        f" (every robot linked; links settled {_s(a['formation_time_s'])},"
-        f" first obstacle sensed {_s(a['first_obstacle_sensed_s'])})",
-        f"  formation rmse        {_m(a['formation_rmse'])}",
-        f"  r_k^alpha min         {_m(a['rk_min'])} (final {_m(a['final_rk'])})",
-        f"  shrunk                {_spans(a['shrink_intervals'])}",
-        f"  split                 {_spans(a['split_intervals'])} (r_k^alpha < r_1^alpha)",
-        f"  disconnected          {_spans(a.get('disconnected_intervals', []))}"
-        f" (components: max {a['max_components']}, final {a['final_components']})",
-        f"  min robot distance    {_m(a['min_robot_distance'])}"
-        f" at {_s(a['min_robot_distance_time_s'])}",
-        f"  min obstacle distance {_m(a['min_obstacle_distance'])}"
-        f" at {_s(a['min_obstacle_distance_time_s'])}",
-        f"  collisions            {a['collisions']} (robot-robot {a['robot_collisions']},"
-        f" robot-obstacle {a['obstacle_collisions']}; radius {a['collision_radius']:g} m)",
-        f"  reached target        {_s(a['time_to_target_s'])}"
-        f" (final distance {_m(a['final_target_distance'])})",
+        f"run {a.run_id} ({a.scenario}): {a.robots} robots, {a.obstacles} obstacles,"
+        f" {a.ticks} ticks, {a.duration_s:.1f} s",
+        f"  formation             {_s(a.connected_formation_time_s)}"
+        f" (every robot linked; links settled {_s(a.formation_time_s)},"
+        f" first obstacle sensed {_s(a.first_obstacle_sensed_s)})",
+        f"  formation rmse        {_m(a.formation_rmse)}",
+        f"  r_k^alpha min         {_m(a.rk_min)} (final {_m(a.final_rk)})",
+        f"  shrunk                {_spans(a.shrink_intervals)}",
+        f"  split                 {_spans(a.split_intervals)} (r_k^alpha < r_1^alpha)",
+        f"  disconnected          {_spans(a.disconnected_intervals)}"
+        f" (components: max {a.max_components}, final {a.final_components})",
+        f"  min robot distance    {_m(a.min_robot_distance)} at {_s(a.min_robot_distance_time_s)}",
+        f"  min obstacle distance {_m(a.min_obstacle_distance)}"
+        f" at {_s(a.min_obstacle_distance_time_s)}",
+        f"  collisions            {a.collisions} (robot-robot {a.robot_collisions},"
+        f" robot-obstacle {a.obstacle_collisions}; radius {a.collision_radius:g} m)",
+        f"  reached target        {_s(a.time_to_target_s)}"
+        f" (final distance {_m(a.final_target_distance)})",
     ]
 
 

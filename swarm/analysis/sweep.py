@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from swarm.analysis.metrics import analyze, tick_series
+from swarm.analysis.metrics import Analysis, analyze, tick_series
 from swarm.analysis.stability import critical_delay, hexagon, rhombus
 from swarm.channel.model import CHANNELS, ROUNDING_SLACK
 from swarm.trace.reader import RunData
@@ -203,7 +203,7 @@ class SweepConfig:
     window_s: float = DEFAULT_WINDOW_S
 
 
-def judge(run: RunData, analysis: dict[str, Any], window_s: float) -> dict[str, Any]:
+def judge(run: RunData, analysis: Analysis, window_s: float) -> dict[str, Any]:
     """The oscillation measure and the verdict of one run (see the module doc).
 
     - ``window_ticks``: the free-space ticks among the last ``window_s`` seconds;
@@ -228,7 +228,7 @@ def judge(run: RunData, analysis: dict[str, Any], window_s: float) -> dict[str, 
     start = t[-1] - window_s if run.n_ticks else 0.0
     in_window = free & (t > start - 1e-9)
     ticks = np.flatnonzero(in_window)
-    series = tick_series(run, float(analysis["collision_radius"]))
+    series = tick_series(run, analysis.collision_radius)
     before = series.components[t <= start - 1e-9]
     window_components = int(series.components[ticks].max()) if ticks.size else None
     fewest_before = int(before.min()) if before.size else None
@@ -240,7 +240,7 @@ def judge(run: RunData, analysis: dict[str, Any], window_s: float) -> dict[str, 
         linked = (d <= run.r_alpha[ticks, None]).any(axis=0)
         if linked.any():
             oscillation = float(np.sqrt(np.mean(d[:, linked].std(axis=0) ** 2)))
-    if analysis["collisions"] > 0:
+    if analysis.collisions > 0:
         verdict = "collides"
     elif ticks.size == 0:
         verdict = "unjudged"
@@ -284,7 +284,7 @@ def point_result(config: SweepConfig, point: GridPoint, path: Path, run: RunData
         "loss": point.loss,
         "seed": point.seed,
         "latency": point.latency_flags(),
-        **analysis,
+        **analysis.to_json(),
         **judge(run, analysis, config.window_s),
         "trace": str(path),
     }

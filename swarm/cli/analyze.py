@@ -21,12 +21,11 @@ def run_analyze(args: argparse.Namespace) -> int:
         raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     run = read_run(path, commands=False)
     result = analyze(run)
-    result["latency"] = latency_stats(path)
     if run.truncated:  # the JSON says it too ("truncated"); stderr keeps stdout the document
         print(f"swarm analyze: {path}: truncated (no footer; its writer was killed or the disk "
               f"filled): {run.n_ticks} complete ticks read", file=sys.stderr)  # fmt: skip
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps({**result.to_json(), "latency": latency_stats(path)}, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result)))
         gaps = gaps_line(run)

@@ -194,8 +194,8 @@ def test_realtime_run_reaches_the_target(tmp_path: Path) -> None:
     # Under CPU load a realtime swarm lags the moving target by tens of metres; that is the
     # mode's stale-data effect, so the test asks no closer tracking than the analysis does.
     result = analyze(trace)
-    assert result["time_to_target_s"] is not None
-    assert result["final_target_distance"] < 50.0  # r^tau of Table I
+    assert result.time_to_target_s is not None
+    assert result.final_target_distance < 50.0  # r^tau of Table I
     # realtime traces carry the measured latency: log time after publish time
     from mcap.reader import make_reader
 

@@ -83,27 +83,27 @@ def formation_run(sides: list[float], sense_at: int = 7, r_k_last: float = 20.0)
 
 def test_formation_time_is_the_start_of_the_last_good_stretch_before_sensing() -> None:
     result = analyze(formation_run(SIDES))
-    assert result["formation_time_s"] == 4.0
-    assert result["first_obstacle_sensed_s"] == 7.0
+    assert result.formation_time_s == 4.0
+    assert result.first_obstacle_sensed_s == 7.0
 
 
 def test_no_formation_if_the_band_breaks_just_before_the_first_obstacle() -> None:
     sides = [*SIDES]
     sides[6] = 22.0  # out of band at tick 6; the obstacle is sensed at tick 7
-    assert analyze(formation_run(sides))["formation_time_s"] is None
+    assert analyze(formation_run(sides)).formation_time_s is None
     # ... but the same break after the first obstacle does not matter.
     sides = [*SIDES]
     sides[8] = 22.0
-    assert analyze(formation_run(sides))["formation_time_s"] == 4.0
+    assert analyze(formation_run(sides)).formation_time_s == 4.0
 
 
 def test_a_robot_without_links_delays_only_the_connected_formation_time() -> None:
     p = np.stack([np.vstack([triangle(20.0), [[500.0, 500.0]]]) for _ in range(6)])
     result = analyze(make_run(p))  # links in band, but robot 3 is alone
-    assert result["formation_time_s"] == 0.0
-    assert result["connected_formation_time_s"] is None
-    assert result["max_components"] == 2
-    assert result["disconnected_intervals"] == [[0.0, 5.0]]  # ticks 0..5, dt = 1
+    assert result.formation_time_s == 0.0
+    assert result.connected_formation_time_s is None
+    assert result.max_components == 2
+    assert result.disconnected_intervals == ((0.0, 5.0),)  # ticks 0..5, dt = 1
 
 
 def test_disconnected_intervals_span_the_broken_links_and_end_when_they_relink() -> None:
@@ -111,24 +111,24 @@ def test_disconnected_intervals_span_the_broken_links_and_end_when_they_relink()
     joined = np.vstack([triangle(20.0), [[10.0, -17.32]]])  # 4th robot 20 m from two others
     p = np.stack([joined, joined, apart, apart, apart, joined, joined])
     result = analyze(make_run(p))
-    assert result["disconnected_intervals"] == [[2.0, 4.0]]
-    assert result["final_components"] == 1
+    assert result.disconnected_intervals == ((2.0, 4.0),)
+    assert result.final_components == 1
 
 
 def test_no_formation_time_without_any_link() -> None:
     p = np.stack([np.array([[0.0, 0.0], [100.0, 0.0], [0.0, 100.0]]) for _ in range(6)])
     result = analyze(make_run(p))  # every robot alone: "all links in band" holds vacuously
-    assert result["formation_time_s"] is None
-    assert result["connected_formation_time_s"] is None
+    assert result.formation_time_s is None
+    assert result.connected_formation_time_s is None
 
 
 def test_formation_rmse_over_links_after_formation_time_and_not_when_split() -> None:
     # Ticks 4..8: sides 20, 20, 20.5, 20, 21 -> 15 links, sum of squares 3 * (0.25 + 1).
     # Tick 9 has r_k = 9 < r_1 (split) and its links (d - r_k = 11) must be left out.
     result = analyze(formation_run(SIDES, r_k_last=9.0))
-    assert result["formation_rmse"] == pytest.approx(np.sqrt(3.75 / 15))
-    assert result["formation_rmse"] == pytest.approx(0.5)
-    assert result["split_intervals"] == [[9.0, 9.0]]
+    assert result.formation_rmse == pytest.approx(np.sqrt(3.75 / 15))
+    assert result.formation_rmse == pytest.approx(0.5)
+    assert result.split_intervals == ((9.0, 9.0),)
 
 
 def test_shrink_and_split_intervals_with_merging_of_short_gaps() -> None:
@@ -139,11 +139,11 @@ def test_shrink_and_split_intervals_with_merging_of_short_gaps() -> None:
     r_k[33:35] = 15.0  # shrink 3.3-3.4, 2.4 s after 0.9: its own interval
     p = np.repeat(triangle(20.0)[None], 50, axis=0)
     result = analyze(make_run(p, r_k, 1.5 * r_k, dt=0.1))
-    assert result["shrink_intervals"] == [[0.2, 0.9], [3.3, 3.4]]
-    assert result["split_intervals"] == [[3.0, 3.2]]
-    assert result["rk_min"] == 8.0
-    assert result["time_shrunk_s"] == pytest.approx(0.9)
-    assert result["time_split_s"] == pytest.approx(0.3)
+    assert result.shrink_intervals == ((0.2, 0.9), (3.3, 3.4))
+    assert result.split_intervals == ((3.0, 3.2),)
+    assert result.rk_min == 8.0
+    assert result.time_shrunk_s == pytest.approx(0.9)
+    assert result.time_split_s == pytest.approx(0.3)
 
 
 def test_intervals_without_merging_and_at_the_edges() -> None:
@@ -163,7 +163,7 @@ def test_components_of_the_alpha_graph() -> None:
     run = make_run(p)
     assert tick_series(run, 1.0).components.tolist() == [1, 2, 4, 2, 2]
     result = analyze(run)
-    assert (result["max_components"], result["final_components"]) == (4, 2)
+    assert (result.max_components, result.final_components) == (4, 2)
 
 
 def _brute_components(adj: np.ndarray) -> int:
@@ -213,10 +213,10 @@ def test_collisions_are_contact_episodes_of_robots_and_obstacles() -> None:
     run = make_run(p, obstacle_p=obstacles, collision_radius=1.0)
     result = analyze(run)
     # robot-robot: ticks 0-1, 4, 6 (1.0 is not closer than 1.0); robot-obstacle: tick 2
-    assert (result["robot_collisions"], result["obstacle_collisions"]) == (3, 1)
-    assert result["collisions"] == 4
-    assert (result["min_robot_distance"], result["min_robot_distance_time_s"]) == (0.5, 0.0)
-    assert (result["min_obstacle_distance"], result["min_obstacle_distance_time_s"]) == (0.3, 2.0)
+    assert (result.robot_collisions, result.obstacle_collisions) == (3, 1)
+    assert result.collisions == 4
+    assert (result.min_robot_distance, result.min_robot_distance_time_s) == (0.5, 0.0)
+    assert (result.min_obstacle_distance, result.min_obstacle_distance_time_s) == (0.3, 2.0)
     # Episodes that straddle block boundaries are counted once.
     one_tick_blocks = tick_series(run, 1.0, chunk_elements=1)
     assert (one_tick_blocks.robot_contacts, one_tick_blocks.obstacle_contacts) == (3, 1)
@@ -226,20 +226,20 @@ def test_time_to_target_is_when_the_centroid_enters_r_tau() -> None:
     p = np.repeat(np.array([[[-1.0, 0.0], [1.0, 0.0]]]), 11, axis=0)  # centroid at the origin
     target = np.array([[100.0 - 10.0 * k, 0.0] for k in range(11)])
     result = analyze(make_run(p, target_p=target, r_tau=50.0))
-    assert result["time_to_target_s"] == 5.0  # distance 50 <= r^tau at t = 5
-    assert result["final_target_distance"] == 0.0
+    assert result.time_to_target_s == 5.0  # distance 50 <= r^tau at t = 5
+    assert result.final_target_distance == 0.0
     far = analyze(make_run(p, target_p=np.full((11, 2), 100.0), r_tau=50.0))
-    assert far["time_to_target_s"] is None
-    assert far["final_target_distance"] == pytest.approx(100.0 * np.sqrt(2))
+    assert far.time_to_target_s is None
+    assert far.final_target_distance == pytest.approx(100.0 * np.sqrt(2))
 
 
 def test_without_obstacles_the_obstacle_metrics_are_null() -> None:
     result = analyze(make_run(np.stack([triangle(20.0)] * 3)))
-    assert result["min_obstacle_distance"] is None
-    assert result["min_obstacle_distance_time_s"] is None
-    assert result["first_obstacle_sensed_s"] is None
-    assert result["formation_time_s"] == 0.0  # formed from the start, never disturbed
-    json.dumps(result)
+    assert result.min_obstacle_distance is None
+    assert result.min_obstacle_distance_time_s is None
+    assert result.first_obstacle_sensed_s is None
+    assert result.formation_time_s == 0.0  # formed from the start, never disturbed
+    json.dumps(result.to_json())
 
 
 def _documented_keys() -> list[str]:

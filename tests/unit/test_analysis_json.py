@@ -11,13 +11,13 @@ part of what is compared: a reader may rely on it (the JSON is printed, not re-s
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from swarm.analysis.metrics import analyze
+from swarm.analysis.metrics import EXTRA_KEYS, KEYS, Analysis, analyze
 from swarm.cli import main
 from tests.cli.test_sweep import PAIR
 from tests.unit.test_analysis import make_run, triangle
@@ -47,7 +47,7 @@ def hand_built_json() -> str:
         "agent/0": {"sender": {"rk": 4}},
     }
     run = replace(make_run(np.stack([triangle(20.0)] * 5)), rejected=tallies, truncated=True)
-    return json.dumps(analyze(run), indent=2) + "\n"
+    return json.dumps(analyze(run).to_json(), indent=2) + "\n"
 
 
 @pytest.mark.parametrize(
@@ -82,3 +82,7 @@ def test_swarm_sweep_json_is_unchanged(
     argv = ["sweep", "pair.toml", "--latency", "state=0,40ticks", "--duration", "5", "-o", "sw"]
     got = cli_stdout(capsys, [*argv, "--json", "--no-progress", "--jobs", "1"])
     assert got == (GOLDEN / "sweep-pair.json").read_text()
+
+
+def test_the_fields_are_the_json_keys_in_their_order() -> None:
+    assert tuple(f.name for f in fields(Analysis)) == KEYS + EXTRA_KEYS

@@ -32,8 +32,8 @@ def test_paper_fig5_is_disconnected_never_split_in_summary_json_and_legends(fig5
     run = read_run(fig5, commands=False)
     a = analyze(run)
     # robot 3 (index 2) starts beyond r^alpha: disconnected from the start, r_k untouched
-    assert a["split_intervals"] == [] and a["time_split_s"] == 0.0
-    assert a["disconnected_intervals"] == [[0.0, pytest.approx(run.t[-1])]]
+    assert a.split_intervals == () and a.time_split_s == 0.0
+    assert a.disconnected_intervals == ((0.0, pytest.approx(run.t[-1])),)
     lines = summary_lines(a)
     split = [line for line in lines if "split" in line]
     assert split == ["  split                 none (r_k^alpha < r_1^alpha)"]
