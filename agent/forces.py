@@ -4,7 +4,7 @@ Every function takes the rows it computes for (``p``, ``v``: shape (n, 2)) separ
 data it reads (all robots, the sensed obstacles, the target). The single-process reference
 passes all N rows at once; a robot process passes its own single row. Both paths run the very
 same numpy operations per element, and every reduction runs over the same axis of the same
-layout, so they give bit-identical results (pinned by tests/test_bit_identity.py).
+layout, so they give bit-identical results (pinned by tests/unit/test_bit_identity.py).
 
 Symbols follow the paper; see docs/model.md for the mapping and the interpretations.
 """

@@ -1,7 +1,7 @@
 """Hypothesis strategies: random scenarios and random channel models.
 
-Shared by the in-process differential tests (tests/test_differential.py) and the smaller set
-of the same cases run through real processes (tests/test_differential_processes.py).
+Shared by the in-process differential tests (tests/unit/test_differential.py) and the smaller set
+of the same cases run through real processes (tests/system/test_differential_processes.py).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every key of a scenario TOML file with its type, unit, default and bounds comes from the
 pydantic models of :mod:`swarm.config.scenario` (``doc(...)`` on each field), so the page
 cannot drift from what the loader accepts. ``python -m swarm.config.scenario_doc`` rewrites
-the generated block of docs/scenarios.md in place; tests/test_scenario_doc.py checks it is
+the generated block of docs/scenarios.md in place; tests/unit/test_scenario_doc.py checks it is
 current.
 """
 

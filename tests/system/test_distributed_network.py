@@ -55,7 +55,7 @@ def test_lockstep_run_with_a_channel_model_equals_simulate(
 def test_lockstep_run_equals_simulate_while_a_robot_stops_sensing_under_a_state_delay(
     tmp_path: Path,
 ) -> None:
-    # Issue 13. Robot 0 stops sensing at tick ~20 (tests/test_distributed_logic.py,
+    # Issue 13. Robot 0 stops sensing at tick ~20 (tests/nodes/test_distributed_logic.py,
     # SENSING_STOPS); with the state 3 ticks late its repulsion stays non-zero until ~23. The
     # coordinator used to read tick k's `sensed` list as (0, 0) for it and dropped r_k early.
     args = ["paper-fig5", "--duration", "0.5", "--set", "controller.r_beta=221.45",

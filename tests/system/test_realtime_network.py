@@ -1,6 +1,6 @@
 """The channel model in realtime: injected at each receiver, every decision in the trace.
 
-Real processes and real Zenoh on loopback, as in tests/test_distributed.py. The injected
+Real processes and real Zenoh on loopback, as in tests/system/test_distributed.py. The injected
 delay is sim time: a receiver holds a message ``delay_s / speed`` wall seconds, so at
 ``--speed 2`` a 30 ms state delay holds each state (and sensing) message 15 ms.
 """
