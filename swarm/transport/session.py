@@ -14,6 +14,9 @@ from swarm.config.errors import UserError
 from swarm.transport.endpoints import Endpoints
 from swarm.transport.security import tls_config
 
+RETRY_INIT_MS = 100  # a client's first wait before it tries its lost router again
+RETRY_MAX_MS = 500  # and its longest
+
 
 def zenoh_config(net: Endpoints, access_control: Mapping[str, Any] | None = None) -> zenoh.Config:
     """The session's config; with ``net.secure``, on mutual TLS with ``net.identity``'s
@@ -38,6 +41,20 @@ def zenoh_config(net: Endpoints, access_control: Mapping[str, Any] | None = None
     if net.mode == "client":
         # A client that cannot reach its router fails fast with a clear message.
         config.insert_json5("connect/timeout_ms", str(int(net.connect_timeout * 1000)))
+        # A client whose router goes away keeps its session and reconnects by itself to the
+        # same endpoint, redeclaring its subscribers and tokens; Zenoh's default retry waits
+        # 1 s, doubling to 4 s, between tries: 0.1 s to 0.5 s brings a restarted router's
+        # clients back within half a second of its listening (docs/protocol.md, "Router").
+        config.insert_json5(
+            "connect/retry",
+            json.dumps(
+                {
+                    "period_init_ms": RETRY_INIT_MS,
+                    "period_max_ms": RETRY_MAX_MS,
+                    "period_increase_factor": 2,
+                }
+            ),
+        )
     if net.secure is not None:
         tls_config(config, net.secure, net.identity)  # tcp/ endpoints become tls/
     if access_control is not None:
