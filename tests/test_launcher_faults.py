@@ -66,19 +66,6 @@ def test_a_second_ctrl_c_ends_everything_at_once(tmp_path: Path) -> None:
     assert all(gone(pid) for pid in pids.values()), output
 
 
-def test_kill_9_of_the_router_is_named_by_every_node(tmp_path: Path) -> None:
-    launcher, lines = started_run(tmp_path / "run.mcap")
-    pids = node_pids("".join(lines))
-    os.kill(pids["router"], signal.SIGKILL)
-    output = finish(launcher, lines)
-    assert launcher.returncode == 1, output
-    assert "the world left" not in output
-    # every node but the world checks the world's departure against the router's loss; the
-    # world may first see an agent go ("agent/0 left the run at tick K")
-    assert output.count("error: lost the connection to the router") >= 4 + 2, output
-    assert all(gone(pid) for pid in pids.values()), output
-
-
 def test_sigterm_to_every_agent_at_once_leaves_no_message_after_a_tally(tmp_path: Path) -> None:
     launcher, lines = started_run(tmp_path / "run.mcap")
     pids = node_pids("".join(lines))

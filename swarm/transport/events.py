@@ -38,4 +38,14 @@ class Stop:
     signal: int
 
 
-Event = Inbound | Presence | Request | Stop
+@dataclass(frozen=True)
+class RouterLink:
+    """The node's session lost its router (``up`` False) or has it back with every member
+    that was there before (``up`` True, after ``away_s`` seconds; the runtime has resent
+    this node's last message on each key by then). docs/reliability.md, "Router lost"."""
+
+    up: bool
+    away_s: float = 0.0
+
+
+Event = Inbound | Presence | Request | Stop | RouterLink

@@ -16,7 +16,7 @@ from typing import Any, ClassVar
 
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
 from swarm.config.run import RunConfig, RunConfigError
-from swarm.transport.events import Event, Inbound, Presence, Request, Stop
+from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink, Stop
 from swarm.transport.runtime import POLL_S, RouterLost, Runtime, log
 from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
 from swarm.wire.messages import Out, Reason, max_payload
@@ -51,6 +51,11 @@ class Logic:
 
     def on_request(self, request: Request) -> dict[str, Any] | str:
         return f"{request.key}: not served by this node"
+
+    def on_router(self, link: RouterLink) -> list[Out]:
+        """The router went away, or is back (the runtime has resent the node's last
+        messages by then); no peer is silent while it is away."""
+        return []
 
     def deadline(self) -> float | None:
         """Monotonic time of the next timer call, or None without a timer."""
@@ -123,12 +128,16 @@ def drive(rt: Runtime, logic: Logic) -> None:
                 if over():
                     return  # no timer after the end: a node's tally must be its last message
                 _handle(rt, logic, event, on_inbound)
+                if isinstance(event, RouterLink) and event.up:
+                    last_input = time.monotonic()  # silence is counted from the return
                 if logic.finished or failure:
                     continue
                 now = time.monotonic()
                 due = logic.deadline()
                 if due is not None and now >= due:
                     rt.publish_all(logic.on_timer(now))
+                elif rt.router_away():
+                    pass  # nobody is silent while the router is away: --router-timeout
                 elif event is None or not isinstance(event, Inbound):
                     reason = logic.stalled(now - last_input)
                     if reason is not None:
@@ -146,6 +155,8 @@ def _handle(
         on_inbound(event)
     elif isinstance(event, Presence):
         rt.publish_all(logic.on_presence(event))
+    elif isinstance(event, RouterLink):
+        rt.publish_all(logic.on_router(event))
     elif isinstance(event, Request):
         rt.answer(event, logic.on_request(event))
     elif isinstance(event, Stop):

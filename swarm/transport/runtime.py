@@ -38,7 +38,7 @@ import zenoh
 
 from swarm.channel.inject import Decision, Injector
 from swarm.transport.endpoints import Endpoints
-from swarm.transport.events import Event, Inbound, Presence, Request, Stop
+from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink, Stop
 from swarm.transport.session import open_session
 from swarm.wire.control import pack, unpack
 from swarm.wire.keys import Keys
@@ -105,7 +105,17 @@ MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow
 # Before a node knows its run's size: the largest payload it decodes (then max_payload(N, M)).
 DEFAULT_MAX_PAYLOAD = 1 << 20
 NO_TICK_LIMIT = 2**63 - 1
-ROUTER_LOSS_S = 0.5  # how long the world's departure is checked against the router's loss
+ROUTER_LOSS_S = 0.5  # how long a departure is checked against the router's loss
+ROUTER_POLL_S = 0.05  # while the router is away: how often the session is asked for it again
+# After the router is back: how long a node waits for the members it had before (their
+# sessions reconnect on their own retry), and then how long before it resends, so that
+# their redeclared subscriptions have reached the router.
+MEMBERS_RETURN_S = 5.0
+RESEND_SETTLE_S = 0.2
+# After a router loss, an exact copy of the last payload received on a key is a resend
+# (docs/reliability.md): dropped as a no-op, counted in Counters.resent, for this long
+# after the resends of the reconnect have gone out.
+RESEND_WINDOW_S = 10.0
 REJECT_LOG_PERIOD_S = 5.0  # at most one summary line of rejections per this many seconds
 
 
@@ -148,6 +158,7 @@ class Counters:
     # (reason, key): at most MAX_REJECTED_KEYS distinct keys, the rest under OTHER_KEY
     rejected: Counter[tuple[Reason, str]] = field(default_factory=Counter)
     rejected_keys: set[str] = field(default_factory=set)
+    resent: Counter[str] = field(default_factory=Counter)  # exact resends dropped, per key
 
     def reject(self, reason: Reason, key: str) -> None:
         key = key[:MAX_KEY_CHARS]
@@ -199,6 +210,18 @@ class Runtime:
         # on Zenoh's thread. Unset (before and after the loop), they wait in the inbox.
         self._sink: Callable[[Inbound], None] | None = None
         self._kept_thread_states: set[int] = set()
+        # The router's loss and return (docs/reliability.md, "Router lost"): the last
+        # payload sent and received per key (a reference each, no copy), who was there when
+        # the router went, and the monotonic times of the loss, the return and the end of
+        # the window in which an exact copy of the last payload is a resend.
+        self.router_timeout = net.router_timeout
+        self._last_sent: dict[str, bytes] = {}
+        self._last_received: dict[str, bytes] = {}
+        self._members: set[str] = set()
+        self._awaited: set[str] = set()
+        self._router_lost_at: float | None = None
+        self._router_back_at: float | None = None
+        self._resends_until = 0.0
         self._install_signals()
         self.session = self._open(net)
 
@@ -293,6 +316,10 @@ class Runtime:
             member = keys.member_of_alive(str(sample.key_expr))
             if member is not None:
                 alive = sample.kind == zenoh.SampleKind.PUT
+                if not alive and self.session_mode == "client":
+                    # Maybe the router's loss: from now on an exact copy of the last
+                    # payload on a key is a resend (closed again if it was a departure).
+                    self._resends_until = float("inf")
                 inbox.put(Presence(member, alive))
 
         handler = zenoh.handlers.Callback(on_token, indirect=False)
@@ -346,8 +373,18 @@ class Runtime:
                 express=self.express,
             )
             self._publishers[key] = publisher
-        publisher.put(encode(message))
+        payload = encode(message)
+        publisher.put(payload)
         self.counters.sent[key] += 1
+        self._last_sent[key] = payload
+
+    def _resend(self) -> int:
+        """After the router's return: this node's last payload on each key, again, in the
+        order the keys were first published. Not counted as sent: the receivers (and the
+        recorder) drop a copy of what they already hold (docs/reliability.md)."""
+        for key, payload in self._last_sent.items():
+            self._publishers[key].put(payload)
+        return len(self._last_sent)
 
     def _report(self) -> None:
         injector = cast(Injector, self.injector)  # reports come only with a channel model
@@ -416,8 +453,13 @@ class Runtime:
             remaining = deadline - time.monotonic()
             with self.lock:
                 released, wait = self._release_held(remaining)
+                link = self._router_link() if self._router_lost_at is not None else None
             if released is not None:
                 return released
+            if link is not None:
+                return link
+            if self._router_lost_at is not None:
+                wait = min(wait, ROUTER_POLL_S)
             try:
                 item = self._inbox.get(timeout=max(wait, 0.0))
             except queue.Empty:
@@ -455,9 +497,9 @@ class Runtime:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
         if isinstance(item, _Data):
             return self._admit(item.key, item.payload, item.recv_ns)
-        if isinstance(item, Presence) and not item.alive and self._router_lost(item.member):
-            raise RouterLost("lost the connection to the router (every member seemed to leave)")
-        if isinstance(item, Presence | Stop):
+        if isinstance(item, Presence):
+            return self._presence(item)
+        if isinstance(item, Stop):
             return item
         if isinstance(item, _Query):
             try:
@@ -469,14 +511,71 @@ class Runtime:
             raise item.error
         return None
 
-    def _router_lost(self, member: str) -> bool:
+    # -- the router's loss and return (lock held)
+    def _presence(self, presence: Presence) -> Event | None:
+        """A token's change, unless it is the router's loss: then the loss, once, and no
+        departure until the router is back (every token vanishes with it)."""
+        member = presence.member
+        if presence.alive:
+            self._members.add(member)
+            return presence
+        if self._router_lost_at is not None:
+            return None  # gone with the router; _router_link says if it does not come back
+        if self._router_lost():
+            self._router_lost_at = time.monotonic()
+            self._router_back_at = None
+            self._awaited = self._members - {self.member}
+            log(self.member, f"lost the connection to the router; waiting up to "
+                f"{self.router_timeout:g} s for it to return (--router-timeout)")  # fmt: skip
+            return RouterLink(False)
+        self._members.discard(member)
+        self._resends_until = 0.0  # a member left: no router loss, no resends to expect
+        return presence
+
+    def _router_link(self) -> RouterLink | None:
+        """While the router is away: its return, once the members that were there before
+        are back and have had RESEND_SETTLE_S to redeclare; raises RouterLost after
+        --router-timeout. The members that do not return in MEMBERS_RETURN_S are reported
+        as departures."""
+        now = time.monotonic()
+        lost_at = cast(float, self._router_lost_at)
+        if self._router_back_at is None:
+            if self._router_lost(wait=False):
+                if now - lost_at > self.router_timeout:
+                    raise RouterLost(
+                        f"lost the connection to the router, which did not return within "
+                        f"{self.router_timeout:g} s (--router-timeout)"
+                    )
+                return None
+            self._router_back_at = now
+            log(self.member, f"reconnected to the router after {now - lost_at:.2f} s")
+        back_at = self._router_back_at
+        missing = self._awaited - self._members
+        if missing and now - back_at < MEMBERS_RETURN_S:
+            return None
+        if now - back_at < RESEND_SETTLE_S:
+            return None
+        self._router_lost_at = self._router_back_at = None
+        for member in sorted(missing):  # their tokens never came back: they left
+            self._members.discard(member)
+            self._inbox.put(Presence(member, False))
+        resent = self._resend()
+        self._resends_until = time.monotonic() + RESEND_WINDOW_S
+        log(self.member, f"resumed after {now - lost_at:.2f} s without the router: resent "
+            f"the last message on each of {resent} keys")  # fmt: skip
+        return RouterLink(True, now - lost_at)
+
+    def router_away(self) -> bool:
+        """Whether the router is lost (or back but the run not resumed yet)."""
+        return self._router_lost_at is not None
+
+    def _router_lost(self, wait: bool = True) -> bool:
         """A client whose router has gone sees every token vanish: not a member leaving.
         The tokens' removal can reach this thread before the session has dropped the
-        router, so the world's departure (which ends every other node) is checked again for
-        up to ROUTER_LOSS_S; no other departure waits."""
+        router, so a departure is checked again for up to ROUTER_LOSS_S."""
         if self.session_mode != "client":
             return False
-        deadline = time.monotonic() + (ROUTER_LOSS_S if member == "world" else 0.0)
+        deadline = time.monotonic() + (ROUTER_LOSS_S if wait else 0.0)
         while True:
             try:
                 if not list(self.session.info.routers_zid()):
@@ -556,6 +655,13 @@ class Runtime:
         if message.header.tick > self.max_tick:
             self.reject(Reason.FUTURE, key, f"tick {message.header.tick} > the run's last")
             return None
+        if self._resends_until and payload == self._last_received.get(key):
+            if time.monotonic() < self._resends_until:
+                self.counters.resent[key] += 1  # a resend after the router's return: a no-op
+                return None
+            self._resends_until = 0.0  # the window is over: no comparison from here on
+        if len(self._last_received) < MAX_ROUTES or key in self._last_received:
+            self._last_received[key] = payload
         self.counters.received[key] += 1
         return Inbound(key, message, payload, recv_ns)
 
