@@ -23,8 +23,10 @@ from swarm.transport.endpoints import (
     ENV_CONNECT,
     ENV_LISTEN,
     ENV_LOWLATENCY,
+    ENV_ROUTER_TIMEOUT,
     ENV_RUN,
     ENV_SECURE_DIR,
+    ROUTER_TIMEOUT_S,
     Endpoints,
 )
 from swarm.wire.keys import Keys, valid_run_id
@@ -180,9 +182,19 @@ def add_net_arguments(
         help=f"endpoint to listen on (env {ENV_LISTEN}); repeatable",
     )
     add_lowlatency(parser)
+    if not router:
+        add_router_timeout(parser)
     if run:
         add_run_id(parser, f"run id: the key namespace swarm/RUN_ID/** (env {ENV_RUN})")
     add_secure_argument(parser)
+
+
+def add_router_timeout(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--router-timeout", type=positive, metavar="S",
+        help="seconds a running node waits for its lost router to come back, then fails "
+        f"(env {ENV_ROUTER_TIMEOUT}; {ROUTER_TIMEOUT_S:g})",
+    )  # fmt: skip
 
 
 def add_secure_argument(parser: argparse.ArgumentParser, *, run: bool = False) -> None:
@@ -220,7 +232,15 @@ def endpoints_from_args(
         if "/" not in endpoint:
             raise UserError(f"endpoint {endpoint!r}: expected PROTOCOL/ADDRESS, e.g. tcp/HOST:7447")
     secure = args.secure or env.get(ENV_SECURE_DIR) or None
-    return Endpoints(mode, connect, listen, lowlatency, secure=secure)
+    router_timeout = getattr(args, "router_timeout", None)
+    if router_timeout is None:
+        try:
+            router_timeout = positive(env.get(ENV_ROUTER_TIMEOUT, repr(ROUTER_TIMEOUT_S)))
+        except argparse.ArgumentTypeError as exc:
+            raise UserError(f"{ENV_ROUTER_TIMEOUT}: {exc}") from None
+    return Endpoints(
+        mode, connect, listen, lowlatency, secure=secure, router_timeout=router_timeout
+    )
 
 
 def run_from_args(args: argparse.Namespace, env: Mapping[str, str]) -> Keys:

@@ -19,6 +19,7 @@ from swarm.cli.args import (
     add_network_arguments,
     add_output,
     add_plots,
+    add_router_timeout,
     add_run_id,
     add_scenario_arguments,
     add_secure_argument,
@@ -181,6 +182,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="with --secure: the router logs every access the ACL denies (costs throughput)",
     )  # fmt: skip
     add_lowlatency(parser)
+    add_router_timeout(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
     add_plots(parser, "analyse the trace and write its figures (as swarm analyze --plots) to DIR")
