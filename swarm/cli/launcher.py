@@ -44,7 +44,13 @@ from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
 from swarm.trace.reader import read_run
-from swarm.transport.endpoints import ENV_CONNECT, ENV_LOWLATENCY, ENV_RUN, ENV_SECURE_DIR
+from swarm.transport.endpoints import (
+    ENV_CONNECT,
+    ENV_LOWLATENCY,
+    ENV_ROUTER_TIMEOUT,
+    ENV_RUN,
+    ENV_SECURE_DIR,
+)
 from swarm.transport.security import check_certificates, make_certificates, members
 from world.node import PROGRESS_TAG
 
@@ -55,6 +61,7 @@ PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
 ALLOWED = " is authorized to "  # the ACL's TRACE line of an allowed message (docs/security.md)
 TAIL_LINES = 20  # with --quiet, a failed node's last log lines are shown when it exits
+ROUTER_RESTARTS = 3  # how often a run's router is restarted after dying (then the nodes fail)
 
 
 def free_port() -> int:
@@ -120,6 +127,8 @@ class Launch:
     quiet: bool = False  # only errors: a node's lines only if it fails
     zygote_eof: bool = False  # its control pipe is closed: no more exit reports will come
     zygote_reported: bool = False
+    router_env: dict[str, str] | None = None  # the router's environment, for its restarts
+    router_restarts: int = 0
 
     def start(self, node: Node, env: dict[str, str], log_sink: bool = False) -> None:
         """``log_sink``: this node reads the others' log lines on its stdin (the recorder)."""
@@ -431,6 +440,8 @@ def main(args: argparse.Namespace) -> int:
         env[ENV_SECURE_DIR] = secure
     if args.lowlatency:  # every node and the router: a run's transports must agree
         env[ENV_LOWLATENCY] = "1"
+    if args.router_timeout is not None:
+        env[ENV_ROUTER_TIMEOUT] = repr(args.router_timeout)
     # One BLAS thread per node: N agents on few cores gain nothing from more, and each
     # OpenBLAS thread costs memory.
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -467,6 +478,7 @@ def main(args: argparse.Namespace) -> int:
         if not args.connect:
             router = Node("router", node_argv(*router_args))
             launch.start(router, env)
+            launch.router_env = env
             deadline = time.monotonic() + ROUTER_READY_S
             while not launch.router_ready and router.status is None and not stop:
                 if time.monotonic() > deadline:
@@ -546,6 +558,8 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
         launch.pump(0.2)
         now = time.monotonic()
         world_done = not launch.alive({"world"})
+        if not stop and not world_done:
+            _restart_router(launch)
         # A node that exits on bad input (a full disk, a bad flag: status 2), or any node
         # that fails before the first tick, cannot take part: the world would find out only
         # at its start barrier. Later losses the world sees itself (the member's token).
@@ -594,6 +608,21 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     if any(n.status == EXIT_USAGE for n in launch.nodes):
         return EXIT_USAGE  # bad input (a full disk, an unwritable trace): as the node said
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
+
+
+def _restart_router(launch: Launch) -> None:
+    """A router that died during the run is started again on the same endpoint, up to
+    ROUTER_RESTARTS times: the nodes wait for it (--router-timeout), reconnect and resume
+    where they stopped (docs/reliability.md, "Router lost")."""
+    if launch.router_env is None or launch.alive({"router"}):
+        return
+    dead = [n for n in launch.nodes if n.name == "router"][-1]
+    if launch.router_restarts >= ROUTER_RESTARTS:
+        return
+    launch.router_restarts += 1
+    launch.say(f"swarm run: the router (pid {dead.pid}) exited with status {dead.status}; "
+               f"restarting it ({launch.router_restarts} of {ROUTER_RESTARTS})")  # fmt: skip
+    launch.start(Node("router", dead.argv), launch.router_env)
 
 
 def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
