@@ -23,3 +23,9 @@ def integrate(
     if integrator == "explicit_euler":
         return p + v * dt, v + a * dt
     raise ValueError(f"unknown integrator {integrator!r}")
+
+
+def braking(v: np.ndarray, mass: float, brake_time: float) -> np.ndarray:
+    """u = -c v with c = m / brake_time: under eq. 1 the speed decays as exp(-t / brake_time),
+    so a robot comes to rest where it is, without a target or a neighbour to steer by."""
+    return (-mass / brake_time) * v

@@ -19,7 +19,7 @@ import numpy as np
 
 from swarm.channel.model import Inbox, network_model
 from swarm.config.run import RunConfig
-from swarm.transport.events import Inbound, Presence, Request
+from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
 from swarm.wire.keys import Keys
@@ -37,6 +37,7 @@ from swarm.wire.messages import (
     State,
     Tally,
 )
+from world.dynamics import braking
 from world.messages import world_messages
 from world.model import WorldModel
 
@@ -61,6 +62,11 @@ RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after 
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
 INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
+# Realtime: a robot whose last command is older than this (wall seconds; its agent's data
+# stopped, say with the router away) brakes instead of holding that command, with the speed
+# decaying over BRAKE_TIME_S sim seconds (docs/reliability.md, "Router lost").
+COMMAND_TIMEOUT_S = 1.0
+BRAKE_TIME_S = 1.0
 
 
 @dataclass
@@ -248,10 +254,21 @@ class World(Logic):
         return self._t0 + self.published * self._step_period
 
     def on_timer(self, now: float) -> list[Out]:
+        stale = self.last_command < now - COMMAND_TIMEOUT_S
+        if stale.any():
+            mass = self.config.scenario.robots.mass
+            self.u[stale] = braking(self.model.v[stale], mass, BRAKE_TIME_S)
         self.model.advance(self.u.copy())
         if self.model.tick >= self.total:
             return self.end(True, "complete")
         return self._observe()
+
+    def on_router(self, link: RouterLink) -> list[Out]:
+        if link.up:  # the silence of the agents is counted from here (they brake until then)
+            self.last_command[:] = np.maximum(
+                self.last_command, time.monotonic() - COMMAND_TIMEOUT_S
+            )
+        return []
 
     def stalled(self, idle: float) -> str | None:
         if self.ended is not None:
