@@ -170,6 +170,7 @@ class World(Logic):
         self.failure: str | None = None
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
+        self.router_lost = False  # realtime: what it sent while the router was away is lost
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -264,6 +265,7 @@ class World(Logic):
         return self._observe()
 
     def on_router(self, link: RouterLink) -> list[Out]:
+        self.router_lost = self.router_lost or self.config.mode == "realtime"
         if link.up:  # the silence of the agents is counted from here (they brake until then)
             self.last_command[:] = np.maximum(
                 self.last_command, time.monotonic() - COMMAND_TIMEOUT_S

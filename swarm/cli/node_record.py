@@ -88,6 +88,8 @@ def run_recorder(
                 with contextlib.suppress(OSError):
                     writer.write(rt.keys.tally(RECORDER), Tally(header, {}, rejected))
             last_line = summary(writer.counts, rt.keys) + f"; {rt.rejected_summary()}"
+            if lost := recorder.lost_with_router():
+                last_line += f"; {lost} messages lost while the router was away"
             log(RECORDER, last_line)
             with contextlib.suppress(OSError):
                 recorder.note(RECORDER, last_line)

@@ -87,7 +87,9 @@ def run_world(
         return EXIT_FAILED
     if world.recorder_tally is not None:
         missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
-        if missing:
+        if missing and world.router_lost:  # realtime went on without the router
+            log(WORLD, f"lost while the router was away: {missing}")
+        elif missing:
             log(WORLD, f"the recorder is missing world messages: {missing}")
             return EXIT_FAILED
     if world.failure is not None:

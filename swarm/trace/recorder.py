@@ -39,7 +39,7 @@ from swarm.trace.plottable import (
 )
 from swarm.trace.scene import scene_update
 from swarm.trace.writer import TraceWriter, sim_ns
-from swarm.transport.events import Inbound, Presence
+from swarm.transport.events import Inbound, Presence, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
@@ -150,6 +150,9 @@ class Recorder(Logic):
         # on another subscription and may arrive after that, so it is awaited TALLY_GRACE_S
         self.gone_at: dict[str, float] = {}
         self.waited: set[str] = set()  # members whose grace is over
+        # Realtime goes on while the router is away: what was sent then is lost, not late
+        # (lockstep resends it: no shortfall is forgiven there).
+        self.router_lost = False
         self.last_tick: dict[str, int] = {}  # lockstep: the last tick recorded per key
         self.tallies: dict[str, Tally] = {}
         self.end: End | None = None
@@ -350,6 +353,18 @@ class Recorder(Logic):
                 raise NodeFailure("the world left the run without ending it")
         return self._check()
 
+    def on_router(self, link: RouterLink) -> list[Out]:
+        self.router_lost = self.router_lost or self.config.mode == "realtime"
+        return self._check()
+
+    def lost_with_router(self) -> int:
+        """Realtime: how many data messages were sent but never arrived (a router loss)."""
+        if not self.router_lost:
+            return 0
+        return sum(max(sent - self.writer.counts.get(key, 0), 0)
+                   for tally in self.tallies.values() for key, sent in tally.counts.items()
+                   if self.keys.kind_of(key) in DATA_KINDS)  # fmt: skip
+
     def shortfall(self) -> list[str]:
         """What the recorder still lacks: tallies of live members, then messages."""
         if self.end is None:
@@ -365,7 +380,7 @@ class Recorder(Logic):
             for key, sent in sorted(tally.counts.items()):
                 if self.keys.kind_of(key) in DATA_KINDS:
                     got = self.writer.counts.get(key, 0)
-                    if got != sent:
+                    if got != sent and not (self.router_lost and got < sent):
                         out.append(f"{key}: sent {sent}, recorded {got}")
         return out
 
