@@ -106,7 +106,9 @@ MAX_ROUTES = 4096  # keys remembered per node; a peer inventing keys cannot grow
 DEFAULT_MAX_PAYLOAD = 1 << 20
 NO_TICK_LIMIT = 2**63 - 1
 ROUTER_LOSS_S = 0.5  # how long a departure is checked against the router's loss
-ROUTER_POLL_S = 0.05  # while the router is away: how often the session is asked for it again
+# While the router is away, or a departure is checked against its loss: how often the
+# session is asked for its router.
+ROUTER_POLL_S = 0.05
 # After the router is back: how long a node waits for the members it had before (their
 # sessions reconnect on their own retry), and then how long before it resends, so that
 # their redeclared subscriptions have reached the router.
@@ -220,6 +222,7 @@ class Runtime:
         self._members: set[str] = set()
         self._awaited: set[str] = set()
         self._router_lost_at: float | None = None
+        self._departures: list[tuple[float, Presence]] = []  # (due, departure) being checked
         self._router_back_at: float | None = None
         self._resends_until = 0.0
         self._install_signals()
@@ -453,12 +456,13 @@ class Runtime:
             remaining = deadline - time.monotonic()
             with self.lock:
                 released, wait = self._release_held(remaining)
-                link = self._router_link() if self._router_lost_at is not None else None
+                watched = self._watch_router()
+                watching = self._router_lost_at is not None or bool(self._departures)
             if released is not None:
                 return released
-            if link is not None:
-                return link
-            if self._router_lost_at is not None:
+            if watched is not None:
+                return watched
+            if watching:
                 wait = min(wait, ROUTER_POLL_S)
             try:
                 item = self._inbox.get(timeout=max(wait, 0.0))
@@ -513,24 +517,47 @@ class Runtime:
 
     # -- the router's loss and return (lock held)
     def _presence(self, presence: Presence) -> Event | None:
-        """A token's change, unless it is the router's loss: then the loss, once, and no
-        departure until the router is back (every token vanishes with it)."""
-        member = presence.member
+        """A token's change. A departure waits ROUTER_LOSS_S in ``_departures``: every
+        token vanishes with the router, and their removal can reach this thread before the
+        session has dropped the router. While the router is away no departure is reported."""
         if presence.alive:
-            self._members.add(member)
+            self._members.add(presence.member)
             return presence
         if self._router_lost_at is not None:
             return None  # gone with the router; _router_link says if it does not come back
-        if self._router_lost():
-            self._router_lost_at = time.monotonic()
-            self._router_back_at = None
-            self._awaited = self._members - {self.member}
-            log(self.member, f"lost the connection to the router; waiting up to "
-                f"{self.router_timeout:g} s for it to return (--router-timeout)")  # fmt: skip
-            return RouterLink(False)
-        self._members.discard(member)
-        self._resends_until = 0.0  # a member left: no router loss, no resends to expect
+        if self.session_mode != "client":
+            self._members.discard(presence.member)
+            return presence
+        if self._router_gone():
+            return self._lose_router()
+        self._departures.append((time.monotonic() + ROUTER_LOSS_S, presence))
+        return None
+
+    def _watch_router(self) -> Event | None:
+        """The router's loss or return, or a departure that is not the router's loss."""
+        if self._router_lost_at is not None:
+            return self._router_link()
+        if not self._departures:
+            return None
+        if self._router_gone():
+            return self._lose_router()
+        due, presence = self._departures[0]
+        if time.monotonic() < due:
+            return None
+        del self._departures[0]
+        self._members.discard(presence.member)
+        if not self._departures:
+            self._resends_until = 0.0  # members left: no router loss, no resends to expect
         return presence
+
+    def _lose_router(self) -> RouterLink:
+        self._router_lost_at = time.monotonic()
+        self._router_back_at = None
+        self._departures.clear()
+        self._awaited = self._members - {self.member}
+        log(self.member, f"lost the connection to the router; waiting up to "
+            f"{self.router_timeout:g} s for it to return (--router-timeout)")  # fmt: skip
+        return RouterLink(False)
 
     def _router_link(self) -> RouterLink | None:
         """While the router is away: its return, once the members that were there before
@@ -540,7 +567,7 @@ class Runtime:
         now = time.monotonic()
         lost_at = cast(float, self._router_lost_at)
         if self._router_back_at is None:
-            if self._router_lost(wait=False):
+            if self._router_gone():
                 if now - lost_at > self.router_timeout:
                     raise RouterLost(
                         f"lost the connection to the router, which did not return within "
@@ -569,22 +596,14 @@ class Runtime:
         """Whether the router is lost (or back but the run not resumed yet)."""
         return self._router_lost_at is not None
 
-    def _router_lost(self, wait: bool = True) -> bool:
-        """A client whose router has gone sees every token vanish: not a member leaving.
-        The tokens' removal can reach this thread before the session has dropped the
-        router, so a departure is checked again for up to ROUTER_LOSS_S."""
+    def _router_gone(self) -> bool:
+        """Whether this client's session has no router now."""
         if self.session_mode != "client":
             return False
-        deadline = time.monotonic() + (ROUTER_LOSS_S if wait else 0.0)
-        while True:
-            try:
-                if not list(self.session.info.routers_zid()):
-                    return True
-            except zenoh.ZError:
-                return True
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.02)
+        try:
+            return not list(self.session.info.routers_zid())
+        except zenoh.ZError:
+            return True
 
     def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
         """A sample on Zenoh's thread, lock held: decoded, then handled, held or dropped."""
