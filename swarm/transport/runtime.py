@@ -687,14 +687,16 @@ class Runtime:
     # -- shutdown
     def rejected_summary(self) -> str:
         total = sum(self.counters.rejected.values())
+        resent = sum(self.counters.resent.values())
+        copies = f"; {resent} resent copies dropped (router lost)" if resent else ""
         if not total:
-            return "no message rejected"
+            return "no message rejected" + copies
         by_reason: Counter[str] = Counter()
         for (reason, _), n in self.counters.rejected.items():
             by_reason[reason.value] += n
         parts = ", ".join(f"{n} {r}" for r, n in sorted(by_reason.items()))
         keys = len(self.counters.rejected_keys)
-        return f"{total} messages rejected on {keys} keys ({parts})"
+        return f"{total} messages rejected on {keys} keys ({parts}){copies}"
 
     def close(self) -> None:
         try:

@@ -98,6 +98,8 @@ def test_a_lockstep_run_resumes_after_a_kill_9_of_the_router_equal_to_the_refere
     assert not each_node_said(output, r"resumed after [\d.]+ s without the router"), output
     assert "error:" not in output and "(incomplete run)" not in output, output
     assert "[world] 4000 ticks in" in output, output
+    # a resend that a receiver already holds is dropped as a copy, never rejected
+    assert not each_node_said(output, r".*no message rejected"), output
     away = [float(s) for s in re.findall(r"resumed after ([\d.]+) s without the router", output)]
     print(f"router lost to resumed: {min(away):.2f}-{max(away):.2f} s over {len(away)} nodes")
     done = subprocess.run(
