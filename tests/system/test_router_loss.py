@@ -84,11 +84,15 @@ def each_node_said(output: str, text: str) -> list[str]:
     return [n for n in NODES if not re.search(rf"^\[{re.escape(n)}\] {text}", output, re.M)]
 
 
+# Without a channel model paper-fig5 senses nothing for its first 40 s: only states and
+# commands flow. With one, every agent sends its repulsion and the coordinator its r_k every
+# tick, so each kind of message is in flight when the router dies.
+@pytest.mark.parametrize("channel", [(), ("--latency", "rk=2ticks")], ids=["plain", "rk-delay"])
 def test_a_lockstep_run_resumes_after_a_kill_9_of_the_router_equal_to_the_reference(
-    tmp_path: Path,
+    tmp_path: Path, channel: tuple[str, ...]
 ) -> None:
     trace, reference = tmp_path / "run.mcap", tmp_path / "sim.mcap"
-    launcher, lines = started_run("paper-fig5", "--duration", "40", "-o", str(trace))
+    launcher, lines = started_run("paper-fig5", "--duration", "40", *channel, "-o", str(trace))
     pids = node_pids("".join(lines))
     os.kill(pids["router"], signal.SIGKILL)
     output = finish(launcher, lines)
@@ -103,7 +107,7 @@ def test_a_lockstep_run_resumes_after_a_kill_9_of_the_router_equal_to_the_refere
     away = [float(s) for s in re.findall(r"resumed after ([\d.]+) s without the router", output)]
     print(f"router lost to resumed: {min(away):.2f}-{max(away):.2f} s over {len(away)} nodes")
     done = subprocess.run(
-        [*SWARM, "simulate", "paper-fig5", "--duration", "40", "-o", str(reference),
+        [*SWARM, "simulate", "paper-fig5", "--duration", "40", *channel, "-o", str(reference),
          "--no-progress"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
