@@ -62,10 +62,12 @@ RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after 
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
 INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
-# Realtime: a robot whose last command is older than this (wall seconds; its agent's data
-# stopped, say with the router away) brakes instead of holding that command, with the speed
-# decaying over BRAKE_TIME_S sim seconds (docs/reliability.md, "Router lost").
+# Realtime: a robot whose last command is older than this (wall seconds, and at least
+# COMMAND_PERIODS of its agent's periods: a slow --agent-rate is not a fault; its data stopped,
+# say with the router away) brakes instead of holding that command, with the speed decaying
+# over BRAKE_TIME_S sim seconds (docs/reliability.md, "Router lost").
 COMMAND_TIMEOUT_S = 1.0
+COMMAND_PERIODS = 3
 BRAKE_TIME_S = 1.0
 
 
@@ -166,6 +168,8 @@ class World(Logic):
         self.command_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held u
         self._t0 = 0.0
         self._step_period = scenario.sim.dt / config.speed
+        agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
+        self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
         self._next_progress = 0.0
         self.failure: str | None = None
         self._ended_at = 0.0
@@ -255,7 +259,7 @@ class World(Logic):
         return self._t0 + self.published * self._step_period
 
     def on_timer(self, now: float) -> list[Out]:
-        stale = self.last_command < now - COMMAND_TIMEOUT_S
+        stale = self.last_command < now - self.command_timeout
         if stale.any():
             mass = self.config.scenario.robots.mass
             self.u[stale] = braking(self.model.v[stale], mass, BRAKE_TIME_S)
@@ -268,7 +272,7 @@ class World(Logic):
         self.router_lost = self.router_lost or self.config.mode == "realtime"
         if link.up:  # the silence of the agents is counted from here (they brake until then)
             self.last_command[:] = np.maximum(
-                self.last_command, time.monotonic() - COMMAND_TIMEOUT_S
+                self.last_command, time.monotonic() - self.command_timeout
             )
         return []
 
