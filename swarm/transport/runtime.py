@@ -554,7 +554,9 @@ class Runtime:
         self._router_lost_at = time.monotonic()
         self._router_back_at = None
         self._departures.clear()
+        # whoever was there is awaited; only the tokens that come back count as there again
         self._awaited = self._members - {self.member}
+        self._members = set()
         log(self.member, f"lost the connection to the router; waiting up to "
             f"{self.router_timeout:g} s for it to return (--router-timeout)")  # fmt: skip
         return RouterLink(False)

@@ -94,3 +94,37 @@ def test_a_resend_after_the_routers_return_is_a_counted_copy_and_no_departure() 
         if first.poll() is None:
             first.kill()
             first.wait()
+
+
+def test_a_member_that_dies_with_the_router_is_a_departure_once_the_router_is_back() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    keys, net = Keys("link"), Endpoints(connect=(endpoint,))
+    first = router(endpoint)
+    second: subprocess.Popen[str] | None = None
+    try:
+        with Runtime(net, keys, "world") as world:
+            agent = Runtime(net, keys, "agent/0")
+            for rt in (world, agent):
+                rt.watch_members()
+                rt.announce()
+            while "agent/0" not in [e.member for e in events_until(world, Presence)]:
+                pass
+            first.kill()
+            first.wait()
+            assert events_until(world, RouterLink)[-1] == RouterLink(False)
+            agent.close()  # it dies while the router is away: its token never comes back
+            second = router(endpoint)
+            back = events_until(world, RouterLink)  # after MEMBERS_RETURN_S without agent/0
+            assert isinstance(back[-1], RouterLink) and back[-1].up
+            assert not [e for e in back if isinstance(e, Presence) and not e.alive]
+            left = events_until(world, Presence)[-1]
+            while isinstance(left, Presence) and left.alive:  # a token back with the router
+                left = events_until(world, Presence)[-1]
+            assert left == Presence("agent/0", False)
+    finally:
+        for proc in (first, second):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
