@@ -168,3 +168,20 @@ def test_a_realtime_run_brakes_the_robots_while_the_router_is_away_and_then_goes
     # 1 s of the last command, then >= 1 s of u = -m v / 1 s: at most e^-1 of the speed
     assert np.all(after < 0.5 * before), (before, after)
     assert run.n_ticks - (gap + 1) > 100  # and the run went on under control
+
+
+@pytest.mark.parametrize(
+    ("flag", "env"),
+    [(("--router-timeout", "-1"), {}), (("--router-timeout", "nan"), {}),
+     ((), {"SWARM_ROUTER_TIMEOUT": "abc"})],
+    ids=["negative", "nan", "env"],
+)  # fmt: skip
+def test_a_bad_router_timeout_is_one_line_and_status_2(
+    flag: tuple[str, ...], env: dict[str, str]
+) -> None:
+    done = subprocess.run(
+        [*SWARM, "agent", "--run-id", "x", "--connect", "tcp/127.0.0.1:1", *flag],
+        capture_output=True, text=True, timeout=60, env={**os.environ, **env},
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "router" in done.stderr.lower()
