@@ -19,7 +19,7 @@ import numpy as np
 
 from swarm.channel.model import Inbox, network_model
 from swarm.config.run import RunConfig
-from swarm.transport.events import Inbound, Presence, Request
+from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
 from swarm.wire.keys import Keys
@@ -37,6 +37,7 @@ from swarm.wire.messages import (
     State,
     Tally,
 )
+from world.dynamics import braking
 from world.messages import world_messages
 from world.model import WorldModel
 
@@ -61,6 +62,13 @@ RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after 
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
 INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
+# Realtime: a robot whose last command is older than this (wall seconds, and at least
+# COMMAND_PERIODS of its agent's periods: a slow --agent-rate is not a fault; its data stopped,
+# say with the router away) brakes instead of holding that command, with the speed decaying
+# over BRAKE_TIME_S sim seconds (docs/reliability.md, "Router lost").
+COMMAND_TIMEOUT_S = 1.0
+COMMAND_PERIODS = 3
+BRAKE_TIME_S = 1.0
 
 
 @dataclass
@@ -160,10 +168,13 @@ class World(Logic):
         self.command_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held u
         self._t0 = 0.0
         self._step_period = scenario.sim.dt / config.speed
+        agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
+        self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
         self._next_progress = 0.0
         self.failure: str | None = None
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
+        self.router_lost = False  # realtime: what it sent while the router was away is lost
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -248,10 +259,22 @@ class World(Logic):
         return self._t0 + self.published * self._step_period
 
     def on_timer(self, now: float) -> list[Out]:
+        stale = self.last_command < now - self.command_timeout
+        if stale.any():
+            mass = self.config.scenario.robots.mass
+            self.u[stale] = braking(self.model.v[stale], mass, BRAKE_TIME_S)
         self.model.advance(self.u.copy())
         if self.model.tick >= self.total:
             return self.end(True, "complete")
         return self._observe()
+
+    def on_router(self, link: RouterLink) -> list[Out]:
+        self.router_lost = self.router_lost or self.config.mode == "realtime"
+        if link.up:  # the silence of the agents is counted from here (they brake until then)
+            self.last_command[:] = np.maximum(
+                self.last_command, time.monotonic() - self.command_timeout
+            )
+        return []
 
     def stalled(self, idle: float) -> str | None:
         if self.ended is not None:
