@@ -22,6 +22,7 @@ from swarm.wire.messages import (
     SCHEMA_VERSION,
     Command,
     End,
+    Fault,
     Header,
     Message,
     Net,
@@ -60,6 +61,7 @@ SAMPLES: dict[str, Message] = {
         [0.0015, 0.0],
         [0.0021, -1.0],
     ),
+    "fault": Fault(Header(42, 0.42, "world", 10), "agent/3", "lost", 0.012, 0.0),
 }
 EMPTY = {
     "state": State(
@@ -230,6 +232,10 @@ WRONG: dict[str, list[Any]] = {
         {"future": {"k": True}},
         {1: {"k": 1}},
     ],
+    "node": [None, 3, "", "x" * 65],
+    "event": [None, 1, "exploded"],
+    "detected_after_s": NOT_A_NUMBER,
+    "recovered_after_s": NOT_A_NUMBER,
 }
 
 
@@ -434,6 +440,8 @@ def test_kind_of_every_key() -> None:
         keys.net("world"): "net",
         keys.net("coordinator"): "net",
         keys.net("agent/3"): "net",
+        keys.fault("world"): "fault",
+        keys.fault("agent/3"): "fault",
     }
     for key, kind in expected.items():
         assert key.startswith("swarm/run-1/"), key

@@ -84,6 +84,11 @@ class Keys:
         """``member`` is ``world``, ``coordinator``, ``recorder`` or ``agent/<i>``."""
         return f"{self.prefix}/{member}/tally"
 
+    # observer -> recorder: a node lost, back, or a fault policy acting (docs/reliability.md)
+    def fault(self, member: str) -> str:
+        """``member`` is the observer: ``world`` or ``agent/<i>``."""
+        return f"{self.prefix}/{member}/fault"
+
     # queryables served by the world
     def config(self) -> str:
         return f"{self.prefix}/world/config"
@@ -156,6 +161,10 @@ class Keys:
                 return "tally"
             case ["agent", robot, "tally"] if _robot_index(robot):
                 return "tally"
+            case ["world", "fault"]:
+                return "fault"
+            case ["agent", robot, "fault"] if _robot_index(robot):
+                return "fault"
             case ["world" | "coordinator", "net"]:
                 return "net"
             case ["agent", robot, "net"] if _robot_index(robot):

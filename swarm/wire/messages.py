@@ -95,6 +95,13 @@ class State:
     # get a sensing message (and, in lockstep, send a repulsion); every other robot senses
     # nothing, which this list says once instead of N messages saying it (docs/protocol.md).
     sensed: np.ndarray
+    # (L,) int64, ascending: the robots whose agent is lost this tick. The world brakes them
+    # and waits for no command of theirs; nobody waits for their repulsion; they are left out
+    # of ``sensed``. Empty in a run without faults, and then absent from the wire.
+    lost: np.ndarray = field(default_factory=lambda: NO_ROBOTS)
+    # False while the coordinator is lost: the agents use the held r_k (or its fallback)
+    # instead of waiting for one (docs/reliability.md). True, the default, is not on the wire.
+    coordinator: bool = True
 
 
 @dataclass(frozen=True)
@@ -194,6 +201,20 @@ class Net:
     measured_s: list[float]
 
 
+@dataclass(frozen=True)
+class Fault:
+    """observer -> recorder (and the coordinator): a node was lost, came back, or a policy of
+    docs/reliability.md took over. ``header.tick`` is the tick it applies from."""
+
+    kind: ClassVar[str] = "fault"
+    header: Header
+    node: str  # the member it is about: agent/<i>, coordinator
+    event: str  # one of FAULT_EVENTS
+    detected_after_s: float  # wall s from the observer's last message of ``node`` to the notice
+    recovered_after_s: float  # wall s from the loss to this recovery; 0 for a loss
+
+
+FAULT_EVENTS = ("lost", "restarted", "rejoined", "held", "fallback", "resumed")
 NET_CHANNELS = ("state", "rk", "repulsion", "command")
 MAX_NET_BATCH = 4096
 MAX_REJECTED_KEYS = 256  # distinct keys a node counts rejections for; the rest share OTHER_KEY
@@ -217,11 +238,15 @@ def max_payload(n_robots: int, n_obstacles: int) -> int:
     return max(state, world, net, tally) + 4096
 
 
-Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally | Net
+Message = State | Obstacles | Sensing | Repulsion | Rk | Command | End | Tally | Net | Fault
 Out = tuple[str, Message]  # a message and the key it goes on: what node logic returns
 KINDS: dict[str, type[Message]] = {
-    cls.kind: cls for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally, Net)
+    cls.kind: cls
+    for cls in (State, Obstacles, Sensing, Repulsion, Rk, Command, End, Tally, Net, Fault)
 }
+# Fields left off the wire while they hold their default: a run without faults sends what it
+# sent before they existed, byte for byte.
+_OPTIONAL: dict[str, Any] = {"lost": NO_ROBOTS, "coordinator": True}
 DATA_KINDS = frozenset(("state", "obstacles", "sensing", "repulsion", "rk", "command", "net"))
 # The version key is ``ver``, not ``v``: ``v`` is the velocity field of State, Obstacles, Sensing.
 # Sensing ids become int64; a larger msgpack uint64 would overflow numpy, not fail validation.
@@ -248,11 +273,19 @@ def to_wire(message: Message) -> dict[str, Any]:
     }
     for name in _BODY_FIELDS[type(message)]:
         value = getattr(message, name)
+        if name in _OPTIONAL and type(message) is State and _is_default(name, value):
+            continue
         if isinstance(value, np.ndarray):
             kind = value.dtype.kind
             value = value.astype(FLOAT64, copy=False).tobytes() if kind == "f" else value.tolist()
         out[name] = value
     return out
+
+
+def _is_default(name: str, value: Any) -> bool:
+    if isinstance(value, np.ndarray):
+        return not value.size
+    return bool(value == _OPTIONAL[name])
 
 
 def encode(message: Message) -> bytes:
@@ -409,7 +442,14 @@ def from_wire(kind: str, data: Any) -> Message:
             ("target_p", 1, MAX_POSITION_M),
             ("target_v", 1, MAX_SPEED_M_S),
         )
-        return State(header, p, v, target_p[0], target_v[0], _robot_set(data, "sensed", len(p)))
+        sensed = _robot_set(data, "sensed", len(p))
+        if "lost" not in data and "coordinator" not in data:
+            return State(header, p, v, target_p[0], target_v[0], sensed)
+        coordinator = data.get("coordinator", True)
+        if not isinstance(coordinator, bool):
+            raise ProtocolError("coordinator: expected a boolean")
+        lost = _robot_set(data, "lost", len(p)) if "lost" in data else NO_ROBOTS
+        return State(header, p, v, target_p[0], target_v[0], sensed, lost, coordinator)
     if cls is Obstacles:
         return Obstacles(
             header, *_pairs(data, ("p", None, MAX_POSITION_M), ("v", SAME, MAX_SPEED_M_S))
@@ -463,6 +503,14 @@ def from_wire(kind: str, data: Any) -> Message:
         return Tally(header, dict(counts), {r: dict(per) for r, per in rejected.items()})
     if cls is Net:
         return _net(header, data)
+    if cls is Fault:
+        node, event = data.get("node"), data.get("event")
+        if not isinstance(node, str) or not node or len(node) > 64:
+            raise ProtocolError("node: expected a member name of at most 64 characters")
+        if event not in FAULT_EVENTS:
+            raise ProtocolError(f"event: expected one of {', '.join(FAULT_EVENTS)}")
+        return Fault(header, node, event, _bounded(data, "detected_after_s", 1e9, 0.0),
+                     _bounded(data, "recovered_after_s", 1e9, 0.0))  # fmt: skip
     return Command(header, _int(data, "robot"), _vector(data, "u", MAX_COMMAND_N))
 
 
