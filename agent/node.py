@@ -28,10 +28,11 @@ from swarm.transport.events import Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
-from swarm.wire.members import WORLD, agent_name
+from swarm.wire.members import COORDINATOR, WORLD, agent_name
 from swarm.wire.messages import (
     Command,
     End,
+    Fault,
     Header,
     Net,
     Out,
@@ -86,8 +87,27 @@ WIRING = Wiring(
         Output(Key("command", "robot"), Command),
         Output(Key("tally", "member"), Tally),
         Output(Key("net", "member"), Net),
+        Output(Key("fault", "member"), Fault),
     ),
 )
+
+# The coordinator-loss policy (docs/reliability.md): an agent that cannot have r_k holds the
+# last one it had for RK_HOLD_S, then takes r_0^alpha (eq. 19 with nothing sensed: the
+# unsqueezed formation). Lockstep counts sim seconds, so that the trajectory after a loss
+# depends on the tick of the loss only, not on how fast the machine ran; realtime counts wall
+# seconds from the last r_k received, the only clock its agents share with the coordinator.
+RK_HOLD_S = 2.0
+
+
+@dataclass
+class RkHold:
+    """What an agent knows of the coordinator's absence: since when it holds r_k, and
+    whether it fell back to r_0^alpha (None: it has r_k from the coordinator)."""
+
+    held_since_t: float | None = None  # sim time (lockstep) or monotonic (realtime)
+    held_since_wall: float = 0.0
+    fallen_back: bool = False
+    lost_notice: bool = False  # its token went, and no state has said so yet
 
 
 class Agent(Logic):
@@ -103,8 +123,16 @@ class Agent(Logic):
         config: RunConfig,
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
+        joining: bool = False,
     ) -> None:
         super().__init__()
+        # joining: this agent came up in a run in progress (a restart); it takes up at the
+        # first state that does not list it as lost, whatever its tick (docs/protocol.md)
+        self.joining = joining
+        self.joined_at = 0  # the tick it took up at: what is older belongs to its first life
+        self.hold = RkHold()
+        self.rk_at = 0.0  # monotonic time of the last r_k taken
+        self.no_rk_tick = -1  # the last tick commanded without the coordinator
         self.robot, self.keys, self.config, self.counts, self.clock = (
             robot, keys, config, counts, clock,
         )  # fmt: skip
@@ -183,18 +211,38 @@ class Agent(Logic):
                 raise Rejected(f"a second state of tick {state.header.tick}", Reason.DUPLICATE)
 
     def _check_rk(self, rk: Rk) -> None:
+        self._check_rk_values(rk)
+        if not self.realtime:
+            self._lockstep_tick(rk.header.tick, "rk")
+
+    def _check_rk_values(self, rk: Rk) -> None:
         # eqs. 20-21 follow from r_k alone: a coordinator's r_alpha and k_d are exactly these
         if rk.r_alpha != interaction_range(rk.r_k, self.ctrl) or rk.k_d != balance_gain(
             rk.r_k, self.ctrl
         ):
             raise Rejected(f"r_alpha, k_d do not follow from r_k = {rk.r_k:g} (eqs. 20-21)",
                            Reason.INCONSISTENT)  # fmt: skip
-        if not self.realtime:
-            self._lockstep_tick(rk.header.tick, "rk")
 
     # -- handlers
     def on_state(self, state: State) -> list[Out]:
-        self._check_state(state)
+        if state.lost.size and self.robot in state.lost.tolist():
+            if state.p.shape[0] != self.n:
+                raise Rejected(f"a state of {state.p.shape[0]} robots in a run of {self.n}",
+                               Reason.INCONSISTENT)  # fmt: skip
+            if self.started and not self.realtime:  # the world gave up on it: start over
+                self.started, self.joining = False, True
+            return []  # the world brakes this robot; it waits for a state that names it
+        if not state.coordinator:
+            self.hold.lost_notice = False  # the world knows: from here on its flag rules
+        if not self.realtime and state.header.tick < self.joined_at:
+            return []  # queued before it took up, handled after (the runtime's backlog)
+        if self.joining and not self.started and not self.realtime:
+            tick = state.header.tick  # take up here: the world waits for this tick's command
+            self.commanded_tick = self.repulsion_tick = tick - 1
+            self.joined_at = tick
+            if self.sensing is not None and self.sensing.header.tick != tick:
+                self.sensing = None  # kept while it waited: only this tick's counts
+            self.joining = False
         if self.realtime and _older(state, self.state):
             return []  # jitter released an older state after a newer one: keep the newer
         self.state = state
@@ -207,11 +255,23 @@ class Agent(Logic):
             self.sensing = Sensing(state.header, self.robot, *self.no_obstacle)
         return [] if self.realtime else self._lockstep_repulsion()
 
+    def _waiting_to_join(self) -> bool:
+        """A restarted agent before the state it takes up at: what it gets is not its yet."""
+        return self.joining and not self.started
+
     def on_sensing(self, sensing: Sensing) -> list[Out]:
         m = self.n_obstacles
         if sensing.ids.size and int(sensing.ids[-1]) >= m:  # ascending: the last is the largest
             raise Rejected(f"sensing of obstacle {int(sensing.ids[-1])} in a run of {m}",
                            Reason.INCONSISTENT)  # fmt: skip
+        if not self.realtime and self._waiting_to_join():
+            # The state it takes up at may reach it after this (one comes from the runtime's
+            # backlog, the other straight from Zenoh): kept, the newest, until then.
+            if not _older(sensing, self.sensing):
+                self.sensing = sensing
+            return []
+        if not self.realtime and sensing.header.tick < self.joined_at:
+            return []
         if not self.realtime:
             self._lockstep_tick(sensing.header.tick, "sensing")
         if self.realtime and _older(sensing, self.sensing):
@@ -249,24 +309,74 @@ class Agent(Logic):
                                          self.clock()))  # fmt: skip
         if self.omit_rk and not state.sensed.size:
             out.extend(self._lockstep_command(self.unsensed, tick))
+        elif not state.coordinator or self.hold.lost_notice:
+            out.extend(self._without_coordinator(state))
         elif self.rk is not None and self.rk.header.tick == tick:
             out.extend(self._lockstep_command(self._adaptation(self.rk), tick))
         return out
+
+    # -- the coordinator lost: hold the last r_k, then fall back (RK_HOLD_S)
+    def _fault_event(self, event: str, detected: float, recovered: float) -> Out:
+        header = Header(max(self.repulsion_tick, 0), self._t(), agent_name(self.robot),
+                        self.clock())  # fmt: skip
+        fault = Fault(header, COORDINATOR, event, max(detected, 0.0), max(recovered, 0.0))
+        return (self.keys.fault(agent_name(self.robot)), fault)
+
+    def _t(self) -> float:
+        return 0.0 if self.state is None else self.state.header.t
+
+    def _held_adaptation(self, now: float) -> tuple[Adaptation, list[Out]]:
+        """The r_k to use without the coordinator at ``now`` (sim or monotonic seconds)."""
+        hold, out = self.hold, []
+        wall = time.monotonic()
+        if hold.held_since_t is None:
+            hold.held_since_t, hold.held_since_wall = now, wall
+            out.append(self._fault_event("held", wall - self.rk_at if self.rk_at else 0.0, 0.0))
+        if self.rk is None or now - hold.held_since_t >= RK_HOLD_S:
+            if not hold.fallen_back:
+                hold.fallen_back = True
+                out.append(self._fault_event("fallback", 0.0, 0.0))
+            return self.unsensed, out
+        return self._adaptation(self.rk), out
+
+    def _resumed(self) -> list[Out]:
+        if self.hold.held_since_t is None:
+            return []
+        since = time.monotonic() - self.hold.held_since_wall
+        self.hold = RkHold()
+        return [self._fault_event("resumed", 0.0, since)]
+
+    def _without_coordinator(self, state: State) -> list[Out]:
+        adaptation, out = self._held_adaptation(state.header.t)
+        tick = state.header.tick
+        commanded = self._lockstep_command(adaptation, tick, held=True)
+        if commanded:
+            self.no_rk_tick = tick
+        return out + commanded
 
     @staticmethod
     def _adaptation(rk: Rk) -> Adaptation:
         return Adaptation(rk.r_k, rk.r_alpha, rk.k_d)
 
     def on_rk(self, rk: Rk) -> list[Out]:
+        if not self.realtime and self._waiting_to_join():
+            self._check_rk_values(rk)
+            if not _older(rk, self.rk):  # as a sensing: kept until the state it takes up at
+                self.rk = rk
+            return []
+        tick = rk.header.tick
+        if not self.realtime and (tick == self.no_rk_tick or tick < self.joined_at):
+            return []  # of a tick commanded without the coordinator, or before this one joined
         self._check_rk(rk)
         if self.realtime and _older(rk, self.rk):
             return []
         self.rk = rk
+        self.rk_at = time.monotonic()
         if self.realtime:
-            return []
+            return self._resumed()
         return self._lockstep_command(self._adaptation(rk), rk.header.tick)
 
-    def _lockstep_command(self, adaptation: Adaptation, tick: int) -> list[Out]:
+    def _lockstep_command(self, adaptation: Adaptation, tick: int, held: bool = False) -> list[Out]:
         state = self.state
         if state is None or self.repulsion is None:
             return []
@@ -277,7 +387,15 @@ class Agent(Logic):
         assert self.view is not None  # set with self.repulsion in _lockstep_repulsion
         u = self._command(self.view, self.repulsion, adaptation)
         self.commanded_tick = tick
-        return [command_message(self.keys, tick, state.header.t, self.robot, u, self.clock())]
+        out = [] if held else self._resumed_if_waited(state)
+        out.append(command_message(self.keys, tick, state.header.t, self.robot, u, self.clock()))
+        return out
+
+    def _resumed_if_waited(self, state: State) -> list[Out]:
+        """A command on the coordinator's r_k after a hold: control by r_k has resumed."""
+        if self.hold.held_since_t is None or not state.coordinator or self.hold.lost_notice:
+            return []
+        return self._resumed()
 
     # -- realtime: act on the latest data at the agent's own rate
     def deadline(self) -> float | None:
@@ -298,9 +416,14 @@ class Agent(Logic):
         rk = self.rk
         # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
         adaptation = self.unsensed if rk is None else self._adaptation(rk)
+        events: list[Out] = []
+        if rk is not None and (self.hold.lost_notice or now - self.rk_at > RK_HOLD_S):
+            adaptation, events = self._held_adaptation(now if self.hold.lost_notice else
+                                                       self.rk_at)  # fmt: skip
         u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [
+            *events,
             repulsion_message(
                 self.keys, tick, t, self.robot, repulsion, 0, state.sensed.size, stamp
             ),
@@ -320,6 +443,19 @@ class Agent(Logic):
         # the world's token goes only when the world exits: the run is over, started or not
         if presence.member == WORLD and not presence.alive:
             raise NodeFailure("the world left the run without ending it")
+        if presence.member == COORDINATOR and self.started:
+            # Lost: stop waiting now, for the r_k of this tick too (the state that says so
+            # comes only with the next tick). Back: the world's next state says when.
+            self.hold.lost_notice = not presence.alive
+            state = self.state
+            waiting = (
+                state is not None
+                and self.repulsion_tick == state.header.tick
+                and self.commanded_tick < state.header.tick
+            )
+            if not presence.alive and not self.realtime and waiting:
+                assert state is not None
+                return self._without_coordinator(state)
         return []
 
     def on_stop(self) -> list[Out]:

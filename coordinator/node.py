@@ -13,6 +13,7 @@ heard from yet).
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -28,13 +29,32 @@ from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, WORLD
-from swarm.wire.messages import End, Header, Net, Out, Reason, Repulsion, Rk, Tally, end_problem
+from swarm.wire.messages import (
+    NO_ROBOTS,
+    End,
+    Header,
+    Net,
+    Out,
+    Reason,
+    Repulsion,
+    Rk,
+    State,
+    Tally,
+    end_problem,
+)
+
+
+def lockstep(config: RunConfig) -> bool:
+    return config.mode == "lockstep"
+
 
 WIRING = Wiring(
     member=COORDINATOR,
     inputs=(
         Input(Key("repulsions"), Repulsion, "on_repulsion"),
         Input(Key("end"), End, "on_end"),
+        # lockstep: the tick to take up after a restart, and who senses when an agent is lost
+        Input(Key("state"), State, "on_state", when=lockstep),
     ),
     outputs=(
         Output(Key("rk"), Rk),
@@ -53,9 +73,21 @@ class Coordinator(Logic):
         config: RunConfig,
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
+        joining: bool = False,
     ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
+        # joining: restarted in a run in progress; it takes up at the first state it gets
+        # and drops the repulsions before it (docs/protocol.md)
+        self.joining = joining
+        self.state_tick = -1  # lockstep: the tick of the last state taken
+        self.state_sensed = NO_ROBOTS  # ... and who senses in it
+        self.dropped: set[int] = set()  # lost in the tick being gathered, before their repulsion
+        # agents whose token went but whom no state has listed as lost yet
+        self.unconfirmed: set[int] = set()
+        # joining: the newest repulsion of each robot, for the tick it takes up at (the state
+        # of that tick may come out of the runtime's backlog after them)
+        self.early: dict[int, Repulsion] = {}
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         self.realtime = config.mode == "realtime"
@@ -83,7 +115,57 @@ class Coordinator(Logic):
         if network.active and not self.realtime:
             self.repulsion_in = [network.inbox("repulsion", i, (0.0, 0.0)) for i in range(self.n)]
 
+    def on_state(self, state: State) -> list[Out]:
+        """Lockstep: the world's state of the tick being gathered (or of a later tick when
+        nobody sensed in between). Only its tick and ``sensed`` list are used."""
+        tick = state.header.tick
+        if state.p.shape[0] != self.n:
+            raise Rejected(f"a state of {state.p.shape[0]} robots in a run of {self.n}",
+                           Reason.INCONSISTENT)  # fmt: skip
+        if self.joining:
+            if not state.coordinator:
+                return []  # the world does not count on this coordinator yet
+            # take up here: the agents wait for this tick's r_k; what was gathered before
+            # belongs to ticks they commanded without it
+            self.joining = False
+            self._restart_gathering(tick)
+            self.state_tick, self.state_sensed = tick, state.sensed
+            out: list[Out] = []
+            for message in self.early.values():
+                if message.header.tick == tick:
+                    with contextlib.suppress(Rejected):  # counted when it first came
+                        out += self.on_repulsion(message)
+            self.early.clear()
+            return out
+        elif tick == self.state_tick:
+            raise Rejected(f"a second state of tick {tick}", Reason.DUPLICATE)
+        elif tick < self.tick or tick < self.state_tick:
+            raise Rejected(f"state of tick {tick} while gathering tick {self.tick}", Reason.STALE)
+        elif tick > self.tick:
+            if self.expected_count is not None or not self.omit_rk:
+                raise Rejected(f"state of tick {tick} while gathering tick {self.tick}",
+                               Reason.FUTURE)  # fmt: skip
+            self.tick = tick  # nobody sensed in the ticks between: no repulsion, no r_k
+        self.state_tick, self.state_sensed = tick, state.sensed
+        if self.unconfirmed:
+            self.unconfirmed -= set(state.lost.tolist())  # the world knows: not in sensed
+            self.dropped = {i for i in self.unconfirmed if i in state.sensed.tolist()}
+            return self._lockstep_rk()
+        return []
+
+    def _restart_gathering(self, tick: int) -> None:
+        self.tick = tick
+        self.magnitudes[:] = 0.0
+        self.counts_sensed[:] = 0.0
+        self.have[:] = False
+        self.expected_count = None
+        self.dropped.clear()
+
     def on_repulsion(self, message: Repulsion) -> list[Out]:
+        if self.joining and not self.realtime:
+            if message.robot < self.n:  # of a tick before it takes up, or of that one
+                self.early[message.robot] = message
+            return []
         self.started = True
         robot, tick = message.robot, message.header.tick
         if robot >= self.n:
@@ -121,7 +203,10 @@ class Coordinator(Logic):
 
     def _lockstep_rk(self) -> list[Out]:
         count = self.expected_count
-        if count is None or np.count_nonzero(self.have) < count:
+        gathering = count is None and self.dropped and self.state_tick == self.tick
+        if gathering and set(self.state_sensed.tolist()) <= self.dropped:
+            count = len(self.dropped)  # every robot that senses in it was lost before sending
+        if count is None or np.count_nonzero(self.have) + len(self.dropped) < count:
             return []  # a repulsion of this tick is on its way
         tick = self.tick
         magnitudes, counts = self.magnitudes, self.counts_sensed
@@ -141,6 +226,7 @@ class Coordinator(Logic):
         self.counts_sensed[:] = 0.0
         self.have[:] = False
         self.expected_count = None
+        self.dropped.clear()
         self.tick += 1
         return out
 
@@ -176,6 +262,20 @@ class Coordinator(Logic):
         # the world's token goes only when the world exits: the run is over, started or not
         if presence.member == WORLD and not presence.alive:
             raise NodeFailure("the world left the run without ending it")
+        member = presence.member
+        if member.startswith("agent/") and not self.realtime:
+            # Lost before its repulsion of a tick whose state lists it as sensing: the others
+            # wait for an r_k that must not wait for it (the world's next state leaves it out
+            # of sensed). Its loss may also reach this node before that state does.
+            robot = int(member.split("/")[1])
+            if presence.alive:
+                self.unconfirmed.discard(robot)
+                return []
+            self.unconfirmed.add(robot)
+            sensing = self.state_tick == self.tick and robot in self.state_sensed.tolist()
+            if sensing and robot < self.n and not self.have[robot]:
+                self.dropped.add(robot)
+                return self._lockstep_rk()
         return []
 
     def stalled(self, idle: float) -> str | None:

@@ -23,3 +23,16 @@ def integrate(
     if integrator == "explicit_euler":
         return p + v * dt, v + a * dt
     raise ValueError(f"unknown integrator {integrator!r}")
+
+
+# The lost robot's safe policy (docs/model.md, docs/reliability.md): the world, which owns
+# the physics, brakes a robot whose agent is lost with u = -c m v, i.e. dv/dt = -c v: its
+# speed decays as e^{-c t} (halved in 0.69 s at c = 1/s) and it comes to rest in place, where
+# the others keep it as a neighbour (eq. 9). |u| = c m |v| stays inside the controller's own
+# range (|u| <= 28.3 N measured over the built-in scenarios, |v| <= 4.9 m/s: <= 4.9 m N).
+BRAKE_RATE_PER_S = 1.0
+
+
+def brake(v: np.ndarray, mass: float) -> np.ndarray:
+    """The braking command of robots whose agent is lost, for their velocities ``v``."""
+    return -BRAKE_RATE_PER_S * mass * v

@@ -6,7 +6,7 @@ import numpy as np
 
 from swarm.wire.keys import Keys
 from swarm.wire.members import WORLD
-from swarm.wire.messages import Header, Obstacles, Out, Sensing, State
+from swarm.wire.messages import NO_ROBOTS, Header, Obstacles, Out, Sensing, State
 from world.model import Observation, sensed_by
 
 
@@ -15,15 +15,26 @@ def sensing_robots(obs: Observation) -> np.ndarray:
     return np.flatnonzero(obs.sensed.any(axis=1))
 
 
-def world_messages(keys: Keys, obs: Observation, stamp_ns: int, truth: bool = True) -> list[Out]:
+def world_messages(
+    keys: Keys,
+    obs: Observation,
+    stamp_ns: int,
+    truth: bool = True,
+    lost: np.ndarray = NO_ROBOTS,
+    coordinator: bool = True,
+) -> list[Out]:
     """State, the sensing of each robot that senses something, and (``truth``) the
     obstacles, in send order: the robots' inputs first, the recorder's ground truth last,
-    off the tick's critical path. Without a recorder nobody takes the truth."""
+    off the tick's critical path. Without a recorder nobody takes the truth.
+
+    ``lost``: robots whose agent is lost (docs/reliability.md). They are left out of
+    ``sensed`` and get no sensing: nobody computes or waits for their repulsion."""
     header = Header(obs.tick, obs.t, WORLD, stamp_ns)
     sensed = sensing_robots(obs)
-    out: list[Out] = [
-        (keys.state(), State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed))
-    ]
+    if lost.size:
+        sensed = np.setdiff1d(sensed, lost).astype(np.int64)
+    state = State(header, obs.p, obs.v, obs.target_p, obs.target_v, sensed, lost, coordinator)
+    out: list[Out] = [(keys.state(), state)]
     for i in sensed.tolist():
         ids, p, v = sensed_by(obs, i)
         out.append((keys.sensing(i), Sensing(header, i, ids, p, v)))

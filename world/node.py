@@ -28,6 +28,7 @@ from swarm.wire.messages import (
     KINDS,
     Command,
     End,
+    Fault,
     Header,
     Net,
     Obstacles,
@@ -37,6 +38,7 @@ from swarm.wire.messages import (
     State,
     Tally,
 )
+from world.dynamics import brake
 from world.messages import world_messages
 from world.model import WorldModel
 
@@ -53,6 +55,7 @@ WIRING = Wiring(
         Output(Key("end"), End),
         Output(Key("tally", "member"), Tally),
         Output(Key("net", "member"), Net),
+        Output(Key("fault", "member"), Fault),
     ),
     serves=(Key("config"), Key("slots")),
 )
@@ -61,6 +64,7 @@ RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after 
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
 INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
+NO_FREE_SLOT = "the run has started; no robot slot is free"
 
 
 @dataclass
@@ -73,16 +77,18 @@ class Slots:
     # claimant id -> slot: an agent whose claim timed out under load asks again with the same
     # id and gets the same slot back, instead of a second slot and an orphaned first one
     claimants: dict[str, int] = field(default_factory=dict)
+    # slots whose agent left after the start: a restarted agent (or any) may claim them
+    freed: set[int] = field(default_factory=set)
 
     def claim(self, wanted: Any, started: bool, claimant: Any = None) -> dict[str, Any] | str:
         if isinstance(claimant, str) and claimant in self.claimants:
             robot = self.claimants[claimant]
             if robot in self.claimed and (wanted is None or wanted == robot):
                 return {"robot": robot}
-        if started:
-            return "the run has started; no robot slot is free"
         if wanted is None:
             free = [i for i in range(self.n) if i not in self.claimed]
+            if not free and started:
+                return NO_FREE_SLOT
             if not free:
                 return f"all {self.n} robot slots are claimed"
             robot = free[0]
@@ -92,6 +98,8 @@ class Slots:
             return f"robot id {wanted} is out of range: this run has robots 0..{self.n - 1}"
         elif wanted in self.claimed:
             return f"robot id {wanted} is already claimed by another agent"
+        elif started and wanted not in self.freed:
+            return NO_FREE_SLOT
         else:
             robot = wanted
         self.claimed.add(robot)
@@ -116,11 +124,14 @@ class Slots:
             self.alive.add(presence.member)
             return
         self.alive.discard(presence.member)
-        if not started and presence.member.startswith("agent/"):
-            # an agent that left before the start frees its slot for a replacement
+        if presence.member.startswith("agent/"):
+            # an agent that left frees its slot for a replacement: before the start, one
+            # that takes part from tick 0; after it, one that rejoins (docs/protocol.md)
             robot = int(presence.member.split("/")[1])
             self.claimed.discard(robot)
             self.claimants = {c: r for c, r in self.claimants.items() if r != robot}
+            if started:
+                self.freed.add(robot)
 
 
 class World(Logic):
@@ -162,6 +173,17 @@ class World(Logic):
         self._step_period = scenario.sim.dt / config.speed
         self._next_progress = 0.0
         self.failure: str | None = None
+        # Node loss (docs/reliability.md): the robots whose agent is lost, braked by the world
+        # and waited for by nobody; those whose agent is back, readmitted at the next state;
+        # whether the coordinator is lost, and back. Each change applies from the next state
+        # the world publishes (a loss in the middle of a tick also from that tick on).
+        self.lost: set[int] = set()
+        self.rejoining: set[int] = set()
+        self.coordinator_lost = False
+        self.coordinator_back = False
+        self.lost_at: dict[str, float] = {}  # member -> monotonic time of its loss notice
+        self.heard = np.zeros(self.n)  # monotonic time of each robot's last command
+        self.state_at = 0.0  # monotonic time of the last state published
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
 
@@ -171,6 +193,11 @@ class World(Logic):
 
     def on_presence(self, presence: Presence) -> list[Out]:
         self.slots.on_presence(presence, self.started)
+        if self.started and self.ended is None:
+            if presence.member.startswith("agent/"):
+                return self._agent_presence(int(presence.member.split("/")[1]), presence.alive)
+            if presence.member == COORDINATOR:
+                return self._coordinator_presence(presence.alive)
         if self.ended is not None and presence.member == RECORDER and not presence.alive:
             # Its tally and the loss of its token reach us on different subscriptions, so the
             # token may vanish first: the tally gets RECORDER_GRACE_S before it counts as missing.
@@ -185,9 +212,81 @@ class World(Logic):
             return out
         return []
 
+    # -- node loss: an agent or the coordinator lost, and back (docs/reliability.md)
+    def _fault(self, node: str, event: str, detected: float, recovered: float) -> Out:
+        header = Header(self.model.tick, self.model.t, WORLD, self.clock())
+        print(f"{node} {event} at tick {self.model.tick}", flush=True)
+        return (self.keys.fault(WORLD), Fault(header, node, event, detected, recovered))
+
+    def _agent_presence(self, robot: int, alive: bool) -> list[Out]:
+        name, now = agent_name(robot), time.monotonic()
+        if alive:
+            if robot in self.lost:
+                self.rejoining.add(robot)  # from the next state on
+            return []
+        if robot in self.lost:
+            self.rejoining.discard(robot)
+            return []
+        self.lost.add(robot)
+        self.lost_at[name] = now
+        print(f"{name} left the run at tick {self.model.tick}; the world brakes it", flush=True)
+        out = [self._fault(name, "lost", max(now - self.heard[robot], 0.0), 0.0)]
+        if len(self.lost) == self.n:  # nobody controls any robot: nothing left to run
+            return out + self.end(False, f"every agent left the run ({name} left the run at "
+                                         f"tick {self.model.tick})")  # fmt: skip
+        if self.config.mode == "realtime":
+            return out
+        if not self.have[robot]:  # the command it will not send: the brake stands in for it
+            self.have[robot] = True
+            self.commands_held += 1
+        return out + self._advance_if_complete()
+
+    def _coordinator_presence(self, alive: bool) -> list[Out]:
+        if alive:
+            self.coordinator_back = self.coordinator_lost
+            return []
+        self.coordinator_back = False
+        if self.coordinator_lost:
+            return []
+        self.coordinator_lost = True
+        now = time.monotonic()
+        self.lost_at[COORDINATOR] = now
+        print(f"{COORDINATOR} left the run at tick {self.model.tick}", flush=True)
+        # The world hears nothing from the coordinator: the time since its last state (to
+        # which the coordinator's r_k answers) is the world's proxy for the detection time.
+        return [self._fault(COORDINATOR, "lost", max(now - self.state_at, 0.0), 0.0)]
+
+    def _readmit(self) -> list[Out]:
+        """At a tick's start, before its state: the members that are back take part again."""
+        out: list[Out] = []
+        now = time.monotonic()
+        for robot in sorted(self.rejoining):
+            self.lost.discard(robot)
+            name = agent_name(robot)
+            out.append(self._fault(name, "rejoined", 0.0, now - self.lost_at.get(name, now)))
+            self.heard[robot] = now
+            self.last_command[robot] = now
+        self.rejoining.clear()
+        if self.coordinator_back:
+            self.coordinator_lost = self.coordinator_back = False
+            since = now - self.lost_at.get(COORDINATOR, now)
+            out.append(self._fault(COORDINATOR, "rejoined", 0.0, since))
+        for robot in self.lost:  # nobody's command to wait for: the brake of advance()
+            self.have[robot] = True
+        self.commands_held = len(self.lost)
+        return out
+
+    def _braked(self, u: np.ndarray) -> np.ndarray:
+        """The commands of this tick with the lost robots' replaced by the brake."""
+        if self.lost:
+            rows = sorted(self.lost)
+            u[rows] = brake(self.model.v[rows], self.config.scenario.robots.mass)
+        return u
+
     def on_request(self, request: Request) -> dict[str, Any] | str:
         if request.key == self.keys.config():
-            return self.config.to_body()
+            # "started": a node that comes up now joins a run in progress (a restart)
+            return {**self.config.to_body(), "started": self.started}
         if request.key == self.keys.slots():
             body = request.body
             return self.slots.claim(body.get("robot"), self.started, body.get("claimant"))
@@ -200,9 +299,20 @@ class World(Logic):
         return self._observe()
 
     def _observe(self) -> list[Out]:
+        out: list[Out] = []
+        faulted = bool(self.lost or self.rejoining or self.coordinator_lost)
+        if faulted:
+            out = self._readmit()
         self.published += 1
+        self.state_at = time.monotonic()
         truth = self.config.recorder
-        return world_messages(self.keys, self.model.observe(), self.clock(), truth)
+        if not faulted:  # the fault-free path: what it always sent
+            return world_messages(self.keys, self.model.observe(), self.clock(), truth)
+        lost = np.array(sorted(self.lost), dtype=np.int64)
+        coordinator = not self.coordinator_lost
+        return out + world_messages(
+            self.keys, self.model.observe(), self.clock(), truth, lost, coordinator
+        )
 
     # -- lockstep: advance k -> k+1 only with every robot's command of tick k
     def on_command(self, message: Command) -> list[Out]:
@@ -211,6 +321,9 @@ class World(Logic):
         robot, tick = message.robot, message.header.tick
         if robot >= self.n:
             raise Rejected(f"robot {robot} is not in this run of {self.n}", Reason.SENDER)
+        if self.lost and robot in self.lost:
+            raise Rejected(f"a command from {agent_name(robot)}, lost until the next state",
+                           Reason.UNEXPECTED)  # fmt: skip
         if tick >= self.published:  # no state of that tick has gone out: nobody can answer it
             raise Rejected(f"command for tick {tick}, before the world published it",
                            Reason.FUTURE)  # fmt: skip
@@ -219,7 +332,7 @@ class World(Logic):
                 return []  # a jittered older command released after a newer one
             self.command_tick[robot] = message.header.tick
             self.u[robot] = message.u
-            self.last_command[robot] = time.monotonic()
+            self.last_command[robot] = self.heard[robot] = time.monotonic()
             return []
         if tick != self.model.tick:
             raise Rejected(f"command for tick {tick} during tick {self.model.tick}", Reason.STALE)
@@ -232,9 +345,13 @@ class World(Logic):
             _, self.u[robot] = self.command_in[robot].receive(self.model.tick, message.u)
         self.have[robot] = True
         self.commands_held += 1
+        self.heard[robot] = time.monotonic()
+        return self._advance_if_complete()
+
+    def _advance_if_complete(self) -> list[Out]:
         if self.commands_held < self.n:
             return []
-        self.model.advance(self.u.copy())
+        self.model.advance(self._braked(self.u.copy()))
         self.have[:] = False
         self.commands_held = 0
         if self.model.tick >= self.total:
@@ -248,7 +365,7 @@ class World(Logic):
         return self._t0 + self.published * self._step_period
 
     def on_timer(self, now: float) -> list[Out]:
-        self.model.advance(self.u.copy())
+        self.model.advance(self._braked(self.u.copy()))
         if self.model.tick >= self.total:
             return self.end(True, "complete")
         return self._observe()
@@ -273,6 +390,8 @@ class World(Logic):
             )
         if self.config.mode == "realtime":
             silent = self.last_command < time.monotonic() - timeout
+            if self.lost:
+                silent[sorted(self.lost)] = False  # braked by the world: nothing to wait for
             if self.published * self._step_period > timeout and silent.any():
                 names = ", ".join(agent_name(int(i)) for i in np.flatnonzero(silent))
                 return f"no command from {names} for {timeout:g} s"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from agent.node import WIRING, Agent
 from swarm.channel.inject import Injector
@@ -12,20 +13,26 @@ from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
-from swarm.transport.loop import NodeFailure, drive, fetch_config, node_main, subscribe, wait_for
+from swarm.transport.loop import NodeFailure, drive, fetch_run, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
 from swarm.transport.security import robot_of_common_name
 from swarm.wire.members import agent_name
+from world.node import NO_FREE_SLOT
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
 
-def claim_slot(rt: Runtime, wanted: int | None, timeout: float) -> int:
+def claim_slot(rt: Runtime, wanted: int | None, timeout: float, joining: bool = False) -> int:
     # The session id makes a repeated claim (after a late answer) return the same slot.
     body = {"robot": wanted, "claimant": str(rt.session.info.zid())}
-    answer = wait_for(
-        rt, lambda: rt.query(rt.keys.slots(), body, CLAIM_QUERY_S), timeout, "the slot claim"
-    )
+
+    def ask() -> dict[str, Any] | str | None:
+        answer = rt.query(rt.keys.slots(), body, CLAIM_QUERY_S)
+        if joining and answer == NO_FREE_SLOT:
+            return None  # a restart: the world frees the slot once it sees the old one gone
+        return answer
+
+    answer = wait_for(rt, ask, timeout, "the slot claim")
     robot = answer.get("robot")
     if isinstance(robot, bool) or not isinstance(robot, int) or robot < 0:
         raise NodeFailure(f"the world answered the slot claim with {answer!r}")
@@ -36,8 +43,8 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
     # Shared keys first, so the subscriptions are in place before the token says "up".
     subscribe(rt, WIRING, None)
     rt.watch_members()
-    config = fetch_config(rt, start_timeout)
-    robot = claim_slot(rt, wanted, start_timeout)
+    config, joining = fetch_run(rt, start_timeout)
+    robot = claim_slot(rt, wanted, start_timeout, joining)
     if robot >= config.scenario.n_robots:
         raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
     rt.member = agent_name(robot)
@@ -47,8 +54,9 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
         channels = frozenset({"state", "rk"})
         rt.use_channel_model(Injector(rt.keys, rt.member, network, config.speed, channels, robot))
     rt.announce()
-    log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}")
-    agent = Agent(robot, rt.keys, config, rt.counters.sent)
+    joins = " (joining the run in progress)" if joining else ""
+    log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}{joins}")
+    agent = Agent(robot, rt.keys, config, rt.counters.sent, joining=joining)
     drive(rt, agent)
     log(rt.member, f"done; {rt.rejected_summary()}")
     return EXIT_OK

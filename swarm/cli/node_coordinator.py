@@ -11,7 +11,7 @@ from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S
-from swarm.transport.loop import drive, fetch_config, node_main, subscribe
+from swarm.transport.loop import drive, fetch_run, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import COORDINATOR
 
@@ -19,15 +19,16 @@ from swarm.wire.members import COORDINATOR
 def run_coordinator(rt: Runtime, start_timeout: float) -> int:
     subscribe(rt, WIRING, None)
     rt.watch_members()
-    config = fetch_config(rt, start_timeout)
+    config, joining = fetch_run(rt, start_timeout)
     subscribe(rt, WIRING, config)
     network = network_model(config.scenario)
     if config.mode == "realtime" and network.active:
         channels = frozenset({"repulsion"})
         rt.use_channel_model(Injector(rt.keys, COORDINATOR, network, config.speed, channels))
     rt.announce()
-    log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode})")
-    drive(rt, Coordinator(rt.keys, config, rt.counters.sent))
+    joins = ", joining the run in progress" if joining else ""
+    log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode}{joins})")
+    drive(rt, Coordinator(rt.keys, config, rt.counters.sent, joining=joining))
     log(COORDINATOR, f"done; {rt.rejected_summary()}")
     return EXIT_OK
 

@@ -160,13 +160,19 @@ def _handle(
 
 def fetch_config(rt: Runtime, timeout: float) -> RunConfig:
     """The run's configuration from the world, waiting for the world to come up."""
+    return fetch_run(rt, timeout)[0]
+
+
+def fetch_run(rt: Runtime, timeout: float) -> tuple[RunConfig, bool]:
+    """The run's configuration, and whether the run has started: a node that comes up in a
+    started run is a restart, and joins it (docs/protocol.md)."""
     body = wait_for(rt, lambda: rt.query(rt.keys.config(), {}, 1.0), timeout, "the config query")
     try:
         config = RunConfig.from_body(body)
     except RunConfigError as exc:
         raise NodeFailure(str(exc)) from None
     limit_to(rt, config)
-    return config
+    return config, body.get("started") is True
 
 
 def limit_to(rt: Runtime, config: RunConfig) -> None:
