@@ -74,6 +74,7 @@ EXTRA_KEYS = (
     "invalid_messages",
     "rejected",
     "truncated",
+    "faults",
 )
 
 
@@ -286,7 +287,18 @@ def analyze(run: RunData | str | Path) -> dict[str, Any]:
         "invalid_messages": run.invalid_messages,
         "rejected": rejected_counts(run.rejected),
         "truncated": run.truncated,
+        "faults": fault_events(run.faults),
     }
+
+
+FAULT_FIELDS = ("node", "kind", "tick", "t", "observer", "detected_after_s", "recovered_after_s")
+
+
+def fault_events(faults: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The trace's fault events (docs/reliability.md), by tick: each a node lost, back, or a
+    policy acting, with the observer's time to detect it and to recover."""
+    ordered = sorted(faults, key=lambda f: (f["tick"], f["node"], f["observer"]))
+    return [{name: f[name] for name in FAULT_FIELDS} for f in ordered]
 
 
 def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> dict[str, Any]:

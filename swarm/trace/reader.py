@@ -39,6 +39,7 @@ from swarm.wire.keys import Keys, topic_kind
 from swarm.wire.messages import (
     SCHEMA_VERSION,
     Command,
+    Fault,
     Obstacles,
     ProtocolError,
     Rk,
@@ -92,6 +93,9 @@ class RunData:
     # member -> reason -> key -> messages that node rejected, from the tallies in the trace
     rejected: dict[str, dict[str, dict[str, int]]] = field(default_factory=dict)
     truncated: bool = False  # the file ends before its footer: read up to its last whole record
+    # the fault events (docs/reliability.md), in file order: node, kind, tick, observer,
+    # detected_after_s, recovered_after_s
+    faults: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def n_ticks(self) -> int:
@@ -171,6 +175,7 @@ class _Columns:
         self.duplicates = 0
         self.rejected: dict[str, dict[str, dict[str, int]]] = {}
         self.truncated = False  # the file ends before its footer
+        self.faults: list[dict[str, Any]] = []
 
     def channel(self, channel: Channel) -> None:
         self.channels[channel.id] = channel
@@ -179,7 +184,8 @@ class _Columns:
         # the metadata is known; a stable topic (/world/state) is the file's own run's.
         run, kind = topic_kind(channel.topic)
         self.run_of[channel.id] = run
-        self.kind_of[channel.id] = kind if kind in self.wanted or kind == "tally" else None
+        kept = kind in self.wanted or kind in ("tally", "fault")
+        self.kind_of[channel.id] = kind if kept else None
         self.values.setdefault(channel.id, {})
 
     def message(self, channel_id: int, payload: bytes) -> None:
@@ -196,6 +202,14 @@ class _Columns:
             if msg.rejected:
                 self.rejected[msg.header.sender] = msg.rejected
             return
+        if isinstance(msg, Fault):
+            h = msg.header
+            self.faults.append({
+                "node": msg.node, "kind": msg.event, "tick": h.tick, "t": h.t,
+                "observer": h.sender, "detected_after_s": msg.detected_after_s,
+                "recovered_after_s": msg.recovered_after_s,
+            })  # fmt: skip
+            return
         column = self.values[channel_id]
         tick = msg.header.tick
         if tick in column:
@@ -205,7 +219,8 @@ class _Columns:
         if kind == "state":
             state = cast(State, msg)
             column[tick] = (
-                state.header.t, state.p, state.v, state.target_p, state.target_v, state.sensed
+                state.header.t, state.p, state.v, state.target_p, state.target_v, state.sensed,
+                state.coordinator,
             )  # fmt: skip
         elif kind == "rk":
             rk = cast(Rk, msg)
@@ -325,6 +340,7 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         for tick, state in states.items():
             if not state[5].size:
                 rks.setdefault(tick, implied)
+    _without_coordinator(rks, states, cols.faults, unsensed(ctrl))
     seen = set(states) | set(rks)
     for kind in ("obstacles", "sensing", "command"):
         for column in by_kind[kind]:
@@ -378,7 +394,30 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         truncated=cols.truncated,
         duplicate_messages=cols.duplicates,
         unused=unused,
+        faults=cols.faults,
     )
+
+
+def _without_coordinator(
+    rks: dict[int, Any], states: dict[int, Any], faults: list[dict[str, Any]], nothing: Any
+) -> None:
+    """The r_k the agents used in the ticks whose state says the coordinator was lost: the
+    last one before the loss, held, and r_0^alpha from the first ``fallback`` of that loss
+    on (docs/reliability.md)."""
+    fallbacks = sorted(f["tick"] for f in faults if f["kind"] == "fallback")
+    implied = (nothing.r_k, nothing.r_alpha, nothing.k_d)
+    held: Any = implied
+    lost_since: int | None = None
+    for tick in sorted(states):
+        if states[tick][6]:
+            lost_since = None
+            if tick in rks:
+                held = rks[tick]
+            continue
+        if lost_since is None:
+            lost_since = tick
+        fell_back = any(lost_since <= f <= tick for f in fallbacks)
+        rks.setdefault(tick, implied if fell_back else held)
 
 
 def _held(values: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:

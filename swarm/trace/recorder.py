@@ -48,6 +48,7 @@ from swarm.wire.messages import (
     DATA_KINDS,
     Command,
     End,
+    Fault,
     Header,
     Obstacles,
     Out,
@@ -58,6 +59,7 @@ from swarm.wire.messages import (
     Tally,
     end_problem,
 )
+from world.dynamics import brake
 
 WIRING = Wiring(
     member=RECORDER,
@@ -77,8 +79,8 @@ MAX_PENDING_TICKS = 256  # lockstep ticks awaiting a message before their summar
 class TickParts:
     """The messages of one lockstep tick that its summary needs, gathered in any order."""
 
-    def __init__(self, n: int) -> None:
-        self.n = n
+    def __init__(self, n: int, mass: float) -> None:
+        self.n, self.mass = n, mass
         self.state: State | None = None
         self.obstacles: Obstacles | None = None
         self.rk: Rk | None = None
@@ -101,7 +103,13 @@ class TickParts:
     def view(self, omit_rk: bool, nothing: Adaptation) -> TickView | None:
         """The tick's :class:`TickView`, or None while a message is still missing."""
         state, obstacles, rk = self.state, self.obstacles, self.rk
-        if state is None or obstacles is None or len(self.u) < self.n:
+        if state is None or obstacles is None:
+            return None
+        if state.lost.size:  # no command comes from a lost robot: the world braked it
+            lost = state.lost.tolist()
+            for i, u in zip(lost, brake(state.v[lost], self.mass), strict=True):
+                self.u[i] = u
+        if len(self.u) < self.n:
             return None
         sensed = state.sensed.tolist()
         if any(i not in self.sensing for i in sensed):
@@ -168,6 +176,9 @@ class Recorder(Logic):
         self.problem: str | None = None
         self.constants = Constants.of(scenario)
         self.parts: dict[int, TickParts] = {}  # lockstep: the ticks whose summary is pending
+        # members lost during the run (a Fault "lost"): their keys skip ticks, and a
+        # restarted one's tally counts only what its new process sent (docs/reliability.md)
+        self.faulted: set[str] = set()
         self.last_u = np.zeros((scenario.n_robots, 2))  # realtime: each robot's latest u
         self.last_sensed = np.zeros(scenario.n_robots, dtype=np.int64)
         self.summaries = 0
@@ -181,6 +192,8 @@ class Recorder(Logic):
         (the right sender and the next tick) is impersonation, for an ACL to stop."""
         last = self.last_tick.get(key, -1)
         every_tick = kind in ("state", "obstacles", "command")
+        if every_tick and self.faulted and self.keys.owner_of(key) in self.faulted:
+            every_tick = False  # a lost robot's commands stop, and resume at its rejoin
         if tick <= last:
             raise Rejected(f"tick {tick} after tick {last}", Reason.STALE)
         if every_tick and tick != last + 1:
@@ -198,6 +211,8 @@ class Recorder(Logic):
             self._check_tick(event.key, message.kind, header.tick)
         self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
         self.writer.flush_if_due()
+        if isinstance(message, Fault) and message.event == "lost":
+            self.faulted.add(message.node)
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:
@@ -222,7 +237,8 @@ class Recorder(Logic):
         tick = message.header.tick
         parts = self.parts.get(tick)
         if parts is None:
-            parts = self.parts[tick] = TickParts(self.config.scenario.n_robots)
+            scenario = self.config.scenario
+            parts = self.parts[tick] = TickParts(scenario.n_robots, scenario.robots.mass)
             if len(self.parts) > MAX_PENDING_TICKS:  # a tick that lost a message: give it up
                 del self.parts[min(self.parts)]
         parts.add(message)
@@ -365,7 +381,8 @@ class Recorder(Logic):
             for key, sent in sorted(tally.counts.items()):
                 if self.keys.kind_of(key) in DATA_KINDS:
                     got = self.writer.counts.get(key, 0)
-                    if got != sent:
+                    restarted = self.keys.owner_of(key) in self.faulted
+                    if got != sent and not (restarted and got > sent):
                         out.append(f"{key}: sent {sent}, recorded {got}")
         return out
 
