@@ -92,6 +92,7 @@ class Node:
     status: int | None = None
     eof: bool = False  # its output is closed
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
+    replaced: bool = False  # it died and the launcher started another in its place
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # --quiet hid
 
     @property
@@ -416,6 +417,8 @@ def main(args: argparse.Namespace) -> int:
     run_id = run_id_from_args(args, loaded)
     if args.speed <= 0:
         raise UserError("--speed must be positive")
+    if args.max_restarts < 0:
+        raise UserError(f"--max-restarts {args.max_restarts}: expected 0 or more")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
     _check_writable(output)
     n = scenario.n_robots
@@ -494,7 +497,10 @@ def main(args: argparse.Namespace) -> int:
         if show_bar:
             tqdm.monitor_interval = 0  # no monitor thread
             launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
-        status = _supervise(launch, stop, args.peer_timeout)
+        restarts = None
+        if args.restart == "on-failure" and args.max_restarts > 0:
+            restarts = Restarts(args.max_restarts, env, agent_args, timeout)
+        status = _supervise(launch, stop, args.peer_timeout, restarts)
     finally:
         launch.end_logs(force=True)
         for node in launch.alive():
@@ -508,7 +514,8 @@ def main(args: argparse.Namespace) -> int:
         if made and secure is not None:
             shutil.rmtree(secure, ignore_errors=True)
     wall = time.monotonic() - started
-    failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
+    failed = [n for n in launch.nodes
+              if n.status not in (0, None) and n.name != "router" and not n.replaced]  # fmt: skip
     for node in failed:
         for line in node.tail:  # what it said last, if --quiet kept it back
             launch.say(f"[{node.name}] {line}")
@@ -536,9 +543,49 @@ def _check_writable(output: Path) -> None:
         output.unlink()
 
 
-def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
+@dataclass
+class Restarts:
+    """``--restart on-failure``: an agent or the coordinator that dies during the run (a
+    non-zero exit or a signal) is started again, as its own process, up to ``limit`` times
+    each; the new one joins the run in progress (docs/reliability.md). An agent that exits
+    0 (it was asked to stop) is not restarted: the world brakes its robot."""
+
+    limit: int
+    env: dict[str, str]
+    agent_args: list[str]
+    coordinator_args: list[str]
+    done: dict[str, int] = field(default_factory=dict)
+
+    def argv(self, name: str) -> list[str] | None:
+        if name == "coordinator":
+            return node_argv("coordinator", *self.coordinator_args)
+        if name.startswith("agent#"):
+            i = name.removeprefix("agent#")  # "{i}": the secure profile's --cert=agent-{i}
+            return node_argv("agent", *(a.replace("{i}", i) for a in self.agent_args))
+        return None
+
+    def restart(self, launch: Launch) -> None:
+        for node in list(launch.nodes):
+            if node.replaced or node.status in (None, EXIT_OK, EXIT_USAGE):
+                continue
+            argv = self.argv(node.name)
+            if argv is None or self.done.get(node.name, 0) >= self.limit:
+                continue
+            node.replaced = True
+            self.done[node.name] = self.done.get(node.name, 0) + 1
+            again = Node(node.name, argv)
+            launch.start(again, self.env)
+            launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status "
+                       f"{node.status}; restarted as pid {again.pid} "
+                       f"({self.done[node.name]} of {self.limit})")  # fmt: skip
+
+
+def _supervise(
+    launch: Launch, stop: list[int], peer_timeout: float, restarts: Restarts | None = None
+) -> int:
     """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
     members = {n.name for n in launch.nodes if n.name != "router"}
+    own_router = bool(launch.alive({"router"}))
     stopping_since: float | None = None
     terminated_since: float | None = None
     failed_early: Node | None = None
@@ -552,6 +599,9 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
         early = launch.started == 0.0
         failed = [n for n in launch.nodes if n.name != "router" and n.status not in (None, 0)
                   and (n.status == EXIT_USAGE or early)]  # fmt: skip
+        running = not (early or world_done or stop or stopping_since is not None)
+        if restarts is not None and running and (launch.alive({"router"}) or not own_router):
+            restarts.restart(launch)
         if failed and failed_early is None and not world_done and stopping_since is None:
             failed_early = failed[0]
             launch.say(f"swarm run: {failed_early.name} exited with status "

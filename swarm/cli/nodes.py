@@ -181,6 +181,15 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
         help="with --secure: the router logs every access the ACL denies (costs throughput)",
     )  # fmt: skip
     add_lowlatency(parser)
+    parser.add_argument(
+        "--restart", choices=("on-failure", "never"), default="on-failure",
+        help="restart an agent or the coordinator that dies during the run (on-failure: a "
+             "non-zero exit or a signal; docs/reliability.md)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--max-restarts", type=int, default=3, metavar="N",
+        help="restarts per node at most (3)",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-analysis", action="store_true", help="skip the analysis summary")
     add_plots(parser, "analyse the trace and write its figures (as swarm analyze --plots) to DIR")
