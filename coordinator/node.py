@@ -88,6 +88,7 @@ class Coordinator(Logic):
         # joining: the newest repulsion of each robot, for the tick it takes up at (the state
         # of that tick may come out of the runtime's backlog after them)
         self.early: dict[int, Repulsion] = {}
+        self.joined_at = 0  # the tick it took up at: older repulsions were the agents' to drop
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         self.realtime = config.mode == "realtime"
@@ -128,6 +129,7 @@ class Coordinator(Logic):
             # take up here: the agents wait for this tick's r_k; what was gathered before
             # belongs to ticks they commanded without it
             self.joining = False
+            self.joined_at = tick
             self._restart_gathering(tick)
             self.state_tick, self.state_sensed = tick, state.sensed
             out: list[Out] = []
@@ -166,6 +168,8 @@ class Coordinator(Logic):
             if message.robot < self.n:  # of a tick before it takes up, or of that one
                 self.early[message.robot] = message
             return []
+        if message.header.tick < self.joined_at and not self.realtime:
+            return []  # queued before it took up, handled after (the runtime's backlog)
         self.started = True
         robot, tick = message.robot, message.header.tick
         if robot >= self.n:
