@@ -81,6 +81,7 @@ class Coordinator(Logic):
         # and drops the repulsions before it (docs/protocol.md)
         self.joining = joining
         self.state_tick = -1  # lockstep: the tick of the last state taken
+        self.state_needs_rk = False  # ... and whether its agents wait for r_k from here
         self.state_sensed = NO_ROBOTS  # ... and who senses in it
         self.dropped: set[int] = set()  # lost in the tick being gathered, before their repulsion
         # agents whose token went but whom no state has listed as lost yet
@@ -131,7 +132,7 @@ class Coordinator(Logic):
             self.joining = False
             self.joined_at = tick
             self._restart_gathering(tick)
-            self.state_tick, self.state_sensed = tick, state.sensed
+            self._take(state)
             out: list[Out] = []
             for message in self.early.values():
                 if message.header.tick == tick:
@@ -139,21 +140,31 @@ class Coordinator(Logic):
                         out += self.on_repulsion(message)
             self.early.clear()
             return out
-        elif tick == self.state_tick:
-            raise Rejected(f"a second state of tick {tick}", Reason.DUPLICATE)
-        elif tick < self.tick or tick < self.state_tick:
-            raise Rejected(f"state of tick {tick} while gathering tick {self.tick}", Reason.STALE)
-        elif tick > self.tick:
-            if self.expected_count is not None or not self.omit_rk:
-                raise Rejected(f"state of tick {tick} while gathering tick {self.tick}",
-                               Reason.FUTURE)  # fmt: skip
-            self.tick = tick  # nobody sensed in the ticks between: no repulsion, no r_k
-        self.state_tick, self.state_sensed = tick, state.sensed
+        self._check_state_tick(tick)
+        if tick > self.tick:  # nobody sensed in the ticks between: no repulsion, no r_k
+            self._restart_gathering(tick)
+        self._take(state)
         if self.unconfirmed:
             self.unconfirmed -= set(state.lost.tolist())  # the world knows: not in sensed
             self.dropped = {i for i in self.unconfirmed if i in state.sensed.tolist()}
             return self._lockstep_rk()
         return []
+
+    def _take(self, state: State) -> None:
+        self.state_tick, self.state_sensed = state.header.tick, state.sensed
+        self.state_needs_rk = state.coordinator and (bool(state.sensed.size) or not self.omit_rk)
+
+    def _check_state_tick(self, tick: int) -> None:
+        """The world publishes every tick, in order, and tick k + 1 only once r_k of tick k
+        is out where its agents wait for it: any other state is stale or ahead of its time."""
+        last = self.state_tick
+        if tick == last:
+            raise Rejected(f"a second state of tick {tick}", Reason.DUPLICATE)
+        if tick < last:
+            raise Rejected(f"state of tick {tick} after tick {last}", Reason.STALE)
+        if tick > last + 1 or (self.state_needs_rk and self.tick <= last):
+            raise Rejected(f"state of tick {tick} while gathering tick {self.tick}",
+                           Reason.FUTURE)  # fmt: skip
 
     def _restart_gathering(self, tick: int) -> None:
         self.tick = tick

@@ -223,3 +223,22 @@ def test_the_coordinator_does_not_wait_for_a_robot_lost_in_its_tick(
     bus.run_until(60)
     assert bus.world.model.tick == 60
     assert not bus.rejected, bus.rejected[:5]
+
+
+def test_the_coordinator_takes_states_only_in_order_and_not_past_an_awaited_r_k() -> None:
+    """The state it now reads must not let a forged one move it: any tick but the next is
+    refused, and so is the next while the r_k the agents wait for is not out."""
+    bus = Bus(1.0)
+    bus.run_until(20)  # the state of tick 20 is out; robots 0-2 sense: r_k is awaited
+    key, state = next((k, m) for k, m in bus.pending if isinstance(m, State))
+    coordinator = bus.coordinator
+    assert coordinator is not None
+    coordinator.on_state(state)  # tick 20, before its repulsions: taken
+    header = state.header
+    for tick, reason in ((19, "stale"), (20, "duplicate"), (21, "future"), (25, "future")):
+        forged = State(type(header)(tick, header.t, header.sender, header.stamp_ns), state.p,
+                       state.v, state.target_p, state.target_v, state.sensed)  # fmt: skip
+        with pytest.raises(Rejected) as info:
+            coordinator.on_state(forged)
+        assert info.value.reason == reason, (tick, info.value)
+    assert key.endswith("world/state")

@@ -215,7 +215,9 @@ class World(Logic):
     # -- node loss: an agent or the coordinator lost, and back (docs/reliability.md)
     def _fault(self, node: str, event: str, detected: float, recovered: float) -> Out:
         header = Header(self.model.tick, self.model.t, WORLD, self.clock())
-        print(f"{node} {event} at tick {self.model.tick}", flush=True)
+        if event == "rejoined":
+            print(f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was "
+                  "lost", flush=True)  # fmt: skip
         return (self.keys.fault(WORLD), Fault(header, node, event, detected, recovered))
 
     def _agent_presence(self, robot: int, alive: bool) -> list[Out]:
