@@ -568,6 +568,11 @@ class Restarts:
         for node in list(launch.nodes):
             if node.replaced or node.status in (None, EXIT_OK, EXIT_USAGE):
                 continue
+            if node.proc is None and launch.zygote_eof:
+                # The zygote died and took its agents along (SIGTERM): the launcher's own
+                # machinery failed, not a robot's process. Not restarted; the world ends
+                # the run once every agent is gone (docs/reliability.md).
+                continue
             argv = self.argv(node.name)
             if argv is None or self.done.get(node.name, 0) >= self.limit:
                 continue
