@@ -1,0 +1,188 @@
+"""Node loss with real processes (issue 14, docs/reliability.md): kill -9 of an agent or of
+the coordinator during a lockstep ``swarm run paper-fig5``. The run goes on to its end, the
+launcher restarts the node (or, with ``--restart never``, does not), and the trace shows the
+fault events, the safe behaviour (the lost robot braked, nobody collided) and the resumed
+control."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from agent.node import RK_HOLD_S
+from swarm.trace.reader import RunData, read_run
+from world.dynamics import BRAKE_RATE_PER_S
+
+pytestmark = pytest.mark.timeout(420)
+
+SWARM = [sys.executable, "-m", "swarm.cli"]
+
+# 120 s of sim time (12,000 ticks): the kill comes with the launcher's first progress line
+# (2 s of wall time in), and a restarted node needs a few wall seconds to import and join,
+# so the run must outlast both on a fast machine too. r_beta = 250 m: robots 0-2 sense an
+# obstacle from the start, so r_k flows every tick and the coordinator is on the path.
+RUN = ["paper-fig5", "--duration", "120", "--set", "controller.r_beta=250.0"]
+# Nobody collided: the paper's robots are points, so the bound is the analysis's own
+# collision radius (docs/trace-format.md), and in any case more than a metre, far below the
+# ~14 m the formation keeps when nothing fails.
+MIN_DISTANCE_M = 1.0
+
+
+def node_pids(output: str) -> dict[str, int]:
+    """The launcher's "N node processes (...): name=pid, ..." line."""
+    match = re.search(r"(\d+) node processes \(.*?\): (.*)", output)
+    assert match, output
+    return {name: int(pid) for name, pid in (i.split("=") for i in match.group(2).split(", "))}
+
+
+def gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    with open(f"/proc/{pid}/stat") as f:  # a zombie still answers; the launcher reaps its own
+        return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+
+
+@dataclass(frozen=True)
+class Killed:
+    status: int
+    output: str
+    analysis: dict[str, Any]
+    run: RunData
+    pids: dict[str, int]
+
+
+def run_and_kill(tmp_path: Path, node: str, *flags: str) -> Killed:
+    trace = tmp_path / "run.mcap"
+    launcher = subprocess.Popen(
+        [*SWARM, "run", *RUN, "-o", str(trace), "--no-analysis", *flags],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        for line in launcher.stderr:  # type: ignore[union-attr]
+            lines.append(line)
+            if line.startswith("progress:"):
+                break
+        pids = node_pids("".join(lines))
+        os.kill(pids[node], signal.SIGKILL)
+        _, rest = launcher.communicate(timeout=360)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait()
+    output = "".join(lines) + rest
+    analyzed = subprocess.run(
+        [*SWARM, "analyze", str(trace), "--json"], capture_output=True, text=True, check=False
+    )
+    assert analyzed.returncode == 0, analyzed.stderr
+    analysis = json.loads(analyzed.stdout)
+    print(f"kill -9 {node}: status {launcher.returncode}, min robot distance "
+          f"{analysis['min_robot_distance']} m, faults:")  # fmt: skip
+    for fault in analysis["faults"]:
+        print(f"  {fault}")
+    return Killed(launcher.returncode, output, analysis, read_run(trace), pids)
+
+
+def faults(killed: Killed, node: str, kind: str) -> list[dict[str, Any]]:
+    return [f for f in killed.analysis["faults"] if f["node"] == node and f["kind"] == kind]
+
+
+def assert_nobody_collided(killed: Killed) -> None:
+    a = killed.analysis
+    assert a["collisions"] == 0, a
+    assert a["min_robot_distance"] > max(MIN_DISTANCE_M, a["collision_radius"] or 0.0), a
+
+
+def assert_completed(killed: Killed) -> None:
+    assert "lockstep run of 12000 ticks" in killed.output, killed.output
+    assert "(incomplete run)" not in killed.output, killed.output
+    assert killed.analysis["ticks"] >= 11_990 and not killed.analysis["truncated"]
+    assert all(gone(pid) for pid in killed.pids.values()), killed.output
+
+
+def assert_braked(run: RunData, robot: int, first: int, last: int) -> None:
+    """Ticks ``first``..``last`` under the brake: v_{k+1} = (1 - c dt) v_k exactly (eq. 1
+    under u = -c m v with a zero-order hold), so its speed fell geometrically."""
+    index = {int(k): i for i, k in enumerate(run.tick)}
+    v = np.array([run.v[index[k], robot] for k in range(first, last + 2)])
+    np.testing.assert_allclose(v[1:], v[:-1] * (1 - BRAKE_RATE_PER_S * run.dt), rtol=1e-9)
+    speed = np.linalg.norm(v, axis=1)
+    assert speed[-1] <= speed[0] * (1 - BRAKE_RATE_PER_S * run.dt) ** (last + 1 - first) + 1e-12
+
+
+def robot_of(killed: Killed, lost: dict[str, Any]) -> int:
+    return int(lost["node"].removeprefix("agent/"))
+
+
+def test_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path) -> None:
+    killed = run_and_kill(tmp_path, "agent#1")
+    assert killed.status == 0, killed.output
+    assert "agent#1 (pid" in killed.output and "restarted as pid" in killed.output
+    (lost,) = [f for f in killed.analysis["faults"] if f["kind"] == "lost"]
+    node = lost["node"]
+    (rejoined,) = faults(killed, node, "rejoined")
+    assert rejoined["tick"] > lost["tick"] and rejoined["recovered_after_s"] > 0
+    assert 0 <= lost["detected_after_s"] < 1.0  # the liveliness token: within a second
+    assert_completed(killed)
+    assert_nobody_collided(killed)
+    robot = robot_of(killed, lost)
+    assert_braked(killed.run, robot, lost["tick"], rejoined["tick"] - 1)
+    run = killed.run
+    assert run.u is not None
+    after = run.tick >= rejoined["tick"]
+    while_lost = (run.tick > lost["tick"]) & (run.tick < rejoined["tick"])
+    assert np.isfinite(run.u[after, robot]).all()  # control resumed, every tick
+    assert np.isnan(run.u[while_lost, robot]).all()  # the world braked it meanwhile
+
+
+def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path) -> None:
+    killed = run_and_kill(tmp_path, "coordinator")
+    assert killed.status == 0, killed.output
+    assert "coordinator (pid" in killed.output and "restarted as pid" in killed.output
+    (lost,) = faults(killed, "coordinator", "lost")
+    (rejoined,) = faults(killed, "coordinator", "rejoined")
+    agents = {f"agent/{i}" for i in range(4)}
+    held = faults(killed, "coordinator", "held")
+    resumed = faults(killed, "coordinator", "resumed")
+    assert {f["observer"] for f in held} == {f["observer"] for f in resumed} == agents
+    assert {f["tick"] for f in resumed} == {rejoined["tick"]}
+    hold_ticks = round(RK_HOLD_S / killed.run.dt)
+    fallback = faults(killed, "coordinator", "fallback")
+    if rejoined["tick"] - lost["tick"] > hold_ticks:  # down longer than the hold
+        assert {f["observer"] for f in fallback} == agents
+        assert all(f["tick"] - h["tick"] == hold_ticks for f, h in zip(
+            sorted(fallback, key=lambda f: f["observer"]),
+            sorted(held, key=lambda f: f["observer"]), strict=True))  # fmt: skip
+    else:
+        assert not fallback
+    assert_completed(killed)
+    assert_nobody_collided(killed)
+    # every tick has the r_k the agents used: held, r_0^alpha, then the restarted one's
+    run = killed.run
+    assert killed.analysis["incomplete_ticks"] <= 1  # the tick of the loss may lack its r_k
+    assert np.isfinite(run.r_k).all() and int(run.tick[-1]) > rejoined["tick"]
+
+
+def test_with_restart_never_a_lost_agent_brakes_and_the_run_completes(tmp_path: Path) -> None:
+    killed = run_and_kill(tmp_path, "agent#2", "--restart", "never")
+    assert killed.status == 1, killed.output  # a node failed, and nothing replaced it
+    assert "restarted as pid" not in killed.output
+    assert "exited with status -9" in killed.output
+    (lost,) = [f for f in killed.analysis["faults"] if f["kind"] == "lost"]
+    assert [f["kind"] for f in killed.analysis["faults"]] == ["lost"]
+    assert_completed(killed)
+    assert_nobody_collided(killed)
+    last = int(killed.run.tick[-1])
+    assert_braked(killed.run, robot_of(killed, lost), lost["tick"], last - 1)
