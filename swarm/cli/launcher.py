@@ -50,6 +50,7 @@ from world.node import PROGRESS_TAG
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
 STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
+RESTART_DELAY_S = 0.5  # a dead node is restarted this long after its exit was seen
 KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
 PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
@@ -555,6 +556,14 @@ class Restarts:
     agent_args: list[str]
     coordinator_args: list[str]
     done: dict[str, int] = field(default_factory=dict)
+    dead_since: dict[int, float] = field(default_factory=dict)  # pid -> when its exit was seen
+
+    def due(self, node: Node, now: float) -> bool:
+        """RESTART_DELAY_S after its exit was seen: a node that left because the router died
+        exits while the router's own exit is still under way, and must not be restarted
+        against no router (it would fail to connect, status 2)."""
+        seen = self.dead_since.setdefault(node.pid, now)
+        return now - seen >= RESTART_DELAY_S
 
     def argv(self, name: str) -> list[str] | None:
         if name == "coordinator":
@@ -564,7 +573,8 @@ class Restarts:
             return node_argv("agent", *(a.replace("{i}", i) for a in self.agent_args))
         return None
 
-    def restart(self, launch: Launch) -> None:
+    def restart(self, launch: Launch, router_alive: Callable[[], bool]) -> None:
+        now = time.monotonic()
         for node in list(launch.nodes):
             if node.replaced or node.status in (None, EXIT_OK, EXIT_USAGE):
                 continue
@@ -575,6 +585,8 @@ class Restarts:
                 continue
             argv = self.argv(node.name)
             if argv is None or self.done.get(node.name, 0) >= self.limit:
+                continue
+            if not self.due(node, now) or not router_alive():
                 continue
             node.replaced = True
             self.done[node.name] = self.done.get(node.name, 0) + 1
@@ -605,8 +617,8 @@ def _supervise(
         failed = [n for n in launch.nodes if n.name != "router" and n.status not in (None, 0)
                   and (n.status == EXIT_USAGE or early)]  # fmt: skip
         running = not (early or world_done or stop or stopping_since is not None)
-        if restarts is not None and running and (launch.alive({"router"}) or not own_router):
-            restarts.restart(launch)
+        if restarts is not None and running:
+            restarts.restart(launch, lambda: not own_router or bool(launch.alive({"router"})))
         if failed and failed_early is None and not world_done and stopping_since is None:
             failed_early = failed[0]
             launch.say(f"swarm run: {failed_early.name} exited with status "
