@@ -230,10 +230,9 @@ class Agent(Logic):
                 raise Rejected(f"a state of {state.p.shape[0]} robots in a run of {self.n}",
                                Reason.INCONSISTENT)  # fmt: skip
             if self.started and not self.realtime:  # the world gave up on it: start over
+                self._lockstep_tick(state.header.tick, "state")  # the real next state only
                 self.started, self.joining = False, True
             return []  # the world brakes this robot; it waits for a state that names it
-        if not state.coordinator:
-            self.hold.lost_notice = False  # the world knows: from here on its flag rules
         if not self.realtime and state.header.tick < self.joined_at:
             return []  # queued before it took up, handled after (the runtime's backlog)
         if self.joining and not self.started and not self.realtime:
@@ -243,6 +242,9 @@ class Agent(Logic):
             if self.sensing is not None and self.sensing.header.tick != tick:
                 self.sensing = None  # kept while it waited: only this tick's counts
             self.joining = False
+        self._check_state(state)
+        if not state.coordinator:
+            self.hold.lost_notice = False  # the world knows: from here on its flag rules
         if self.realtime and _older(state, self.state):
             return []  # jitter released an older state after a newer one: keep the newer
         self.state = state

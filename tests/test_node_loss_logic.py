@@ -242,3 +242,21 @@ def test_the_coordinator_takes_states_only_in_order_and_not_past_an_awaited_r_k(
             coordinator.on_state(forged)
         assert info.value.reason == reason, (tick, info.value)
     assert key.endswith("world/state")
+
+
+def test_an_agent_refuses_a_state_ahead_even_one_that_says_it_is_lost() -> None:
+    bus = Bus(1.0)
+    bus.run_until(20)
+    _, state = next((k, m) for k, m in bus.pending if isinstance(m, State))
+    agent = bus.agents[3]
+    header = state.header
+    ahead = type(header)(header.tick + 5, header.t, header.sender, header.stamp_ns)
+    for lost in (np.zeros(0, dtype=np.int64), np.array([3])):
+        forged = State(ahead, state.p, state.v, state.target_p, state.target_v, state.sensed,
+                       lost)  # fmt: skip
+        with pytest.raises(Rejected) as info:
+            agent.on_state(forged)
+        assert info.value.reason == "future"
+        assert agent.started and not agent.joining
+    bus.run_until(40)
+    assert bus.world.model.tick == 40 and not bus.rejected
