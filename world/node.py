@@ -268,6 +268,7 @@ class World(Logic):
             out.append(self._fault(name, "rejoined", 0.0, now - self.lost_at.get(name, now)))
             self.heard[robot] = now
             self.last_command[robot] = now
+            self.u[robot] = 0.0  # realtime holds u: not its first life's last command
         self.rejoining.clear()
         if self.coordinator_back:
             self.coordinator_lost = self.coordinator_back = False
