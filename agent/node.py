@@ -327,12 +327,16 @@ class Agent(Logic):
     def _t(self) -> float:
         return 0.0 if self.state is None else self.state.header.t
 
-    def _held_adaptation(self, now: float) -> tuple[Adaptation, list[Out]]:
-        """The r_k to use without the coordinator at ``now`` (sim or monotonic seconds)."""
+    def _held_adaptation(
+        self, now: float, since: float | None = None
+    ) -> tuple[Adaptation, list[Out]]:
+        """The r_k to use without the coordinator at ``now`` (sim or monotonic seconds), for
+        a hold that starts now, or at ``since`` (realtime: when the last r_k came)."""
         hold, out = self.hold, []
         wall = time.monotonic()
         if hold.held_since_t is None:
-            hold.held_since_t, hold.held_since_wall = now, wall
+            hold.held_since_t = now if since is None else since
+            hold.held_since_wall = wall
             out.append(self._fault_event("held", wall - self.rk_at if self.rk_at else 0.0, 0.0))
         if self.rk is None or now - hold.held_since_t >= RK_HOLD_S:
             if not hold.fallen_back:
@@ -420,8 +424,8 @@ class Agent(Logic):
         adaptation = self.unsensed if rk is None else self._adaptation(rk)
         events: list[Out] = []
         if rk is not None and (self.hold.lost_notice or now - self.rk_at > RK_HOLD_S):
-            adaptation, events = self._held_adaptation(now if self.hold.lost_notice else
-                                                       self.rk_at)  # fmt: skip
+            since = None if self.hold.lost_notice else self.rk_at
+            adaptation, events = self._held_adaptation(now, since)
         u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [

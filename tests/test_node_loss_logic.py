@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from agent.node import RK_HOLD_S, Agent
+from coordinator.adaptation import balance_gain, interaction_range
 from coordinator.node import Coordinator
 from swarm.config.run import RunConfig
 from swarm.config.scenario import load_scenario
@@ -260,3 +261,39 @@ def test_an_agent_refuses_a_state_ahead_even_one_that_says_it_is_lost() -> None:
         assert agent.started and not agent.joining
     bus.run_until(40)
     assert bus.world.model.tick == 40 and not bus.rejected
+
+
+def test_realtime_the_world_brakes_a_lost_robot_and_an_agent_falls_back_on_a_stale_r_k() -> None:
+    loaded = load_scenario("paper-fig5", OVERRIDES, duration=1.0)
+    config = RunConfig(loaded, "realtime", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("loss-rt")
+    world = World(keys, config, Counter())
+    world.slots.claimed.update(range(4))
+    world.start(time.monotonic())
+    world.u[:] = 1.0  # every robot's held command
+    out = world.on_presence(Presence(agent_name(2), False))
+    assert [m.event for _, m in out if isinstance(m, Fault)] == ["lost"]
+    v = world.model.v[2].copy()
+    states = [m for _, m in world.on_timer(time.monotonic()) if isinstance(m, State)]
+    dt = config.scenario.sim.dt
+    assert np.array_equal(world.model.v[2], v * (1 - BRAKE_RATE_PER_S * dt))  # not u = 1
+    assert states[0].lost.tolist() == [2]
+    world.on_presence(Presence(agent_name(2), True))
+    states = [m for _, m in world.on_timer(time.monotonic()) if isinstance(m, State)]
+    assert not states[0].lost.size and not world.u[2].any()  # back, from a zero command
+
+    agent = Agent(3, keys, config, Counter())  # robot 3 senses nothing: no sensing to wait for
+    state = states[0]
+    agent.on_state(state)
+    r_k = agent.unsensed.r_k * 0.9
+    rk = Rk(type(state.header)(state.header.tick, state.header.t, COORDINATOR, 1), r_k,
+            interaction_range(r_k, agent.ctrl), balance_gain(r_k, agent.ctrl))  # fmt: skip
+    agent.on_rk(rk)
+    now = time.monotonic()
+    fresh = agent.on_timer(now)
+    assert [m.kind for _, m in fresh] == ["repulsion", "command"]  # on the r_k it has
+    events = [m.event for _, m in agent.on_timer(now + RK_HOLD_S + 0.1) if isinstance(m, Fault)]
+    assert events == ["held", "fallback"]  # older than RK_HOLD_S wall seconds: r_0^alpha
+    later = agent.on_rk(Rk(type(rk.header)(rk.header.tick + 1, rk.header.t, COORDINATOR, 2),
+                           rk.r_k, rk.r_alpha, rk.k_d))  # fmt: skip
+    assert [m.event for _, m in later if isinstance(m, Fault)] == ["resumed"]
