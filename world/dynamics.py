@@ -25,7 +25,15 @@ def integrate(
     raise ValueError(f"unknown integrator {integrator!r}")
 
 
-def braking(v: np.ndarray, mass: float, brake_time: float) -> np.ndarray:
-    """u = -c v with c = m / brake_time: under eq. 1 the speed decays as exp(-t / brake_time),
-    so a robot comes to rest where it is, without a target or a neighbour to steer by."""
-    return (-mass / brake_time) * v
+# The safe policy of a robot nobody commands (docs/model.md, docs/reliability.md): the world,
+# which owns the physics, brakes a robot whose agent is lost (or, in realtime, whose commands
+# stopped arriving) with u = -c m v, i.e. dv/dt = -c v: its speed decays as e^{-c t} (halved
+# in 0.69 s at c = 1/s) and it comes to rest in place, where the others keep it as a
+# neighbour (eq. 9). |u| = c m |v| stays inside the controller's own range (|u| <= 28.3 N
+# measured over the built-in scenarios, |v| <= 4.9 m/s: <= 4.9 m N).
+BRAKE_RATE_PER_S = 1.0
+
+
+def braking(v: np.ndarray, mass: float) -> np.ndarray:
+    """The braking command u = -c m v of robots with velocities ``v`` (c: BRAKE_RATE_PER_S)."""
+    return (-BRAKE_RATE_PER_S * mass) * v

@@ -119,6 +119,8 @@ class Analysis:
     invalid_messages: int
     rejected: Rejected
     truncated: bool
+    # Each node lost, back, or a fault policy acting (fault_events; docs/reliability.md).
+    faults: tuple[dict[str, Any], ...]
     # A new metric is a field here (last, so the JSON's order is kept), a value in analyze().
 
     def to_json(self) -> dict[str, Any]:
@@ -346,11 +348,22 @@ def analyze(run: RunData | str | Path) -> Analysis:
         invalid_messages=run.invalid_messages,
         rejected=rejected_counts(run.rejected),
         truncated=run.truncated,
+        faults=fault_events(run.faults),
     )
 
 
 def _spans(runs: list[list[float]]) -> tuple[Span, ...]:
     return tuple((round(a, OPT_DIGITS), round(b, OPT_DIGITS)) for a, b in runs)
+
+
+FAULT_FIELDS = ("node", "kind", "tick", "t", "observer", "detected_after_s", "recovered_after_s")
+
+
+def fault_events(faults: list[dict[str, Any]]) -> tuple[dict[str, Any], ...]:
+    """The trace's fault events (docs/reliability.md), by tick: each a node lost, back, or a
+    policy acting, with the observer's time to detect it and to recover."""
+    ordered = sorted(faults, key=lambda f: (f["tick"], f["node"], f["observer"]))
+    return tuple({name: f[name] for name in FAULT_FIELDS} for f in ordered)
 
 
 def rejected_counts(by_node: dict[str, dict[str, dict[str, int]]]) -> Rejected:

@@ -78,7 +78,7 @@ ZENOH_RUNTIME = (
 # The router keeps Zenoh's own rx/tx pools: with everything handed to one app thread, a
 # forwarded BLOCK message waiting for room in a link's tx queue (full with the fragments of a
 # 1-10 MB put) blocked the one thread that drains that queue, and the run wedged until Zenoh
-# closed the link (issue 14; tests/test_hostile.py). Two app workers as well.
+# closed the link (issue 14; tests/system/test_hostile.py). Two app workers as well.
 ROUTER_ZENOH_RUNTIME = "(app: (worker_threads: 2))"
 
 
