@@ -164,6 +164,9 @@ class World(Logic):
         self.failure: str | None = None
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
+        # (tick it left at, tick a recorder joined again at or None): the trace's holes
+        self.trace_gaps: list[tuple[int, int | None]] = []
+        self.recorder_absent_at_end = False  # nobody to confirm the end: it is not waited for
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -171,19 +174,43 @@ class World(Logic):
 
     def on_presence(self, presence: Presence) -> list[Out]:
         self.slots.on_presence(presence, self.started)
-        if self.ended is not None and presence.member == RECORDER and not presence.alive:
-            # Its tally and the loss of its token reach us on different subscriptions, so the
-            # token may vanish first: the tally gets RECORDER_GRACE_S before it counts as missing.
-            self._recorder_gone_at = time.monotonic()
-            return []
         member = presence.member
-        needed = member.startswith("agent/") or member in (COORDINATOR, RECORDER)
+        if member == RECORDER:
+            return self._recorder_presence(presence)
+        needed = member.startswith("agent/") or member == COORDINATOR
         if self.started and not presence.alive and self.ended is None and needed:
-            out = self.end(False, f"{member} left the run at tick {self.model.tick}")
-            if member == RECORDER:  # no tally will come: stop waiting after the grace
-                self._recorder_gone_at = time.monotonic()
-            return out
+            return self.end(False, f"{member} left the run at tick {self.model.tick}")
         return []
+
+    def _recorder_presence(self, presence: Presence) -> list[Out]:
+        """The recorder only observes: the run goes on without it, and its absence is a gap
+        in the trace (``trace_gaps``). A recorder that joins during the run records from
+        there on, into a file of its own (docs/reliability.md, "Recorder")."""
+        if not self.started:
+            return []  # before the first tick the start barrier waits for it
+        tick = self.model.tick
+        if self.ended is not None:
+            if not presence.alive:
+                # Its tally and the loss of its token reach us on different subscriptions, so
+                # the token may vanish first: the tally gets RECORDER_GRACE_S before it is missed.
+                self._recorder_gone_at = time.monotonic()
+            return []
+        if not presence.alive:
+            self.trace_gaps.append((tick, None))
+        elif self.trace_gaps and self.trace_gaps[-1][1] is None:
+            self.trace_gaps[-1] = (self.trace_gaps[-1][0], tick)
+        return []
+
+    def trace_gap(self) -> str | None:
+        """What the trace misses because the recorder was gone, in words; None: nothing."""
+        if not self.trace_gaps:
+            return None
+        parts = [
+            f"the recorder left at tick {left}"
+            + (" and none was back by the end" if back is None else f", one joined at tick {back}")
+            for left, back in self.trace_gaps
+        ]
+        return "; ".join(parts)
 
     def on_request(self, request: Request) -> dict[str, Any] | str:
         if request.key == self.keys.config():
@@ -289,7 +316,8 @@ class World(Logic):
         tally = Tally(header, dict(self.counts))
         self.ended = End(header, self.published, reason, ok)
         self._ended_at = time.monotonic()
-        if not self.config.recorder:
+        self.recorder_absent_at_end = self.config.recorder and RECORDER not in self.slots.alive
+        if not self.config.recorder or self.recorder_absent_at_end:
             self.finished = True
         return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
 
@@ -354,7 +382,11 @@ class RecorderConfirmation(Logic):
         super().__init__()
         self.world = world
         self.until = time.monotonic() + min(world.config.peer_timeout, 5.0)
-        self.finished = not world.config.recorder or world.recorder_tally is not None
+        self.finished = (
+            not world.config.recorder
+            or world.recorder_tally is not None
+            or world.recorder_absent_at_end
+        )
 
     def handlers(self) -> dict[str, Handler]:
         # Of the world's inputs only the tally counts now; the commands and repulsions still

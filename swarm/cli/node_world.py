@@ -17,7 +17,7 @@ from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import Interrupted, drive, limit_to, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.keys import Keys
-from swarm.wire.members import RECORDER, WORLD
+from swarm.wire.members import WORLD
 from swarm.wire.messages import DATA_KINDS, Command, Out
 from world.node import PROGRESS_TAG, WIRING, RecorderConfirmation, StartBarrier, World
 
@@ -79,13 +79,13 @@ def run_world(
         print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
-    if config.recorder and world.recorder_tally is None:
-        if world.failure is not None and world.failure.startswith(RECORDER):
-            log(WORLD, f"error: {world.failure}; the trace ends there")
-        else:
-            log(WORLD, "error: the recorder left without confirming the end of the run")
+    gap = world.trace_gap()
+    if gap is not None:  # the run itself is whole; its trace is not
+        log(WORLD, f"warning: the trace has a gap: {gap}")
+    if config.recorder and world.recorder_tally is None and not world.recorder_absent_at_end:
+        log(WORLD, "error: the recorder left without confirming the end of the run")
         return EXIT_FAILED
-    if world.recorder_tally is not None:
+    if world.recorder_tally is not None and gap is None:  # a later recorder counts from its join
         missing = _unrecorded(rt.keys, world.counts, world.recorder_tally.counts)
         if missing:
             log(WORLD, f"the recorder is missing world messages: {missing}")
