@@ -54,6 +54,7 @@ def run_recorder(
     start_timeout: float,
     log_stdin: bool = False,
     live: LiveView | None = None,
+    part: int | None = None,
 ) -> int:
     subscribe(rt, WIRING, None)
     rt.watch_members()
@@ -66,7 +67,7 @@ def run_recorder(
         raise UserError(f"{path}: {exc.strerror or exc}") from None
     with writer:
         logs = read_lines(sys.stdin.fileno()) if log_stdin else None
-        recorder = Recorder(rt.keys, config, writer, logs=logs)
+        recorder = Recorder(rt.keys, config, writer, logs=logs, part=part)
         rt.announce()
         started = f"recording run {rt.keys.run} to {path}"
         log(RECORDER, started)
@@ -99,6 +100,9 @@ def run_recorder(
     note = "" if complete else " (incomplete run)"
     if stopped and end is not None:
         note = f" (stopped at tick {end.ticks})"
+    if recorder.continuation is not None:  # what it holds is the run from where it joined
+        joined_part, joined_tick = recorder.continuation
+        note += f" (part {joined_part} of the run, from tick {joined_tick})"
     log(RECORDER, f"trace: {path}{note}")
     return EXIT_OK if complete or stopped else EXIT_FAILED
 
@@ -112,6 +116,8 @@ def main(args: argparse.Namespace) -> int:
     )
     keys = run_from_args(args, env)
     output = Path(args.output) if args.output else None
+    if args.part is not None and args.part < 2:
+        raise UserError("--part: 2 or more (part 1 is the file of a recorder that saw the start)")
     # The viewer's server is up before the recorder joins, so before the run's first tick.
     live = LiveView(*live_address(args.live), name=f"swarm {keys.run}") if args.live else None
     try:
@@ -120,7 +126,9 @@ def main(args: argparse.Namespace) -> int:
         with Runtime(net, keys, RECORDER) as rt:
             return node_main(
                 RECORDER,
-                lambda: run_recorder(rt, output, args.start_timeout, args.log_stdin, live),
+                lambda: run_recorder(
+                    rt, output, args.start_timeout, args.log_stdin, live, args.part
+                ),
             )
     finally:
         if live is not None:

@@ -137,6 +137,13 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="write the node log lines read on stdin (NS NODE TEXT, from swarm run) to /log",
     )
+    parser.add_argument(
+        "--part",
+        type=int,
+        metavar="N",
+        help="the part number of this file if it joins a run under way (default 2; swarm run "
+        "sets it when it restarts a recorder)",
+    )
     add_live_argument(parser)
     add_net_arguments(parser)
     add_start_timeout(parser)

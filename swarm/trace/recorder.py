@@ -38,7 +38,7 @@ from swarm.trace.plottable import (
     tick_summary,
 )
 from swarm.trace.scene import scene_update
-from swarm.trace.writer import TraceWriter, sim_ns
+from swarm.trace.writer import PART_METADATA_NAME, TraceWriter, sim_ns
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Input, Key, Output, Wiring
@@ -121,6 +121,7 @@ class TickParts:
                         r_k, r_alpha, k_d)  # fmt: skip
 
 
+EVERY_TICK_KINDS = ("state", "obstacles", "command")  # sent once every tick, lockstep
 MAX_TICKED_KEYS = 65536  # keys of a run: 6N + 8 at most, and the runtime's own cap on routes
 TALLY_GRACE_S = 2.0  # wall seconds a departed member's tally may still take to arrive
 
@@ -135,10 +136,17 @@ class Recorder(Logic):
         writer: TraceWriter,
         clock: Callable[[], int] = time.time_ns,
         logs: queue.SimpleQueue[str | None] | None = None,
+        part: int | None = None,
     ) -> None:
         """``logs``: the nodes' log lines (``"<wall ns> <node> <text>"``, forwarded by the
-        launcher; None at their end), written to the ``/log`` channel as they come."""
+        launcher; None at their end), written to the ``/log`` channel as they come.
+        ``part``: the part number this file is if it joins the run under way (2 if None)."""
         super().__init__()
+        self.part = part
+        self.first_seen = False  # a data message has been recorded
+        # (part, tick of the first message) once it turned out to join a run under way
+        self.continuation: tuple[int, int] | None = None
+        self.first_tick: dict[str, int] = {}  # a continuation: the first tick recorded per key
         self.logs = logs
         self.logs_ended = logs is None
         self.last_t = 0.0  # the latest sim time seen: where a log line goes on the sim timeline
@@ -179,8 +187,15 @@ class Recorder(Logic):
         ordered (a congested link delays the state behind an agent's command), so each key
         is judged on its own. A message that fits is recorded; a forged one that fits too
         (the right sender and the next tick) is impersonation, for an ACL to stop."""
-        last = self.last_tick.get(key, -1)
-        every_tick = kind in ("state", "obstacles", "command")
+        last = self.last_tick.get(key)
+        if last is None:
+            if self.continuation is not None:  # it joined under way: any tick starts a key
+                if len(self.first_tick) < MAX_TICKED_KEYS:
+                    self.first_tick[key] = tick
+                last = tick - 1
+            else:
+                last = -1
+        every_tick = kind in EVERY_TICK_KINDS
         if tick <= last:
             raise Rejected(f"tick {tick} after tick {last}", Reason.STALE)
         if every_tick and tick != last + 1:
@@ -188,12 +203,29 @@ class Recorder(Logic):
         if len(self.last_tick) < MAX_TICKED_KEYS or key in self.last_tick:
             self.last_tick[key] = tick
 
+    def _first_data(self, tick: int) -> None:
+        """The first data message tells whether this recorder saw the run start: a tick past
+        0 means it joined a run under way (restarted, or started by hand), and its file is a
+        later part of the run's trace, marked so in a ``swarm.part`` metadata record."""
+        self.first_seen = True
+        if tick == 0:
+            return
+        part = 2 if self.part is None else self.part
+        self.continuation = (part, tick)
+        self.writer.add_metadata(
+            PART_METADATA_NAME,
+            {"run_id": self.keys.run, "part": str(part), "first_tick": str(tick),
+             "continuation": "true"},
+        )  # fmt: skip
+
     def on_data(self, event: Inbound) -> list[Out]:
         message = event.message
         header = message.header
         self.last_t = max(self.last_t, header.t)
         log_ns = sim_ns(header.t) if self.lockstep else event.recv_ns
         self.drain_logs()
+        if not self.first_seen and message.kind in DATA_KINDS:
+            self._first_data(header.tick)
         if self.lockstep and message.kind in DATA_KINDS:
             self._check_tick(event.key, message.kind, header.tick)
         self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
@@ -365,9 +397,21 @@ class Recorder(Logic):
             for key, sent in sorted(tally.counts.items()):
                 if self.keys.kind_of(key) in DATA_KINDS:
                     got = self.writer.counts.get(key, 0)
-                    if got != sent:
+                    expected = self._expected(key, sent)
+                    if expected is not None and got != expected:
                         out.append(f"{key}: sent {sent}, recorded {got}")
         return out
+
+    def _expected(self, key: str, sent: int) -> int | None:
+        """How many of ``sent`` messages on ``key`` this recorder should hold: all of them,
+        or, joined under way, the sent-every-tick ones from the key's first tick it recorded
+        (lockstep); the others cannot be told (None)."""
+        if self.continuation is None:
+            return sent
+        first = self.first_tick.get(key)
+        if self.lockstep and first is not None and self.keys.kind_of(key) in EVERY_TICK_KINDS:
+            return sent - first
+        return None
 
     def _check(self) -> list[Out]:
         if self.finished or self.end is None or self.shortfall():

@@ -39,6 +39,8 @@ from swarm.wire.keys import Keys
 from swarm.wire.messages import SCHEMA_VERSION, Message, encode
 
 METADATA_NAME = "swarm.run"
+# A later part of a run's trace (a recorder that joined the run under way): docs/trace-format.md
+PART_METADATA_NAME = "swarm.part"
 MESSAGE_ENCODING = "msgpack"
 SCENE_SCHEMA_NAME = "foxglove.SceneUpdate"
 FLUSH_PERIOD_S = 1.0  # the recorder writes its chunk out at least this often (docs/reliability.md)
@@ -200,6 +202,10 @@ class TraceWriter:
         )
         if self.live is not None:
             self.live.publish(topic, data, log_ns)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record now (the run's own ``swarm.run`` is written at the start)."""
+        self._writer.add_metadata(name, data)
 
     def flush_if_due(self, period_s: float = FLUSH_PERIOD_S) -> None:
         """End the chunk in progress and write it out if ``period_s`` has passed since the
