@@ -56,7 +56,6 @@ def run_recorder(
     live: LiveView | None = None,
     part: int | None = None,
 ) -> int:
-    subscribe(rt, WIRING, None)
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
     path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
@@ -68,6 +67,9 @@ def run_recorder(
     with writer:
         logs = read_lines(sys.stdin.fileno()) if log_stdin else None
         recorder = Recorder(rt.keys, config, writer, logs=logs, part=part)
+        # Subscribed only now, just before its token goes out (the world starts on it): in a
+        # run under way, what arrived meanwhile would wait and come after newer messages.
+        subscribe(rt, WIRING, None)
         rt.announce()
         started = f"recording run {rt.keys.run} to {path}"
         log(RECORDER, started)

@@ -121,6 +121,7 @@ class TickParts:
                         r_k, r_alpha, k_d)  # fmt: skip
 
 
+JOIN_SETTLE_S = 1.0  # wall s a joining recorder takes messages of a key in any order
 EVERY_TICK_KINDS = ("state", "obstacles", "command")  # sent once every tick, lockstep
 MAX_TICKED_KEYS = 65536  # keys of a run: 6N + 8 at most, and the runtime's own cap on routes
 TALLY_GRACE_S = 2.0  # wall seconds a departed member's tally may still take to arrive
@@ -147,6 +148,7 @@ class Recorder(Logic):
         # (part, tick of the first message) once it turned out to join a run under way
         self.continuation: tuple[int, int] | None = None
         self.first_tick: dict[str, int] = {}  # a continuation: the first tick recorded per key
+        self.settled_at = 0.0  # a continuation: when its keys' order is checked again
         self.logs = logs
         self.logs_ended = logs is None
         self.last_t = 0.0  # the latest sim time seen: where a log line goes on the sim timeline
@@ -188,6 +190,9 @@ class Recorder(Logic):
         is judged on its own. A message that fits is recorded; a forged one that fits too
         (the right sender and the next tick) is impersonation, for an ACL to stop."""
         last = self.last_tick.get(key)
+        if self.continuation is not None and time.monotonic() < self.settled_at:
+            self._joining_tick(key, tick, last)
+            return
         if last is None:
             if self.continuation is not None:  # it joined under way: any tick starts a key
                 if len(self.first_tick) < MAX_TICKED_KEYS:
@@ -203,6 +208,15 @@ class Recorder(Logic):
         if len(self.last_tick) < MAX_TICKED_KEYS or key in self.last_tick:
             self.last_tick[key] = tick
 
+    def _joining_tick(self, key: str, tick: int, last: int | None) -> None:
+        """A recorder that joins under way gets, for a moment, the messages that waited
+        while it started after newer ones that came straight in: for JOIN_SETTLE_S each key
+        keeps the ticks it gets in any order (the reader aligns by tick), from the lowest."""
+        if len(self.last_tick) >= MAX_TICKED_KEYS and key not in self.last_tick:
+            return
+        self.last_tick[key] = tick if last is None else max(last, tick)
+        self.first_tick[key] = min(self.first_tick.get(key, tick), tick)
+
     def _first_data(self, tick: int) -> None:
         """The first data message tells whether this recorder saw the run start: a tick past
         0 means it joined a run under way (restarted, or started by hand), and its file is a
@@ -212,6 +226,7 @@ class Recorder(Logic):
             return
         part = 2 if self.part is None else self.part
         self.continuation = (part, tick)
+        self.settled_at = time.monotonic() + JOIN_SETTLE_S
         self.writer.add_metadata(
             PART_METADATA_NAME,
             {"run_id": self.keys.run, "part": str(part), "first_tick": str(tick),
