@@ -51,6 +51,7 @@ from world.node import PROGRESS_TAG
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
 STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
 KILL_GRACE_S = 5.0  # after SIGTERM, how long before SIGKILL
+RECORDER_RESTARTS = 3  # a recorder that died during the run is started again this often
 PR_SET_PDEATHSIG = 1
 ROUTER_READY_LINE = "router listening on"
 ALLOWED = " is authorized to "  # the ACL's TRACE line of an allowed message (docs/security.md)
@@ -93,6 +94,7 @@ class Node:
     eof: bool = False  # its output is closed
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # --quiet hid
+    replaced: bool = False  # another process took its place (a restarted recorder)
 
     @property
     def pid(self) -> int:
@@ -478,8 +480,11 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("world", node_argv(*world_args)), env)
         launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
         live = [f"--live={args.live}"] if args.live else []
-        recorder = node_argv("record", f"--output={output}", "--log-stdin", *live, *timeout)
+        recorder_args = ["--log-stdin", *live, *timeout]
+        recorder = node_argv("record", f"--output={output}", *recorder_args)
         launch.start(Node("recorder", recorder), env, log_sink=True)
+        restarts = 0 if getattr(args, "restart", None) == "never" else RECORDER_RESTARTS
+        parts = RecorderParts(output, recorder_args, env, restarts)
         launch.start_agents(n, agent_args, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.info(
@@ -494,7 +499,7 @@ def main(args: argparse.Namespace) -> int:
         if show_bar:
             tqdm.monitor_interval = 0  # no monitor thread
             launch.bar = tqdm(total=scenario.n_ticks, unit="tick", unit_scale=True)
-        status = _supervise(launch, stop, args.peer_timeout)
+        status = _supervise(launch, stop, args.peer_timeout, parts)
     finally:
         launch.end_logs(force=True)
         for node in launch.alive():
@@ -508,15 +513,17 @@ def main(args: argparse.Namespace) -> int:
         if made and secure is not None:
             shutil.rmtree(secure, ignore_errors=True)
     wall = time.monotonic() - started
-    failed = [n for n in launch.nodes if n.status not in (0, None) and n.name != "router"]
+    failed = [n for n in launch.nodes
+              if n.status not in (0, None) and n.name != "router" and not n.replaced]  # fmt: skip
     for node in failed:
         for line in node.tail:  # what it said last, if --quiet kept it back
             launch.say(f"[{node.name}] {line}")
         launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
     if output.exists():
-        launch.info(f"swarm run: trace {output} ({wall:.1f} s wall)")
+        traces = [output, *(p for p in parts.written if p.exists())]
+        launch.info(f"swarm run: trace {', '.join(map(str, traces))} ({wall:.1f} s wall)")
         if not stop and (args.plots or not (args.no_analysis or args.quiet)):
-            _analysis(output, args, launch)
+            _analysis(traces, args, launch)
     if stop:
         return EXIT_INTERRUPTED
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
@@ -536,7 +543,50 @@ def _check_writable(output: Path) -> None:
         output.unlink()
 
 
-def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
+@dataclass
+class RecorderParts:
+    """A recorder that dies during the run is started again, up to ``restarts`` times; the
+    run goes on meanwhile (the world does not wait for an observer). Restart k writes
+    ``<trace>.part<k+1>.mcap``, which ``swarm analyze TRACE PART2 ...`` joins."""
+
+    output: Path
+    argv: list[str]  # swarm record's flags but --output and --part
+    env: dict[str, str]
+    restarts: int
+    written: list[Path] = field(default_factory=list)  # the later parts, in order
+    handled: set[int] = field(default_factory=set)  # pids of the recorders seen dead
+
+    def next_path(self) -> Path:
+        return self.output.with_name(f"{self.output.stem}.part{len(self.written) + 2}.mcap")
+
+
+def _restart_recorder(launch: Launch, parts: RecorderParts) -> None:
+    """Start a recorder again if the one of the run died (not on bad input: status 2 stops
+    the run) while the world is still running and the run is not being stopped."""
+    dead = [n for n in launch.nodes if n.name == "recorder" and n.pid not in parts.handled
+            and n.status not in (None, 0, EXIT_USAGE)]  # fmt: skip
+    if not dead or not launch.alive({"world"}):
+        return
+    old = dead[0]
+    parts.handled.add(old.pid)
+    if len(parts.written) >= parts.restarts:
+        launch.say(f"swarm run: the recorder exited with status {old.status}; not restarted "
+                   f"({parts.restarts} restarts at most): the trace ends there")  # fmt: skip
+        return
+    old.replaced = True  # its exit is not the run's failure: the new part takes over
+    path = parts.next_path()
+    part = len(parts.written) + 2
+    parts.written.append(path)
+    argv = node_argv("record", f"--output={path}", f"--part={part}", *parts.argv)
+    launch.start(Node("recorder", argv), parts.env, log_sink=True)
+    launch.say(f"swarm run: the recorder exited with status {old.status} at tick "
+               f"{launch.last_tick}; restarted it (pid {launch.nodes[-1].pid}), part {part}: "
+               f"{path}")  # fmt: skip
+
+
+def _supervise(
+    launch: Launch, stop: list[int], peer_timeout: float, parts: RecorderParts | None = None
+) -> int:
     """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
     members = {n.name for n in launch.nodes if n.name != "router"}
     stopping_since: float | None = None
@@ -558,6 +608,8 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
                        f"{failed_early.status}; stopping the run")  # fmt: skip
             stopping_since = now
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
+        if parts is not None and stopping_since is None and not stop and launch.started:
+            _restart_recorder(launch, parts)
         if stop and stopping_since is None:
             stopping_since = now
             launch.say("swarm run: stopping the run")
@@ -596,11 +648,11 @@ def _supervise(launch: Launch, stop: list[int], peer_timeout: float) -> int:
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
 
-def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
+def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> None:
     """The summary (unless --no-analysis or --quiet) and, with --plots, the figures: one
-    reading of the trace for both."""
+    reading of the trace (and its later parts) for both."""
     try:
-        run = read_run(trace, commands=False)
+        run = read_run(*traces, commands=False)
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
             gaps = gaps_line(run)
