@@ -6,31 +6,35 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.config.errors import UserError
-from swarm.trace.reader import read_run
+from swarm.trace.reader import RunData, read_run
 
 
 def run_analyze(args: argparse.Namespace) -> int:
-    path = Path(args.trace)
-    if not path.is_file():
-        raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
-    run = read_run(path, commands=False)
+    paths = [Path(args.trace), *(Path(p) for p in getattr(args, "more", []))]
+    for path in paths:
+        if not path.is_file():
+            raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
+    run = read_run(*paths, commands=False)
     result = analyze(run)
-    if run.truncated:  # the JSON says it too ("truncated"); stderr keeps stdout the document
-        print(f"swarm analyze: {path}: truncated (no footer; its writer was killed or the disk "
-              f"filled): {run.n_ticks} complete ticks read", file=sys.stderr)  # fmt: skip
+    for line in _part_lines(run):  # stderr keeps stdout the document
+        print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
-        print(json.dumps({**result.to_json(), "latency": latency_stats(path)}, indent=2))
+        document = {**result.to_json(), **_parts_json(run, paths)}
+        print(json.dumps(document, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result)))
         gaps = gaps_line(run)
         if gaps is not None:
             print(gaps)
+        if len(run.parts) > 1:
+            print(_joined_line(run))
     if args.plots:
         try:
             style = PlotStyle(args.format, not args.no_title)
@@ -41,3 +45,40 @@ def run_analyze(args: argparse.Namespace) -> int:
         for file in [] if args.quiet else written:
             print(f"plot: {file}", file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def _part_lines(run: RunData) -> list[str]:
+    """What a reader must know about each file: cut short, or a later part of a run."""
+    out = []
+    for part in run.parts:
+        if part.truncated:
+            out.append(f"{part.path}: truncated (no footer; its writer was killed or the disk "
+                       f"filled): {part.ticks} complete ticks read")  # fmt: skip
+        if part.joined_at is not None and len(run.parts) == 1:
+            out.append(f"{part.path}: part {part.part} of run {run.metadata.get('run_id')}, "
+                       f"recorded from tick {part.joined_at}: the earlier ticks are in "
+                       "another file (swarm analyze TRACE PART2 ... joins them)")  # fmt: skip
+    return out
+
+
+def _joined_line(run: RunData) -> str:
+    parts = ", ".join(f"{p.first_tick}-{p.last_tick}" for p in run.parts)
+    gaps = ", ".join(f"{a}-{b}" for a, b in run.gaps) or "none"
+    return (f"  parts                 {len(run.parts)} (ticks {parts}); not recorded: "
+            f"{run.gap_ticks} ticks ({gaps})")  # fmt: skip
+
+
+def _parts_json(run: RunData, paths: list[Path]) -> dict[str, Any]:
+    """``latency`` (one file; with several, each part has its own), and for the parts of a
+    run (several files, or one later part alone) ``parts`` and ``gaps``; a whole run's
+    single file keeps the document it always had."""
+    if len(paths) == 1:
+        (part,) = run.parts
+        if part.joined_at is None:
+            return {"latency": latency_stats(paths[0])}
+        return {"latency": latency_stats(paths[0]), "parts": [part.to_json()], "gaps": []}
+    return {
+        "latency": None,
+        "parts": [{**p.to_json(), "latency": latency_stats(p.path)} for p in run.parts],
+        "gaps": [{"first_tick": a, "last_tick": b, "ticks": b - a + 1} for a, b in run.gaps],
+    }

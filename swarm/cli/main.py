@@ -107,11 +107,18 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  swarm analyze runs/paper-fig5.mcap\n"
             "  swarm analyze runs/paper-fig5.mcap --json\n"
+            "  swarm analyze runs/paper-fig5.mcap runs/paper-fig5.part2.mcap\n"
             "  swarm analyze runs/paper-fig5.mcap --plots plots/"
         ),
         formatter_class=formatter,
     )
     parser.add_argument("trace", metavar="FILE.mcap", help="the trace to analyse")
+    parser.add_argument(
+        "more",
+        metavar="PART.mcap",
+        nargs="*",
+        help="later parts of the same run (a restarted recorder's files), joined with it",
+    )
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_plots(parser, "write trajectories, size and distances (.png, or --format) to DIR")
     add_figure_style(parser)

@@ -16,6 +16,7 @@ and decompresses.
 from __future__ import annotations
 
 import gc
+import itertools
 import json
 import os
 import struct
@@ -34,7 +35,7 @@ from mcap.stream_reader import get_chunk_data_stream
 from coordinator.adaptation import unsensed
 from swarm.config.errors import UserError
 from swarm.config.scenario import Controller
-from swarm.trace.writer import METADATA_NAME
+from swarm.trace.writer import METADATA_NAME, PART_METADATA_NAME
 from swarm.wire.keys import Keys, topic_kind
 from swarm.wire.messages import (
     SCHEMA_VERSION,
@@ -54,6 +55,25 @@ OP_FOOTER, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_METADATA = 0x02, 0x04, 0x05, 0x0
 _RECORD_HEAD = struct.Struct("<BQ")  # opcode, content length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log_time, publish_time
 DECODED_KINDS = ("state", "obstacles", "sensing", "rk", "command")
+
+
+@dataclass(frozen=True)
+class TracePart:
+    """One file of a run's trace: the whole run, or the part a recorder that joined the run
+    under way wrote (its ``swarm.part`` metadata record; docs/trace-format.md)."""
+
+    path: str
+    part: int  # 1: the recorder that saw the run start; 2, 3 ...: recorders that joined later
+    first_tick: int  # the first and last complete tick read from it
+    last_tick: int
+    ticks: int  # complete ticks read from it
+    truncated: bool  # it ends before its footer (its recorder was killed)
+    joined_at: int | None  # a later part: the tick of the first message it recorded
+
+    def to_json(self) -> dict[str, Any]:
+        return {"path": self.path, "part": self.part, "first_tick": self.first_tick,
+                "last_tick": self.last_tick, "ticks": self.ticks, "truncated": self.truncated,
+                "joined_at": self.joined_at}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -92,6 +112,13 @@ class RunData:
     # member -> reason -> key -> messages that node rejected, from the tallies in the trace
     rejected: dict[str, dict[str, dict[str, int]]] = field(default_factory=dict)
     truncated: bool = False  # the file ends before its footer: read up to its last whole record
+    parts: tuple[TracePart, ...] = ()  # the files read, in tick order (one unless joined)
+    gaps: tuple[tuple[int, int], ...] = ()  # (first, last) ticks missing between two parts
+
+    @property
+    def gap_ticks(self) -> int:
+        """Ticks of the run between its parts that no file holds."""
+        return sum(last - first + 1 for first, last in self.gaps)
 
     @property
     def n_ticks(self) -> int:
@@ -167,6 +194,7 @@ class _Columns:
         self.values: dict[int, dict[int, Any]] = {}
         self.counts: dict[int, int] = {}
         self.metadata: dict[str, str] | None = None
+        self.part: dict[str, str] | None = None  # the swarm.part record of a later part
         self.invalid = 0
         self.duplicates = 0
         self.rejected: dict[str, dict[str, dict[str, int]]] = {}
@@ -258,6 +286,8 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
                     record = Metadata.read(_stream(content))
                     if record.name == METADATA_NAME:
                         columns.metadata = dict(record.metadata)
+                    elif record.name == PART_METADATA_NAME:
+                        columns.part = dict(record.metadata)
         except _Truncated:
             # A writer killed with -9 or stopped by a full disk: the file holds the chunks it
             # flushed (at least every second, swarm/trace/writer.py); read those.
@@ -275,13 +305,21 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
     return columns
 
 
-def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -> RunData:
+def read_run(
+    path: str | Path, *more: str | Path, commands: bool = True, sensing: bool = True
+) -> RunData:
     """Read a trace into a :class:`RunData`; unreadable input raises UserError (one line).
 
+    ``more``: later parts of the same run (a restarted recorder's files), joined with the
+    first into one run (:func:`join_parts`), or refused with a UserError saying why.
     ``commands=False`` / ``sensing=False`` skip decoding those N channels each (``u`` /
     ``sensed_count`` are then None); :func:`swarm.analysis.metrics.analyze` needs no commands.
     """
-    path = Path(path)
+    runs = [_read_file(Path(p), commands, sensing) for p in (path, *more)]
+    return runs[0] if len(runs) == 1 else join_parts(runs)
+
+
+def _read_file(path: Path, commands: bool, sensing: bool) -> RunData:
     wanted = {"state", "obstacles", "rk"}
     wanted |= {"sensing"} if sensing else set()
     wanted |= {"command"} if commands else set()
@@ -378,6 +416,90 @@ def read_run(path: str | Path, *, commands: bool = True, sensing: bool = True) -
         truncated=cols.truncated,
         duplicate_messages=cols.duplicates,
         unused=unused,
+        parts=(_part(path, cols, kept),),
+    )
+
+
+def _part(path: Path, cols: _Columns, kept: list[int]) -> TracePart:
+    part, joined_at = 1, None
+    if cols.part is not None:
+        try:
+            part, joined_at = int(cols.part["part"]), int(cols.part["first_tick"])
+        except (KeyError, ValueError) as exc:
+            bad = f"bad {PART_METADATA_NAME!r} metadata ({_reason(exc)})"
+            raise UserError(f"{path}: {bad}") from None
+    return TracePart(str(path), part, kept[0], kept[-1], len(kept), cols.truncated, joined_at)
+
+
+def join_parts(runs: list[RunData]) -> RunData:
+    """The parts of one run's trace as one run, in tick order, with the ticks between them
+    named in ``gaps``; a UserError (one line) if they are not parts of one run: different
+    run ids or scenarios, or ticks that two of them hold."""
+    first = runs[0]
+    for run in runs[1:]:
+        a, b = first.parts[0].path, run.parts[0].path
+        if run.metadata.get("run_id") != first.metadata.get("run_id"):
+            raise UserError(f"{b}: run {run.metadata.get('run_id')!r}, not {a}'s run "
+                            f"{first.metadata.get('run_id')!r}: not parts of one run")  # fmt: skip
+        if run.metadata.get("config") != first.metadata.get("config"):
+            raise UserError(f"{b}: another scenario than {a} under the same run id: not joined")
+    ordered = sorted(runs, key=lambda r: int(r.tick[0]))
+    gaps: list[tuple[int, int]] = []
+    for before, after in itertools.pairwise(ordered):
+        (x,), (y,) = before.parts, after.parts
+        if y.first_tick <= x.last_tick:
+            raise UserError(
+                f"{y.path} (ticks {y.first_tick}-{y.last_tick}) overlaps {x.path} "
+                f"(ticks {x.first_tick}-{x.last_tick}): not parts of one run"
+            )
+        if y.first_tick > x.last_tick + 1:
+            gaps.append((x.last_tick + 1, y.first_tick - 1))
+
+    def stack(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name) for r in ordered])
+
+    def stack_or_none(name: str) -> np.ndarray | None:
+        return None if getattr(first, name) is None else stack(name)
+
+    def total(name: str) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for run in ordered:
+            for key, n in getattr(run, name).items():
+                out[key] = out.get(key, 0) + n
+        return out
+
+    rejected: dict[str, dict[str, dict[str, int]]] = {}
+    for run in ordered:
+        for member, reasons in run.rejected.items():
+            for reason, keys in reasons.items():
+                into = rejected.setdefault(member, {}).setdefault(reason, {})
+                for key, n in keys.items():
+                    into[key] = into.get(key, 0) + n
+    return RunData(
+        tick=stack("tick"),
+        t=stack("t"),
+        p=stack("p"),
+        v=stack("v"),
+        target_p=stack("target_p"),
+        target_v=stack("target_v"),
+        obstacle_p=stack("obstacle_p"),
+        r_k=stack("r_k"),
+        r_alpha=stack("r_alpha"),
+        k_d=stack("k_d"),
+        u=stack_or_none("u"),
+        sensed_count=stack_or_none("sensed_count"),
+        metadata=ordered[0].metadata,
+        config=ordered[0].config,
+        channel_counts=total("channel_counts"),
+        incomplete_ticks=sum(r.incomplete_ticks for r in ordered),
+        missing=total("missing"),
+        invalid_messages=sum(r.invalid_messages for r in ordered),
+        duplicate_messages=sum(r.duplicate_messages for r in ordered),
+        unused=total("unused"),
+        rejected=rejected,
+        truncated=any(r.truncated for r in ordered),
+        parts=tuple(r.parts[0] for r in ordered),
+        gaps=tuple(gaps),
     )
 
 
