@@ -317,8 +317,12 @@ class World(Logic):
         self.ended = End(header, self.published, reason, ok)
         self._ended_at = time.monotonic()
         self.recorder_absent_at_end = self.config.recorder and RECORDER not in self.slots.alive
-        if not self.config.recorder or self.recorder_absent_at_end:
+        if not self.config.recorder:
             self.finished = True
+        elif self.recorder_absent_at_end:
+            # Nobody will confirm; the world still stays RECORDER_GRACE_S (stalled()), as it
+            # would for a tally: leaving at once, its token could reach an agent before the end.
+            self._recorder_gone_at = time.monotonic()
         return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
 
     def on_tally(self, tally: Tally) -> list[Out]:
