@@ -561,10 +561,11 @@ class RecorderParts:
 
 
 def _restart_recorder(launch: Launch, parts: RecorderParts) -> None:
-    """Start a recorder again if the one of the run died (not on bad input: status 2 stops
-    the run) while the world is still running and the run is not being stopped."""
+    """Start a recorder again if the one of the run ended while the world is still running
+    and the run is not being stopped, whatever its status (a SIGTERM'd one exits 0: the rest
+    of the run would still go unrecorded) but 2, bad input, which stops the run."""
     dead = [n for n in launch.nodes if n.name == "recorder" and n.pid not in parts.handled
-            and n.status not in (None, 0, EXIT_USAGE)]  # fmt: skip
+            and n.status not in (None, EXIT_USAGE)]  # fmt: skip
     if not dead or not launch.alive({"world"}):
         return
     old = dead[0]
