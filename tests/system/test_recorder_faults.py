@@ -30,9 +30,10 @@ def test_kill_9_of_the_recorder_leaves_a_readable_trace(tmp_path: Path) -> None:
     pids = node_pids("".join(lines))
     os.kill(pids["recorder"], signal.SIGKILL)
     output = finish(launcher, lines)
-    assert launcher.returncode == 1, output
-    assert "recorder left the run at tick" in output
-    assert "did not confirm" not in output
+    # the run goes on without its observer (a new recorder writes run.part2.mcap:
+    # tests/system/test_recorder_restart.py)
+    assert launcher.returncode == 0, output
+    assert "left the run at tick" not in output and "did not confirm" not in output
     assert all(gone(pid) for pid in pids.values()), output
     result = analyze_json(trace)
     assert result["truncated"] is True and result["ticks"] > 0
@@ -44,8 +45,8 @@ def test_sigterm_to_the_recorder_closes_a_complete_file(tmp_path: Path) -> None:
     pids = node_pids("".join(lines))
     os.kill(pids["recorder"], signal.SIGTERM)
     output = finish(launcher, lines)
-    assert launcher.returncode == 1, output  # the run lost its recorder
-    assert "recorder left the run at tick" in output
+    assert launcher.returncode == 0, output  # the run went on; a restarted recorder took over
+    assert "restarted it" in output and (tmp_path / "run.part2.mcap").is_file(), output
     result = analyze_json(trace)
     assert result["truncated"] is False and result["ticks"] > 0
 

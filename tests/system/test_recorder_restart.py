@@ -1,0 +1,81 @@
+"""The recorder killed during a run, with real processes: the run goes on, `swarm run` starts
+a recorder again, and `swarm analyze` joins its two files into one run with the gap named."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from tests.processes import SWARM, Reaper, gone, node_pids
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def analyze_json(*traces: Path) -> tuple[dict, str]:
+    done = subprocess.run([*SWARM, "analyze", *map(str, traces), "--json"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout), done.stderr
+
+
+def test_kill_9_of_the_recorder_restarts_it_and_the_two_files_join(
+    tmp_path: Path, reaper: Reaper
+) -> None:
+    trace = tmp_path / "run.mcap"
+    launcher = reaper.start(
+        [*SWARM, "run", "paper-fig5", "--duration", "30", "-o", str(trace), "--no-analysis"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    lines: list[str] = []
+    for line in launcher.stderr:  # type: ignore[union-attr]
+        lines.append(line)
+        if line.startswith("progress:"):  # 2 s into the run: the recorder has flushed
+            break
+    pids = node_pids("".join(lines))
+    os.kill(pids["recorder"], signal.SIGKILL)
+    _, rest = launcher.communicate(timeout=240)
+    output = "".join(lines) + rest
+    assert launcher.returncode == 0, output  # the run is whole; its trace has a gap
+    assert "the recorder exited with status -9" in output and "part 2" in output, output
+    assert "warning: the trace has a gap: the recorder left at tick" in output, output
+    assert all(gone(pid) for pid in pids.values()), output
+    part2 = tmp_path / "run.part2.mcap"
+    assert trace.is_file() and part2.is_file()
+
+    first, said = analyze_json(trace)
+    assert first["truncated"] is True and first["ticks"] > 0
+    assert "truncated" in said
+
+    later, said = analyze_json(part2)
+    (alone,) = later["parts"]
+    assert alone["part"] == 2 and alone["joined_at"] > 0 and alone["truncated"] is False
+    assert "part 2 of run" in said
+
+    joined, _ = analyze_json(trace, part2)
+    one, two = joined["parts"]
+    (gap,) = joined["gaps"]
+    assert (one["path"], two["path"]) == (str(trace), str(part2))
+    assert one["first_tick"] == 0 and one["truncated"] is True and two["truncated"] is False
+    assert gap == {"first_tick": one["last_tick"] + 1, "last_tick": two["first_tick"] - 1,
+                   "ticks": two["first_tick"] - one["last_tick"] - 1}  # fmt: skip
+    assert gap["ticks"] > 0
+    assert joined["ticks"] == one["ticks"] + two["ticks"] == first["ticks"] + later["ticks"]
+    # the second part ends where the whole run does: 30 s of paper-fig5
+    assert two["last_tick"] + 1 == joined["ticks"] + gap["ticks"]
+    assert joined["duration_s"] >= later["duration_s"]
+
+
+def test_the_parts_of_two_runs_are_not_joined(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    for path, run in ((a, "run-a"), (b, "run-b")):
+        subprocess.run([*SWARM, "simulate", "paper-fig5", "--duration", "1", "-o", str(path),
+                        "--run-id", run], check=True, capture_output=True, timeout=120)  # fmt: skip
+    done = subprocess.run([*SWARM, "analyze", str(a), str(b)], capture_output=True, text=True,
+                          timeout=60)  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "not parts of one run" in done.stderr
