@@ -23,12 +23,20 @@ def analyze_json(*traces: Path) -> tuple[dict, str]:
     return json.loads(done.stdout), done.stderr
 
 
+MODES = {
+    "lockstep": ["--duration", "30"],
+    # realtime: the joining recorder has no order checks, and nothing it can count at the end
+    "realtime": ["--duration", "20", "--mode", "realtime", "--speed", "2"],
+}
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
 def test_kill_9_of_the_recorder_restarts_it_and_the_two_files_join(
-    tmp_path: Path, reaper: Reaper
+    tmp_path: Path, reaper: Reaper, mode: str
 ) -> None:
     trace = tmp_path / "run.mcap"
     launcher = reaper.start(
-        [*SWARM, "run", "paper-fig5", "--duration", "30", "-o", str(trace), "--no-analysis"],
+        [*SWARM, "run", "paper-fig5", *MODES[mode], "-o", str(trace), "--no-analysis"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     lines: list[str] = []
@@ -65,7 +73,7 @@ def test_kill_9_of_the_recorder_restarts_it_and_the_two_files_join(
                    "ticks": two["first_tick"] - one["last_tick"] - 1}  # fmt: skip
     assert gap["ticks"] > 0
     assert joined["ticks"] == one["ticks"] + two["ticks"] == first["ticks"] + later["ticks"]
-    # the second part ends where the whole run does: 30 s of paper-fig5
+    # the second part ends where the whole run does, and each part holds all its ticks
     assert two["last_tick"] + 1 == joined["ticks"] + gap["ticks"]
     assert joined["duration_s"] >= later["duration_s"]
 
