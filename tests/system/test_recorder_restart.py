@@ -11,7 +11,17 @@ from pathlib import Path
 
 import pytest
 
-from tests.processes import SWARM, Reaper, gone, node_pids
+from tests.processes import (
+    SWARM,
+    Reaper,
+    free_port,
+    gone,
+    node_env,
+    node_pids,
+    router,
+    start,
+    stop_all,
+)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -87,3 +97,31 @@ def test_the_parts_of_two_runs_are_not_joined(tmp_path: Path) -> None:
                           timeout=60)  # fmt: skip
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "not parts of one run" in done.stderr
+
+
+def test_a_recorder_started_by_hand_during_a_run_writes_a_later_part(tmp_path: Path) -> None:
+    port = free_port()
+    env = node_env(port, f"hand{port}")
+    one, two = tmp_path / "run.mcap", tmp_path / "later.mcap"
+    procs = [router(port)]
+    try:
+        world = start(["world", "paper-fig5", "--duration", "40", "--progress-lines"], env)
+        procs += [world, start(["coordinator"], env), *(start(["agent"], env) for _ in range(4))]
+        first = start(["record", "-o", str(one)], env)
+        procs.append(first)
+        for line in world.stdout:  # type: ignore[union-attr]
+            if line.startswith("@progress") and int(line.split()[1]) >= 800:
+                break  # two seconds in: the first recorder has flushed
+        first.kill()
+        second = start(["record", "-o", str(two)], env)  # no --part: it says part 2
+        procs.append(second)
+        world_out, _ = world.communicate(timeout=120)
+        recorder_out, _ = second.communicate(timeout=60)
+    finally:
+        stop_all(procs)
+    assert world.returncode == 0, world_out
+    assert "warning: the trace has a gap: the recorder left at tick" in world_out, world_out
+    assert second.returncode == 0 and "(part 2 of the run, from tick" in recorder_out, recorder_out
+    joined, _ = analyze_json(one, two)
+    assert [p["part"] for p in joined["parts"]] == [1, 2] and len(joined["gaps"]) == 1
+    assert joined["parts"][1]["last_tick"] == 3999
