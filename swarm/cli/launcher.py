@@ -580,9 +580,9 @@ def _restart_recorder(launch: Launch, parts: RecorderParts) -> None:
     parts.written.append(path)
     argv = node_argv("record", f"--output={path}", f"--part={part}", *parts.argv)
     launch.start(Node("recorder", argv), parts.env, log_sink=True)
-    launch.say(f"swarm run: the recorder exited with status {old.status} at tick "
-               f"{launch.last_tick}; restarted it (pid {launch.nodes[-1].pid}), part {part}: "
-               f"{path}")  # fmt: skip
+    launch.say(f"swarm run: the recorder exited with status {old.status} (last progress: "
+               f"tick {launch.last_tick}); restarted it (pid {launch.nodes[-1].pid}), part "
+               f"{part}: {path}")  # fmt: skip
 
 
 def _supervise(

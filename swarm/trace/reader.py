@@ -456,7 +456,11 @@ def join_parts(runs: list[RunData]) -> RunData:
             gaps.append((x.last_tick + 1, y.first_tick - 1))
 
     def stack(name: str) -> np.ndarray:
-        return np.concatenate([getattr(r, name) for r in ordered])
+        try:
+            return np.concatenate([getattr(r, name) for r in ordered])
+        except ValueError:  # a part with no obstacle message at all, say
+            shapes = ", ".join(str(getattr(r, name).shape[1:]) for r in ordered)
+            raise UserError(f"the parts' {name} differ in shape ({shapes}): not joined") from None
 
     def stack_or_none(name: str) -> np.ndarray | None:
         return None if getattr(first, name) is None else stack(name)
