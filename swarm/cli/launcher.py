@@ -494,8 +494,11 @@ def main(args: argparse.Namespace) -> int:
         launch.start(Node("world", node_argv(*world_args)), env)
         launch.start(Node("coordinator", node_argv("coordinator", *timeout)), env)
         live = [f"--live={args.live}"] if args.live else []
-        recorder = node_argv("record", f"--output={output}", "--log-stdin", *live, *timeout)
+        recorder_args = ["--log-stdin", *live, *timeout]
+        recorder = node_argv("record", f"--output={output}", *recorder_args)
         launch.start(Node("recorder", recorder), env, log_sink=True)
+        recorder_restarts = 0 if args.restart == "never" else args.max_restarts
+        parts = RecorderParts(output, recorder_args, env, recorder_restarts)
         launch.start_agents(n, agent_args, env)
         names = ", ".join(f"{node.name}={node.pid}" for node in launch.nodes)
         launch.info(
@@ -513,7 +516,7 @@ def main(args: argparse.Namespace) -> int:
         restarts = None
         if args.restart == "on-failure" and args.max_restarts > 0:
             restarts = Restarts(args.max_restarts, env, agent_args, timeout)
-        status = _supervise(launch, stop, args.peer_timeout, restarts)
+        status = _supervise(launch, stop, args.peer_timeout, restarts, parts)
     finally:
         launch.end_logs(force=True)
         for node in launch.alive():
@@ -534,9 +537,10 @@ def main(args: argparse.Namespace) -> int:
             launch.say(f"[{node.name}] {line}")
         launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status {node.status}")
     if output.exists():
-        launch.info(f"swarm run: trace {output} ({wall:.1f} s wall)")
+        traces = [output, *(p for p in parts.written if p.exists())]
+        launch.info(f"swarm run: trace {', '.join(map(str, traces))} ({wall:.1f} s wall)")
         if not stop and (args.plots or not (args.no_analysis or args.quiet)):
-            _analysis(output, args, launch)
+            _analysis(traces, args, launch)
     if stop:
         return EXIT_INTERRUPTED
     return status if status != EXIT_OK else (EXIT_FAILED if failed else EXIT_OK)
@@ -609,8 +613,54 @@ class Restarts:
                        f"({self.done[node.name]} of {self.limit})")  # fmt: skip
 
 
+@dataclass
+class RecorderParts:
+    """A recorder that dies during the run is started again, up to ``restarts`` times; the
+    run goes on meanwhile (the world does not wait for an observer). Restart k writes
+    ``<trace>.part<k+1>.mcap``, which ``swarm analyze TRACE PART2 ...`` joins."""
+
+    output: Path
+    argv: list[str]  # swarm record's flags but --output and --part
+    env: dict[str, str]
+    restarts: int
+    written: list[Path] = field(default_factory=list)  # the later parts, in order
+    handled: set[int] = field(default_factory=set)  # pids of the recorders seen dead
+
+    def next_path(self) -> Path:
+        return self.output.with_name(f"{self.output.stem}.part{len(self.written) + 2}.mcap")
+
+
+def _restart_recorder(launch: Launch, parts: RecorderParts) -> None:
+    """Start a recorder again if the one of the run ended while the world is still running
+    and the run is not being stopped, whatever its status (a SIGTERM'd one exits 0: the rest
+    of the run would still go unrecorded) but 2, bad input, which stops the run."""
+    dead = [n for n in launch.nodes if n.name == "recorder" and n.pid not in parts.handled
+            and n.status not in (None, EXIT_USAGE)]  # fmt: skip
+    if not dead or not launch.alive({"world"}):
+        return
+    old = dead[0]
+    parts.handled.add(old.pid)
+    if len(parts.written) >= parts.restarts:
+        launch.say(f"swarm run: the recorder exited with status {old.status}; not restarted "
+                   f"({parts.restarts} restarts at most): the trace ends there")  # fmt: skip
+        return
+    old.replaced = True  # its exit is not the run's failure: the new part takes over
+    path = parts.next_path()
+    part = len(parts.written) + 2
+    parts.written.append(path)
+    argv = node_argv("record", f"--output={path}", f"--part={part}", *parts.argv)
+    launch.start(Node("recorder", argv), parts.env, log_sink=True)
+    launch.say(f"swarm run: the recorder exited with status {old.status} (last progress: "
+               f"tick {launch.last_tick}); restarted it (pid {launch.nodes[-1].pid}), part "
+               f"{part}: {path}")  # fmt: skip
+
+
 def _supervise(
-    launch: Launch, stop: list[int], peer_timeout: float, restarts: Restarts | None = None
+    launch: Launch,
+    stop: list[int],
+    peer_timeout: float,
+    restarts: Restarts | None = None,
+    parts: RecorderParts | None = None,
 ) -> int:
     """Wait for the run to end; on a signal, end it in order. Returns the launcher status."""
     members = {n.name for n in launch.nodes if n.name != "router"}
@@ -639,6 +689,8 @@ def _supervise(
                        f"{failed_early.status}; stopping the run")  # fmt: skip
             stopping_since = now
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
+        if parts is not None and stopping_since is None and not stop and launch.started:
+            _restart_recorder(launch, parts)
         if stop and stopping_since is None:
             stopping_since = now
             launch.say("swarm run: stopping the run")
@@ -692,11 +744,11 @@ def _restart_router(launch: Launch) -> None:
     launch.start(Node("router", dead.argv), launch.router_env)
 
 
-def _analysis(trace: Path, args: argparse.Namespace, launch: Launch) -> None:
+def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> None:
     """The summary (unless --no-analysis or --quiet) and, with --plots, the figures: one
-    reading of the trace for both."""
+    reading of the trace (and its later parts) for both."""
     try:
-        run = read_run(trace, commands=False)
+        run = read_run(*traces, commands=False)
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
             gaps = gaps_line(run)
