@@ -263,7 +263,8 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     out = json.loads(capsys.readouterr().out)
     # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py)
     assert list(out) == [*KEYS, *EXTRA_KEYS, "latency"]
-    assert sorted(out) == sorted(_documented_keys())
+    # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py)
+    assert sorted([*out, "parts", "gaps"]) == sorted(_documented_keys())
     assert out["latency"] is None  # no channel model in realtime: no decisions
     assert out["ticks"] == 100 and out["robots"] == 4 and out["scenario"] == "paper-fig5"
     assert out["collisions"] == 0 and out["time_to_target_s"] is None
