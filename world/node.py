@@ -23,7 +23,7 @@ from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
 from swarm.wire.keys import Keys
-from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
+from swarm.wire.members import COORDINATOR, RECORDER, ROUTER, WORLD, agent_name
 from swarm.wire.messages import (
     KINDS,
     Command,
@@ -194,6 +194,9 @@ class World(Logic):
         self.state_at = 0.0  # monotonic time of the last state published
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
+        self._recorder_lost_at = 0.0  # monotonic time of the running recorder's loss
+        # the router's loss: (tick, monotonic time, the world's silence before the notice)
+        self._router_loss: tuple[int, float, float] | None = None
         self.router_lost = False  # realtime: what it sent while the router was away is lost
         # (tick it left at, tick a recorder joined again at or None): the trace's holes
         self.trace_gaps: list[tuple[int, int | None]] = []
@@ -216,8 +219,13 @@ class World(Logic):
         return []
 
     # -- node loss: an agent or the coordinator lost, and back (docs/reliability.md)
-    def _fault(self, node: str, event: str, detected: float, recovered: float) -> Out:
-        header = Header(self.model.tick, self.model.t, WORLD, self.clock())
+    def _fault(
+        self, node: str, event: str, detected: float, recovered: float, tick: int | None = None
+    ) -> Out:
+        """A fault event of ``tick`` (default: the tick the world is at) for the trace."""
+        at = self.model.tick if tick is None else tick
+        t = self.model.t - (self.model.tick - at) * self.config.scenario.sim.dt
+        header = Header(at, t, WORLD, self.clock())
         if event == "rejoined":
             print(f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was "
                   "lost", flush=True)  # fmt: skip
@@ -304,8 +312,15 @@ class World(Logic):
             return []
         if not presence.alive:
             self.trace_gaps.append((tick, None))
+            self._recorder_lost_at = time.monotonic()
         elif self.trace_gaps and self.trace_gaps[-1][1] is None:
-            self.trace_gaps[-1] = (self.trace_gaps[-1][0], tick)
+            left = self.trace_gaps[-1][0]
+            self.trace_gaps[-1] = (left, tick)
+            # Nobody recorded the loss when it happened: both events go to the new recorder,
+            # which subscribed before its token came, so its part of the trace names the gap.
+            away = time.monotonic() - self._recorder_lost_at
+            return [self._fault(RECORDER, "lost", 0.0, 0.0, tick=left),
+                    self._fault(RECORDER, "rejoined", 0.0, away)]  # fmt: skip
         return []
 
     def trace_gap(self) -> str | None:
@@ -412,11 +427,21 @@ class World(Logic):
 
     def on_router(self, link: RouterLink) -> list[Out]:
         self.router_lost = self.router_lost or self.config.mode == "realtime"
-        if link.up:  # the silence of the agents is counted from here (they brake until then)
-            self.last_command[:] = np.maximum(
-                self.last_command, time.monotonic() - self.command_timeout
-            )
-        return []
+        now = time.monotonic()
+        if not link.up:
+            # detected after: the world's silence from its last command to the notice
+            silent = now - float(self.heard.max()) if self.heard.any() else 0.0
+            self._router_loss = (self.model.tick, now, max(silent, 0.0))
+            return []
+        # the silence of the agents is counted from here (they brake until then)
+        self.last_command[:] = np.maximum(self.last_command, now - self.command_timeout)
+        if self._router_loss is None:
+            return []
+        tick, _, detected = self._router_loss
+        self._router_loss = None
+        # Sent once every node is back (the runtime's resends went first): into the trace.
+        return [self._fault(ROUTER, "lost", detected, 0.0, tick=tick),
+                self._fault(ROUTER, "rejoined", 0.0, link.away_s)]  # fmt: skip
 
     def stalled(self, idle: float) -> str | None:
         if self.ended is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 WORLD = "world"
 COORDINATOR = "coordinator"
 RECORDER = "recorder"
+ROUTER = "router"  # holds no token; named in fault events (docs/reliability.md)
 
 
 def agent_name(robot: int) -> str:

@@ -78,14 +78,26 @@ def test_kill_9_of_the_recorder_restarts_it_and_the_two_files_join(
     one, two = joined["parts"]
     (gap,) = joined["gaps"]
     assert (one["path"], two["path"]) == (str(trace), str(part2))
-    assert one["first_tick"] == 0 and one["truncated"] is True and two["truncated"] is False
+    # realtime: the first ticks may be kept out as incomplete (no command had arrived yet)
+    assert one["first_tick"] == 0 or (mode == "realtime" and one["first_tick"] < 50), one
+    assert one["truncated"] is True and two["truncated"] is False
     assert gap == {"first_tick": one["last_tick"] + 1, "last_tick": two["first_tick"] - 1,
                    "ticks": two["first_tick"] - one["last_tick"] - 1}  # fmt: skip
     assert gap["ticks"] > 0
     assert joined["ticks"] == one["ticks"] + two["ticks"] == first["ticks"] + later["ticks"]
     # the second part ends where the whole run does, and each part holds all its ticks
-    assert two["last_tick"] + 1 == joined["ticks"] + gap["ticks"]
+    # (but those kept out as incomplete: in realtime, ticks before the first commands or
+    # under load, at a part's edge or in the gap's)
+    span, held = two["last_tick"] + 1, joined["ticks"] + gap["ticks"]
+    assert held <= span <= held + joined["incomplete_ticks"], (span, held, joined)
+    assert span == held or mode == "realtime", (span, held)
     assert joined["duration_s"] >= later["duration_s"]
+    # the world names the loss and the return to the new recorder: its part holds both
+    events = [(f["node"], f["kind"], f["tick"]) for f in joined["faults"]]
+    # lost at or after the first file's last tick (it was flushed before the kill); back no
+    # later than the new recorder's first tick (it subscribed before its token came)
+    assert one["last_tick"] <= events[0][2] < events[1][2], events
+    assert two["first_tick"] <= events[1][2] + 1, events
 
 
 def test_the_parts_of_two_runs_are_not_joined(tmp_path: Path) -> None:

@@ -116,6 +116,10 @@ def test_a_lockstep_run_resumes_after_a_kill_9_of_the_router_equal_to_the_refere
         [*SWARM, "compare", str(trace), str(reference)], capture_output=True, text=True
     )
     assert compared.returncode == 0 and "runs are identical" in compared.stdout, compared.stdout
+    # the world's fault events: the router lost at a tick and back after a positive time
+    (lost, back) = [f for f in read_run(trace).faults if f["node"] == "router"]
+    assert (lost["kind"], back["kind"]) == ("lost", "rejoined"), (lost, back)
+    assert 0 < lost["tick"] <= back["tick"] and back["recovered_after_s"] > 0, (lost, back)
 
 
 def test_a_router_that_does_not_return_ends_each_node_after_the_router_timeout(
