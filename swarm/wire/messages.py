@@ -208,7 +208,7 @@ class Fault:
 
     kind: ClassVar[str] = "fault"
     header: Header
-    node: str  # the member it is about: agent/<i>, coordinator
+    node: str  # the member it is about: agent/<i>, coordinator, router, recorder
     event: str  # one of FAULT_EVENTS
     detected_after_s: float  # wall s from the observer's last message of ``node`` to the notice
     recovered_after_s: float  # wall s from the loss to this recovery; 0 for a loss
