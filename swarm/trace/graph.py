@@ -52,12 +52,38 @@ def upper_mask(n: int) -> np.ndarray:
     return mask
 
 
-def distance_matrix(p: np.ndarray) -> np.ndarray:
-    """(N, N) ||p_i - p_j||, inf on the diagonal (a robot is not its own neighbour)."""
-    diff = p[:, None, :] - p[None, :, :]
-    d = np.hypot(diff[..., 0], diff[..., 1])
-    np.fill_diagonal(d, np.inf)
-    return d
+@cache
+def pair_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each robot pair i < j once, in row-major order: (i, j), and their flat positions
+    i * n + j and j * n + i in an (N, N) matrix."""
+    i, j = np.triu_indices(n, k=1)
+    arrays = (i, j, i * n + j, j * n + i)
+    for array in arrays:
+        array.setflags(write=False)
+    return arrays
+
+
+def pair_distances(p: np.ndarray) -> np.ndarray:
+    """(..., P) ||p_i - p_j|| of each pair of :func:`pair_indices`, for (..., N, 2) ``p``."""
+    i, j, _, _ = pair_indices(p.shape[-2])
+    x, y = p[..., 0], p[..., 1]
+    return np.hypot(x[..., i] - x[..., j], y[..., i] - y[..., j])
+
+
+def distance_matrix(p: np.ndarray, pairs: np.ndarray | None = None) -> np.ndarray:
+    """(..., N, N) ||p_i - p_j||, inf on the diagonal (a robot is not its own neighbour), for
+    (..., N, 2) ``p`` (whose :func:`pair_distances` are ``pairs`` if given). Each pair's
+    distance is computed once and mirrored: p_j - p_i is -(p_i - p_j) exactly and hypot
+    ignores signs, so the matrix is the one computed in full, at half the hypot calls (the
+    costliest part of a 100-robot summary)."""
+    n = p.shape[-2]
+    _, _, upper, lower = pair_indices(n)
+    d = np.empty((*p.shape[:-2], n * n))
+    pairs = pair_distances(p) if pairs is None else pairs
+    d[..., upper] = pairs
+    d[..., lower] = pairs
+    d[..., :: n + 1] = np.inf
+    return d.reshape(*p.shape[:-2], n, n)
 
 
 def nearest_obstacle(p: np.ndarray, obstacle_p: np.ndarray) -> np.ndarray | None:
