@@ -45,6 +45,10 @@ from mcap.records import (
 
 MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 1 << 20  # uncompressed bytes per chunk, as the mcap package
+# zstd level 1, not the library's 3: on this project's chunks it compresses as well (ratio
+# 2.81 against 2.83 at N = 100, 4.82 against 4.61 at N = 4) in 40-60 % of the time
+# (bench/bench_trace.py's compression line; docs/performance.md)
+ZSTD_LEVEL = 1
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 
@@ -65,7 +69,7 @@ class McapWriter:
     ) -> None:
         self._stream = stream
         self._chunk_size = chunk_size
-        self._compressor = zstandard.ZstdCompressor()
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._chunk_indexes: list[ChunkIndex] = []
