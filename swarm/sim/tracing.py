@@ -9,6 +9,10 @@ naming ("world", "coordinator", "agent/<i>").
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
 
 from agent.messages import command_message, repulsion_message
 from coordinator.messages import rk_message
@@ -18,11 +22,15 @@ from swarm.trace.plottable import (
     ROBOTS_TOPIC,
     SUMMARY_TOPIC,
     Constants,
+    TicksView,
     TickView,
+    block_poses,
+    block_summaries,
     robot_poses,
     tick_summary,
 )
 from swarm.trace.scene import scene_update
+from swarm.trace.wire_batch import WireTemplates
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Out, State
@@ -67,13 +75,19 @@ def tick_view(record: TickRecord) -> TickView:
 
 
 def write_reference_tick(
-    writer: TraceWriter, record: TickRecord, scenario: Scenario, every: int, omit_rk: bool
+    writer: TraceWriter,
+    record: TickRecord,
+    scenario: Scenario,
+    every: int,
+    omit_rk: bool,
+    stamp_ns: int | None = None,
 ) -> None:
     """One reference tick into a trace: its messages as the lockstep nodes send them
     (``omit_rk`` from :func:`rk_omitted`), its summary and robot poses, and the scene every
-    ``every`` ticks (``scene_every``), all stamped with one wall-clock time (``publish_time``)
-    and logged at the tick's sim time (``log_time``, the sim timeline)."""
-    stamp = time.time_ns()
+    ``every`` ticks (``scene_every``), all stamped with one wall-clock time (``publish_time``,
+    now unless ``stamp_ns``) and logged at the tick's sim time (``log_time``, the sim
+    timeline). :class:`BlockWriter` writes the same, a block of ticks at a time."""
+    stamp = time.time_ns() if stamp_ns is None else stamp_ns
     obs = record.obs
     log_ns = sim_ns(obs.t)
     for key, message in tick_messages(writer.keys, record, stamp, omit_rk):
@@ -88,3 +102,116 @@ def write_reference_tick(
             obs.target_p, ctrl.r_tau,
         )  # fmt: skip
         writer.write_scene(scene, stamp, log_ns)
+
+
+@dataclass(frozen=True)
+class TickBlock:
+    """What the trace of B consecutive reference ticks is made of, stacked on a first axis:
+    a few arrays that pickle as a handful of buffers, so a block crosses a pipe to the
+    trace writer's process cheaply (``swarm.sim.trace_process``)."""
+
+    tick: np.ndarray  # (B,) int
+    t: np.ndarray  # (B,) s
+    stamp_ns: np.ndarray  # (B,) int, wall-clock ns when the tick was computed
+    p: np.ndarray  # (B, N, 2)
+    v: np.ndarray  # (B, N, 2)
+    u: np.ndarray  # (B, N, 2)
+    target_p: np.ndarray  # (B, 2)
+    target_v: np.ndarray  # (B, 2)
+    obstacle_p: np.ndarray  # (B, M, 2)
+    obstacle_v: np.ndarray  # (B, M, 2)
+    sensed: np.ndarray  # (B, N, M) bool
+    magnitude_sum: np.ndarray  # (B, N) eq. 19 inputs
+    count: np.ndarray  # (B, N)
+    r_k: np.ndarray  # (B,)
+    r_alpha: np.ndarray  # (B,)
+    k_d: np.ndarray  # (B,)
+
+    @classmethod
+    def of(cls, records: Sequence[TickRecord], stamps_ns: Sequence[int]) -> TickBlock:
+        obs = [r.obs for r in records]
+        ads = [r.adaptation for r in records]
+        return cls(
+            np.array([o.tick for o in obs], dtype=np.int64),
+            np.array([o.t for o in obs], dtype=float),
+            np.array(stamps_ns, dtype=np.int64),
+            np.stack([o.p for o in obs]),
+            np.stack([o.v for o in obs]),
+            np.stack([r.u for r in records]),
+            np.stack([o.target_p for o in obs]),
+            np.stack([o.target_v for o in obs]),
+            np.stack([o.obstacle_p for o in obs]),
+            np.stack([o.obstacle_v for o in obs]),
+            np.stack([o.sensed for o in obs]),
+            np.stack([r.repulsion.magnitude_sum for r in records]),
+            np.stack([r.repulsion.count for r in records]),
+            np.array([a.r_k for a in ads], dtype=float),
+            np.array([a.r_alpha for a in ads], dtype=float),
+            np.array([a.k_d for a in ads], dtype=float),
+        )
+
+    def view(self) -> TicksView:
+        return TicksView(
+            self.tick, self.t, self.p, self.v, self.u, self.sensed.sum(axis=2),
+            self.obstacle_p, self.target_p, self.r_k, self.r_alpha, self.k_d,
+        )  # fmt: skip
+
+
+class BlockWriter:
+    """Writes blocks of reference ticks into ``writer``: for each tick what
+    :func:`write_reference_tick` writes, in its order, with the same bytes and times, but the
+    wire messages encoded from templates (:mod:`swarm.trace.wire_batch`) and the summaries
+    and poses computed a block at a time (:func:`~swarm.trace.plottable.block_summaries`)."""
+
+    def __init__(self, writer: TraceWriter, scenario: Scenario, every: int, omit_rk: bool):
+        self.writer, self.scenario, self.every, self.omit_rk = writer, scenario, every, omit_rk
+        keys, n = writer.keys, scenario.n_robots
+        self._templates = WireTemplates(n)
+        self._constants = Constants.of(scenario)
+        self._state, self._obstacles, self._rk = keys.state(), keys.obstacles(), keys.rk()
+        self._commands = [keys.command(i) for i in range(n)]
+        self._repulsions = [keys.repulsion(i) for i in range(n)]
+        self._sensing = [keys.sensing(i) for i in range(n)]
+
+    def write(self, block: TickBlock) -> None:
+        writer, templates, write = self.writer, self._templates, self.writer.write_raw
+        ctrl, n = self.scenario.controller, block.p.shape[1]
+        view = block.view()
+        summaries = block_summaries(view, self._constants)
+        poses = block_poses(view)
+        sensing_rows = np.asarray(block.sensed.any(axis=2))
+        everyone = list(range(n))
+        times = zip(block.tick.tolist(), block.t.tolist(), block.stamp_ns.tolist(), strict=True)
+        for k, (tick, t, stamp) in enumerate(times):
+            log_ns = sim_ns(t)
+            pieces = templates.tick(tick, t, stamp)
+            sensed = np.flatnonzero(sensing_rows[k]).tolist()
+            p, obstacle_p, obstacle_v = block.p[k], block.obstacle_p[k], block.obstacle_v[k]
+            state = templates.state(pieces, p, block.v[k], block.target_p[k],
+                                    block.target_v[k], sensed)  # fmt: skip
+            write(self._state, state, stamp, log_ns)
+            for i in sensed:
+                ids = np.flatnonzero(block.sensed[k, i])
+                payload = templates.sensing(pieces, i, ids, obstacle_p[ids], obstacle_v[ids])
+                write(self._sensing[i], payload, stamp, log_ns)
+            write(self._obstacles, templates.obstacles(pieces, obstacle_p, obstacle_v), stamp,
+                  log_ns)  # fmt: skip
+            senders = sensed if self.omit_rk else everyone
+            repulsions = templates.repulsions(pieces, senders, block.magnitude_sum[k],
+                                              block.count[k], len(senders))  # fmt: skip
+            for i, payload in zip(senders, repulsions, strict=True):
+                write(self._repulsions[i], payload, stamp, log_ns)
+            if sensed or not self.omit_rk:
+                rk = templates.rk(pieces, block.r_k[k], block.r_alpha[k], block.k_d[k])
+                write(self._rk, rk, stamp, log_ns)
+            for key, payload in zip(self._commands, templates.commands(pieces, block.u[k]),
+                                    strict=True):  # fmt: skip
+                write(key, payload, stamp, log_ns)
+            writer.write_json(SUMMARY_TOPIC, summaries[k], stamp, log_ns)
+            writer.write_json(ROBOTS_TOPIC, poses[k], stamp, log_ns)
+            if tick % self.every == 0:
+                scene = scene_update(
+                    t, p, float(block.r_alpha[k]), obstacle_p, ctrl.r_beta, block.target_p[k],
+                    ctrl.r_tau,
+                )  # fmt: skip
+                writer.write_scene(scene, stamp, log_ns)

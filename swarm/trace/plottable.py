@@ -26,7 +26,14 @@ from typing import Any
 import numpy as np
 
 from swarm.config.scenario import Scenario
-from swarm.trace.graph import distance_matrix, link_components, nearest_obstacle, upper_mask
+from swarm.trace.graph import (
+    distance_matrix,
+    link_components,
+    nearest_obstacle,
+    pair_distances,
+    pair_indices,
+    upper_mask,
+)
 
 FRAME_ID = "world"
 SUMMARY_TOPIC, ROBOTS_TOPIC, LOG_TOPIC = "/swarm/summary", "/viz/robots", "/log"
@@ -133,8 +140,13 @@ def robot_poses(t: float, p: np.ndarray, v: np.ndarray) -> dict[str, Any]:
     """The ``foxglove.PosesInFrame`` of the robots: positions, heading along the velocity
     (yaw about z; a robot at rest faces +x)."""
     half_yaw = np.arctan2(v[:, 1], v[:, 0]) / 2.0
-    rows = zip(p[:, 0].tolist(), p[:, 1].tolist(), np.sin(half_yaw).tolist(),
-               np.cos(half_yaw).tolist(), strict=True)  # fmt: skip
+    return _poses(t, p[:, 0].tolist(), p[:, 1].tolist(), np.sin(half_yaw).tolist(),
+                  np.cos(half_yaw).tolist())  # fmt: skip
+
+
+def _poses(
+    t: float, x: list[float], y: list[float], qz: list[float], qw: list[float]
+) -> dict[str, Any]:
     return {
         "timestamp": stamp(round(t * 1e9)),
         "frame_id": FRAME_ID,
@@ -143,9 +155,128 @@ def robot_poses(t: float, p: np.ndarray, v: np.ndarray) -> dict[str, Any]:
                 "position": {"x": x, "y": y, "z": 0.0},
                 "orientation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw},
             }
-            for x, y, qz, qw in rows
+            for x, y, qz, qw in zip(x, y, qz, qw, strict=True)
         ],
     }
+
+
+@dataclass(frozen=True)
+class TicksView:
+    """A block of B consecutive ticks' :class:`TickView` fields, stacked on a first axis."""
+
+    tick: np.ndarray  # (B,) int
+    t: np.ndarray  # (B,) s
+    p: np.ndarray  # (B, N, 2)
+    v: np.ndarray  # (B, N, 2)
+    u: np.ndarray  # (B, N, 2)
+    sensed: np.ndarray  # (B, N) int
+    obstacle_p: np.ndarray  # (B, M, 2)
+    target_p: np.ndarray  # (B, 2)
+    r_k: np.ndarray  # (B,)
+    r_alpha: np.ndarray  # (B,)
+    k_d: np.ndarray  # (B,)
+
+    def rows(self, first: int, stop: int) -> TicksView:
+        """Ticks ``first`` to ``stop`` (excluded) of the block."""
+        cut = slice(first, stop)
+        return TicksView(
+            self.tick[cut], self.t[cut], self.p[cut], self.v[cut], self.u[cut],
+            self.sensed[cut], self.obstacle_p[cut], self.target_p[cut], self.r_k[cut],
+            self.r_alpha[cut], self.k_d[cut],
+        )  # fmt: skip
+
+
+def block_poses(view: TicksView) -> list[dict[str, Any]]:
+    """:func:`robot_poses` of each tick of ``view``, its numpy calls made once per block."""
+    p, v = view.p, view.v
+    half_yaw = np.arctan2(v[..., 1], v[..., 0]) / 2.0
+    columns = (p[..., 0].tolist(), p[..., 1].tolist(), np.sin(half_yaw).tolist(),
+               np.cos(half_yaw).tolist())  # fmt: skip
+    return [_poses(t, *rows) for t, *rows in zip(view.t.tolist(), *columns, strict=True)]
+
+
+SUMMARY_BLOCK_PAIRS = 1 << 15  # robot pairs a block's summaries take at once: in cache
+
+
+def block_summaries(view: TicksView, constants: Constants) -> list[dict[str, Any]]:
+    """:func:`tick_summary` of each tick of ``view``, equal to it value for value: every
+    elementwise step and every min runs on many ticks at once; the sums whose rounding
+    depends on their length (the mean link distance) run per tick, as there, and a tick's
+    components are solved only when its link pattern differs from the tick before."""
+    b, n = view.p.shape[:2]
+    step = max(1, SUMMARY_BLOCK_PAIRS // (n * n))
+    out: list[dict[str, Any]] = []
+    for first in range(0, b, step):
+        out.extend(_summaries(view.rows(first, first + step), constants))
+    return out
+
+
+def _summaries(view: TicksView, constants: Constants) -> list[dict[str, Any]]:
+    p = view.p
+    b, n = p.shape[:2]
+    pairs = pair_distances(p)  # (B, P), row-major i < j: the order of d[linked] per tick
+    d = distance_matrix(p, pairs)
+    nearest = d.min(axis=2) if n > 1 else np.full((b, n), np.inf)
+    linked = pairs <= view.r_alpha[:, None]
+    links = np.count_nonzero(linked, axis=1).tolist()
+    changed = np.ones(b, dtype=bool)
+    changed[1:] = (linked[1:] != linked[:-1]).any(axis=1)
+    upper = pair_indices(n)[2]
+    components: list[int] = []
+    for k, new in enumerate(changed.tolist()):
+        if new:
+            adjacency = np.zeros((n, n), dtype=bool)
+            adjacency.flat[upper] = linked[k]
+            components.append(link_components(adjacency))
+        else:
+            components.append(components[-1])
+    near_o: np.ndarray | None = None
+    if view.obstacle_p.shape[1]:
+        to_o = p[:, :, None, :] - view.obstacle_p[:, None, :, :]
+        near_o = np.hypot(to_o[..., 0], to_o[..., 1]).min(axis=2)
+    centroid = p.sum(axis=1) / n - view.target_p
+    nearest_rows = (nearest.tolist() if np.isfinite(nearest).all()
+                    else [_finite_or_none(row) for row in nearest])  # fmt: skip
+    min_robot = nearest.min(axis=1).tolist() if n > 1 else [None] * b
+    near_o_rows = [None] * b if near_o is None else near_o.tolist()
+    min_o = [None] * b if near_o is None else near_o.min(axis=1).tolist()
+    u = np.hypot(view.u[..., 0], view.u[..., 1]).tolist()
+    columns = (p[..., 0].tolist(), p[..., 1].tolist(), view.v[..., 0].tolist(),
+               view.v[..., 1].tolist(), u, view.sensed.astype(int).tolist())  # fmt: skip
+    out = []
+    for k, (tick, t, r_k, r_alpha, k_d, cx, cy) in enumerate(
+        zip(view.tick.tolist(), view.t.tolist(), view.r_k.tolist(), view.r_alpha.tolist(),
+            view.k_d.tolist(), centroid[:, 0].tolist(), centroid[:, 1].tolist(), strict=True)
+    ):  # fmt: skip
+        count = links[k]
+        out.append({
+            "timestamp": stamp(round(t * 1e9)),
+            "tick": tick,
+            "t": t,
+            "r_k": r_k,
+            "r_alpha": r_alpha,
+            "k_d": k_d,
+            "r0_alpha": constants.r0_alpha,
+            "r1_alpha": constants.r1_alpha,
+            "collision_radius": constants.collision_radius,
+            "links": count,
+            "components": components[k],
+            "mean_link_distance": float(pairs[k][linked[k]].sum()) / count if count else None,
+            "min_robot_distance": min_robot[k],
+            "min_obstacle_distance": min_o[k],
+            "target_distance": math.hypot(cx, cy),
+            "robots": {
+                "x": columns[0][k],
+                "y": columns[1][k],
+                "vx": columns[2][k],
+                "vy": columns[3][k],
+                "u": columns[4][k],
+                "sensed": columns[5][k],
+                "nearest_robot": nearest_rows[k],
+                "nearest_obstacle": near_o_rows[k],
+            },
+        })  # fmt: skip
+    return out
 
 
 def log_entry(t_ns: int, level: int, name: str, message: str) -> dict[str, Any]:

@@ -1,0 +1,153 @@
+"""The reference's wire messages encoded from templates: the codec's bytes at a fraction of
+its cost, for the trace writer of ``swarm simulate``.
+
+A msgpack map is its header byte followed by each key and value packed in turn, so a message
+of :mod:`swarm.wire.messages` is the concatenation of pieces that are either the same in
+every message (the map header, the keys, the version, a robot's sender name and index), the
+same for every message of a tick (the tick, ``t``, ``stamp_ns``), or the message's own
+values packed one at a time (a robot's row of float64 bytes sliced out of the tick's array).
+:class:`WireTemplates` packs the first kind once per run and the second once per tick, and
+builds no dataclass and no dict per message: at N = 100 the builders and the codec cost
+~340 us per tick, the templates a tenth of that (docs/performance.md).
+
+What the bytes must be is the codec's: :func:`swarm.wire.messages.encode` of the message the
+node's builder makes (``agent.messages``, ``coordinator.messages``, ``world.messages``);
+tests/test_trace_batch.py checks that over random inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgpack
+import numpy as np
+
+from swarm.wire.members import COORDINATOR, WORLD, agent_name
+from swarm.wire.messages import FLOAT64, SCHEMA_VERSION
+
+
+def _pack(value: object) -> bytes:
+    packed: bytes = msgpack.packb(value, use_bin_type=True)
+    return packed
+
+
+def _key(name: str) -> bytes:
+    return _pack(name)
+
+
+def _map_head(fields: int) -> bytes:
+    """The fixmap header and the version, the first field of every message."""
+    assert fields < 16  # a fixmap: every data message has at most 10 fields
+    return bytes([0x80 | fields]) + _key("ver") + _pack(SCHEMA_VERSION)
+
+
+# header fields (ver, tick, t, sender, stamp_ns) plus each kind's body fields
+_STATE, _OBSTACLES, _SENSING, _REPULSION, _RK, _COMMAND = (
+    _map_head(10), _map_head(7), _map_head(9), _map_head(9), _map_head(8), _map_head(7),
+)  # fmt: skip
+_K_TICK, _K_T, _K_SENDER, _K_STAMP = _key("tick"), _key("t"), _key("sender"), _key("stamp_ns")
+_K_P, _K_V, _K_TARGET_P, _K_TARGET_V, _K_SENSED = (
+    _key("p"), _key("v"), _key("target_p"), _key("target_v"), _key("sensed"),
+)  # fmt: skip
+_K_ROBOT, _K_IDS, _K_U = _key("robot"), _key("ids"), _key("u")
+_K_MAGNITUDE, _K_COUNT, _K_SENSING = _key("magnitude_sum"), _key("count"), _key("sensing")
+_K_RK, _K_R_ALPHA, _K_K_D = _key("r_k"), _key("r_alpha"), _key("k_d")
+_BIN16 = b"\xc4\x10"  # msgpack bin 8 of 16 bytes: one [x, y] pair of float64
+_SENDER_WORLD, _SENDER_COORDINATOR = _K_SENDER + _pack(WORLD), _K_SENDER + _pack(COORDINATOR)
+
+
+def _f64_bytes(values: np.ndarray) -> bytes:
+    return np.ascontiguousarray(values, dtype=FLOAT64).tobytes()
+
+
+@dataclass(frozen=True)
+class TickPieces:
+    """What every message of one tick shares: its tick and t, and its stamp."""
+
+    tick_t: bytes  # "tick" <tick> "t" <t>
+    stamp: bytes  # "stamp_ns" <stamp>
+
+
+class WireTemplates:
+    """Encodes the messages of an ``n``-robot run; each method returns what
+    :func:`~swarm.wire.messages.encode` returns for the message its builder makes."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        senders = [_K_SENDER + _pack(agent_name(i)) for i in range(n)]
+        robots = [_K_ROBOT + _pack(i) for i in range(n)]
+        # per robot, what sits between the tick's pieces and the values of its own
+        self._agent = senders
+        self._command_tail = [robot + _K_U + _BIN16 for robot in robots]
+        self._repulsion_tail = [robot + _K_MAGNITUDE for robot in robots]
+        self._sensing_tail = [robot + _K_IDS for robot in robots]
+
+    @staticmethod
+    def tick(tick: int, t: float, stamp_ns: int) -> TickPieces:
+        return TickPieces(_K_TICK + _pack(tick) + _K_T + _pack(float(t)),
+                          _K_STAMP + _pack(stamp_ns))  # fmt: skip
+
+    def commands(self, pieces: TickPieces, u: np.ndarray) -> list[bytes]:
+        """Every robot's Command (``agent.messages.command_message``), robot order."""
+        head = _COMMAND + pieces.tick_t
+        stamp, rows = pieces.stamp, _f64_bytes(u)
+        return [
+            b"".join((head, sender, stamp, tail, rows[16 * i : 16 * i + 16]))
+            for i, (sender, tail) in enumerate(zip(self._agent, self._command_tail, strict=True))
+        ]
+
+    def repulsions(
+        self,
+        pieces: TickPieces,
+        robots: list[int],
+        magnitude_sum: np.ndarray,
+        count: np.ndarray,
+        sensing: int,
+    ) -> list[bytes]:
+        """The Repulsion of each of ``robots`` (``agent.messages.repulsion_message``), from
+        rows ``robots`` of the (N,) eq. 19 inputs."""
+        head, stamp = _REPULSION + pieces.tick_t, pieces.stamp
+        tail = _K_SENSING + _pack(sensing)
+        magnitudes, counts = magnitude_sum.tolist(), count.tolist()
+        return [
+            b"".join((head, self._agent[i], stamp, self._repulsion_tail[i],
+                      _pack(float(magnitudes[i])), _K_COUNT, _pack(float(counts[i])), tail))
+            for i in robots
+        ]  # fmt: skip
+
+    @staticmethod
+    def rk(pieces: TickPieces, r_k: float, r_alpha: float, k_d: float) -> bytes:
+        """The coordinator's Rk (``coordinator.messages.rk_message``)."""
+        return b"".join((_RK, pieces.tick_t, _SENDER_COORDINATOR, pieces.stamp, _K_RK,
+                         _pack(float(r_k)), _K_R_ALPHA, _pack(float(r_alpha)), _K_K_D,
+                         _pack(float(k_d))))  # fmt: skip
+
+    @staticmethod
+    def state(
+        pieces: TickPieces,
+        p: np.ndarray,
+        v: np.ndarray,
+        target_p: np.ndarray,
+        target_v: np.ndarray,
+        sensed: list[int],
+    ) -> bytes:
+        """The world's State (``world.messages.world_messages``, its first message)."""
+        return b"".join((_STATE, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
+                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v)),
+                         _K_TARGET_P, _pack(_f64_bytes(target_p)),
+                         _K_TARGET_V, _pack(_f64_bytes(target_v)),
+                         _K_SENSED, _pack(sensed)))  # fmt: skip
+
+    def sensing(
+        self, pieces: TickPieces, robot: int, ids: np.ndarray, p: np.ndarray, v: np.ndarray
+    ) -> bytes:
+        """Robot ``robot``'s Sensing: obstacles ``ids`` and their positions and velocities."""
+        return b"".join((_SENSING, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
+                         self._sensing_tail[robot], _pack(ids.tolist()),
+                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v))))  # fmt: skip
+
+    @staticmethod
+    def obstacles(pieces: TickPieces, p: np.ndarray, v: np.ndarray) -> bytes:
+        """The world's Obstacles, the recorder's ground truth."""
+        return b"".join((_OBSTACLES, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
+                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v))))  # fmt: skip

@@ -1,0 +1,164 @@
+"""The trace written a block of ticks at a time holds what the per-tick writer writes: the
+templates' bytes are the codec's, the block summaries and poses are the per-tick ones, and a
+whole trace is the same message for message (swarm.trace.wire_batch, swarm.sim.tracing)."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import orjson
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+from mcap.reader import make_reader
+
+from agent.forces import ObstacleForce
+from agent.messages import command_message, repulsion_message
+from coordinator.adaptation import Adaptation
+from coordinator.messages import rk_message
+from swarm.channel.model import rk_omitted
+from swarm.config.scenario import load_scenario
+from swarm.sim.reference import simulate
+from swarm.sim.tracing import BlockWriter, TickBlock, scene_every, write_reference_tick
+from swarm.trace.graph import distance_matrix
+from swarm.trace.plottable import (
+    Constants,
+    TicksView,
+    TickView,
+    block_poses,
+    block_summaries,
+    robot_poses,
+    tick_summary,
+)
+from swarm.trace.wire_batch import WireTemplates
+from swarm.trace.writer import TraceWriter
+from swarm.wire.keys import Keys
+from swarm.wire.messages import encode
+from world.messages import world_messages
+from world.model import Observation
+
+KEYS = Keys("batch")
+floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
+ticks = st.integers(0, 2**40)
+stamps = st.integers(0, 2**64 - 1)
+times = st.floats(0, 1e9, allow_nan=False)
+
+
+def _arrays(
+    shape: tuple[int, ...], elements: st.SearchStrategy[float] = floats
+) -> st.SearchStrategy[np.ndarray]:
+    return hnp.arrays(np.float64, shape, elements=elements)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 130), ticks, times, stamps, st.data())
+def test_command_repulsion_and_rk_templates_are_the_codecs_bytes(
+    n: int, tick: int, t: float, stamp: int, data: st.DataObject
+) -> None:
+    templates = WireTemplates(n)
+    pieces = templates.tick(tick, t, stamp)
+    u = data.draw(_arrays((n, 2)))
+    want = [encode(command_message(KEYS, tick, t, i, u[i], stamp)[1]) for i in range(n)]
+    assert templates.commands(pieces, u) == want
+
+    force = ObstacleForce(np.zeros((n, 2)), data.draw(_arrays((n,))), data.draw(_arrays((n,))))
+    robots = sorted(data.draw(st.sets(st.integers(0, n - 1))))
+    sensing = data.draw(st.integers(0, 2**33))
+    want = [encode(repulsion_message(KEYS, tick, t, i, force, i, sensing, stamp)[1])
+            for i in robots]  # fmt: skip
+    assert templates.repulsions(pieces, robots, force.magnitude_sum, force.count, sensing) == want
+
+    adaptation = Adaptation(data.draw(floats), data.draw(floats), data.draw(floats))
+    want_rk = encode(rk_message(KEYS, tick, t, adaptation, stamp)[1])
+    assert templates.rk(pieces, adaptation.r_k, adaptation.r_alpha, adaptation.k_d) == want_rk
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 40), st.integers(0, 12), ticks, times, stamps, st.data())
+def test_state_sensing_and_obstacles_templates_are_the_codecs_bytes(
+    n: int, m: int, tick: int, t: float, stamp: int, data: st.DataObject
+) -> None:
+    sensed = data.draw(hnp.arrays(bool, (n, m)))
+    obs = Observation(tick, t, data.draw(_arrays((n, 2))), data.draw(_arrays((n, 2))),
+                      data.draw(_arrays((2,))), data.draw(_arrays((2,))),
+                      data.draw(_arrays((m, 2))), data.draw(_arrays((m, 2))), sensed)  # fmt: skip
+    want = [encode(message) for _, message in world_messages(KEYS, obs, stamp)]
+    templates = WireTemplates(n)
+    pieces = templates.tick(tick, t, stamp)
+    rows = np.flatnonzero(sensed.any(axis=1)).tolist()
+    got = [templates.state(pieces, obs.p, obs.v, obs.target_p, obs.target_v, rows)]
+    for i in rows:
+        ids = np.flatnonzero(sensed[i])
+        got.append(templates.sensing(pieces, i, ids, obs.obstacle_p[ids], obs.obstacle_v[ids]))
+    got.append(templates.obstacles(pieces, obs.obstacle_p, obs.obstacle_v))
+    assert got == want
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 12), st.integers(1, 30), st.integers(0, 4), st.data())
+def test_block_summaries_and_poses_are_the_per_tick_ones_byte_for_byte(
+    b: int, n: int, m: int, data: st.DataObject
+) -> None:
+    coordinates = st.floats(-1e4, 1e4, allow_nan=False)
+    # positions on a coarse grid as well, so that robots coincide and links repeat
+    grid = st.sampled_from([0.0, 1.0, 2.5, 30.0])
+    p = data.draw(st.one_of(_arrays((b, n, 2), coordinates), _arrays((b, n, 2), grid)))
+    view = TicksView(
+        np.arange(b) + data.draw(st.integers(0, 10**6)),
+        np.sort(data.draw(_arrays((b,), st.floats(0, 1e6)))),
+        p, data.draw(_arrays((b, n, 2), coordinates)), data.draw(_arrays((b, n, 2), coordinates)),
+        data.draw(hnp.arrays(np.int64, (b, n), elements=st.integers(0, m))),
+        data.draw(_arrays((b, m, 2), coordinates)), data.draw(_arrays((b, 2), coordinates)),
+        data.draw(_arrays((b,), floats)), data.draw(_arrays((b,), st.floats(0, 5e3))),
+        data.draw(_arrays((b,), floats)),
+    )  # fmt: skip
+    constants = Constants(7.0, 3.0, 1.0)
+    per_tick = [
+        tick_summary(TickView(int(view.tick[k]), float(view.t[k]), view.p[k], view.v[k],
+                              view.u[k], view.sensed[k], view.obstacle_p[k], view.target_p[k],
+                              float(view.r_k[k]), float(view.r_alpha[k]), float(view.k_d[k])),
+                     constants)
+        for k in range(b)
+    ]  # fmt: skip
+    dumps = [orjson.dumps(s, option=orjson.OPT_SERIALIZE_NUMPY) for s in per_tick]
+    assert [orjson.dumps(s) for s in block_summaries(view, constants)] == dumps
+    poses = [orjson.dumps(robot_poses(float(view.t[k]), view.p[k], view.v[k])) for k in range(b)]
+    assert [orjson.dumps(pose) for pose in block_poses(view)] == poses
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 3), st.integers(1, 60), st.data())
+def test_the_mirrored_distance_matrix_is_the_full_one(b: int, n: int, data: st.DataObject) -> None:
+    p = data.draw(_arrays((b, n, 2), st.floats(-1e100, 1e100, allow_nan=False)))
+    diff = p[:, :, None, :] - p[:, None, :, :]
+    full = np.hypot(diff[..., 0], diff[..., 1])
+    full[:, np.arange(n), np.arange(n)] = np.inf
+    assert np.array_equal(distance_matrix(p), full)
+    assert np.array_equal(distance_matrix(p[0]), full[0])
+
+
+def _messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
+    with path.open("rb") as f:
+        return [(c.topic, m.sequence, m.log_time, m.publish_time, m.data)
+                for _, c, m in make_reader(f).iter_messages(log_time_order=False)]  # fmt: skip
+
+
+def test_a_block_written_trace_holds_the_per_tick_writers_messages(tmp_path: Path) -> None:
+    # paper-fig5's robots sense obstacles from ~125 s: ticks 12,500-12,800 have sensing,
+    # repulsions and r_k messages besides the state, the commands and the scenes
+    loaded = load_scenario("paper-fig5")
+    scenario = loaded.scenario
+    every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
+    records = list(itertools.islice(simulate(scenario, n_ticks=12_800), 12_500, None))
+    assert any(r.obs.sensed.any() for r in records)
+    stamps = [1_765_000_000_000_000_000 + 997 * k for k in range(len(records))]
+    with TraceWriter(tmp_path / "tick.mcap", KEYS, loaded, producer="test") as writer:
+        for record, stamp in zip(records, stamps, strict=True):
+            write_reference_tick(writer, record, scenario, every, omit_rk, stamp)
+    with TraceWriter(tmp_path / "block.mcap", KEYS, loaded, producer="test") as writer:
+        blocks = BlockWriter(writer, scenario, every, omit_rk)
+        for first in range(0, len(records), 64):  # the last block is a short one
+            blocks.write(TickBlock.of(records[first : first + 64], stamps[first : first + 64]))
+    assert _messages(tmp_path / "block.mcap") == _messages(tmp_path / "tick.mcap")
