@@ -5,6 +5,8 @@ whole trace is the same message for message (swarm.trace.wire_batch, swarm.sim.t
 from __future__ import annotations
 
 import itertools
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,7 @@ from coordinator.messages import rk_message
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import load_scenario
 from swarm.sim.reference import simulate
+from swarm.sim.trace_process import TraceJob, TraceProcess
 from swarm.sim.tracing import BlockWriter, TickBlock, scene_every, write_reference_tick
 from swarm.trace.graph import distance_matrix
 from swarm.trace.plottable import (
@@ -32,6 +35,7 @@ from swarm.trace.plottable import (
     robot_poses,
     tick_summary,
 )
+from swarm.trace.reader import read_run
 from swarm.trace.wire_batch import WireTemplates
 from swarm.trace.writer import TraceWriter
 from swarm.wire.keys import Keys
@@ -162,3 +166,29 @@ def test_a_block_written_trace_holds_the_per_tick_writers_messages(tmp_path: Pat
         for first in range(0, len(records), 64):  # the last block is a short one
             blocks.write(TickBlock.of(records[first : first + 64], stamps[first : first + 64]))
     assert _messages(tmp_path / "block.mcap") == _messages(tmp_path / "tick.mcap")
+
+
+def test_simulate_into_an_unwritable_path_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    # the trace is opened by the writer process: its error comes back to the command
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    cmd = [sys.executable, "-m", "swarm.cli", "simulate", "paper-fig5", "--duration", "1"]
+    done = subprocess.run([*cmd, "-o", str(blocker / "t.mcap"), "--no-progress"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and done.stderr.startswith("swarm: error:")
+    assert done.stderr.endswith("t.mcap: File exists\n")  # mkdir of the parent: a file
+
+
+def test_a_trace_process_killed_parent_leaves_a_whole_trace(tmp_path: Path) -> None:
+    # the writer reads until its pipe closes, so a parent's end (here: the blocks simply
+    # stop) is a trace whose last tick is whole
+    loaded = load_scenario("paper-fig5", duration=1.0)
+    path = tmp_path / "t.mcap"
+    records = list(simulate(loaded.scenario))
+    job = TraceJob(str(path), "killed", loaded, "test", {})
+    process = TraceProcess(job)
+    process.write(TickBlock.of(records[:60], list(range(60))))
+    process.close()
+    run = read_run(path)
+    assert run.tick.tolist() == list(range(60)) and run.incomplete_ticks == 0

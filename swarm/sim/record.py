@@ -3,16 +3,26 @@
 from __future__ import annotations
 
 import re
+import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Protocol
 
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
-from swarm.sim.reference import simulate
-from swarm.sim.tracing import scene_every, write_reference_tick
+from swarm.sim.reference import TickRecord, simulate
+from swarm.sim.trace_process import TraceJob, TraceProcess
+from swarm.sim.tracing import BlockWriter, TickBlock, scene_every
 from swarm.trace.live import LiveView
 from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
+
+BLOCK_TICKS = 256  # ticks per block handed to the writer: ~40 KB at N = 4, ~1 MB at N = 100
+LIVE_BLOCK_TICKS = 1  # a live viewer sees each tick as it is computed
+
+
+class BlockSink(Protocol):
+    def write(self, block: TickBlock) -> None: ...
 
 
 def reference_trace(
@@ -28,24 +38,45 @@ def reference_trace(
     ``output``; returns the number of ticks written. ``on_tick(ticks)`` is called after
     each tick, ``should_stop()`` before each; the run id defaults to the scenario's name;
     ``live`` also serves the trace's scene, summary and poses to Foxglove viewers.
-    Raises OSError if ``output`` cannot be written."""
+    Raises OSError if ``output`` cannot be written.
+
+    The trace is written by a second process (``swarm.sim.trace_process``) in blocks of
+    ticks, so that the loop and the writer run on two cores at once; with ``live`` it is
+    written here, a tick at a time, since the live view's server lives in this process."""
     scenario = loaded.scenario
     keys = Keys(run_id or re.sub(r"[^A-Za-z0-9_-]", "-", scenario.meta.name)[:64] or "run")
-    every = scene_every(scenario)
-    omit_rk = rk_omitted("lockstep", scenario)
+    extra = network_metadata(loaded)
+    if live is None:
+        job = TraceJob(str(output), keys.run, loaded, "swarm simulate", extra)
+        with TraceProcess(job) as process:
+            return _run(loaded, process, BLOCK_TICKS, on_tick, should_stop)
+    every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
+    with TraceWriter(output, keys, loaded, "swarm simulate", extra, live=live) as writer:
+        blocks = BlockWriter(writer, scenario, every, omit_rk)
+        return _run(loaded, blocks, LIVE_BLOCK_TICKS, on_tick, should_stop)
+
+
+def _run(
+    loaded: LoadedScenario,
+    sink: BlockSink,
+    block_ticks: int,
+    on_tick: Callable[[int], None] | None,
+    should_stop: Callable[[], bool] | None,
+) -> int:
     ticks = 0
-    writer = TraceWriter(
-        output,
-        keys,
-        loaded,
-        producer="swarm simulate",
-        extra_metadata=network_metadata(loaded),
-        live=live,
-    )
-    with writer:
-        for record in simulate(scenario, should_stop=should_stop):
-            write_reference_tick(writer, record, scenario, every, omit_rk)
+    records: list[TickRecord] = []
+    stamps: list[int] = []
+    try:
+        for record in simulate(loaded.scenario, should_stop=should_stop):
+            records.append(record)
+            stamps.append(time.time_ns())  # the tick's publish_time: when it was computed
             ticks += 1
+            if len(records) == block_ticks:
+                sink.write(TickBlock.of(records, stamps))
+                records, stamps = [], []
             if on_tick is not None:
                 on_tick(ticks)
+    finally:
+        if records:  # whole ticks only, also when the loop raised
+            sink.write(TickBlock.of(records, stamps))
     return ticks

@@ -1,0 +1,120 @@
+"""The reference's trace written by a second process, so that the loop and the writer each
+have a core (docs/performance.md, "Trace writing").
+
+The loop stacks each block of ticks into a :class:`~swarm.sim.tracing.TickBlock` (a few
+arrays) and pickles it down a pipe to ``python -m swarm.sim.trace_process``, which builds,
+encodes, summarises, compresses and writes it with :class:`~swarm.sim.tracing.BlockWriter`:
+the same file the loop would write itself. A thread would not do: building the messages is
+pure Python, which holds the GIL. The child is a fresh interpreter (``subprocess``, not a
+fork: a forked Zenoh runtime would deadlock, and this one needs none), reads its job and then
+blocks from its stdin until EOF, and then closes the trace; so the trace is whole however the
+parent ends, even killed (-9), up to the last block it sent. The pipe is the back-pressure: a
+parent that outruns the writer waits on a full pipe.
+
+The child ignores SIGINT and SIGTERM, which a terminal sends to the whole process group: the
+parent decides when the run stops (between ticks) and the child writes what it was sent. It
+reports an ``OSError`` (the output cannot be written, a full disk) as one line on stderr,
+``<errno> <text>``, and exits 1; the parent raises it as an ``OSError`` again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import pickle
+import signal
+import subprocess
+import sys
+from dataclasses import dataclass
+from typing import BinaryIO, cast
+
+from swarm.channel.model import rk_omitted
+from swarm.config.scenario import LoadedScenario
+from swarm.sim.tracing import BlockWriter, TickBlock, scene_every
+from swarm.trace.writer import TraceWriter
+from swarm.wire.keys import Keys
+
+
+@dataclass(frozen=True)
+class TraceJob:
+    """What the writer process needs to open the trace."""
+
+    path: str
+    run_id: str
+    loaded: LoadedScenario
+    producer: str
+    extra_metadata: dict[str, str]
+
+
+class TraceProcess:
+    """The parent's end: :meth:`write` sends a block, :meth:`close` waits for the trace."""
+
+    def __init__(self, job: TraceJob) -> None:
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "swarm.sim.trace_process"],
+            stdin=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        self._pipe = cast(BinaryIO, self._proc.stdin)
+        self._closed = False
+        self._send(job)
+
+    def _send(self, item: object) -> None:
+        try:
+            pickle.dump(item, self._pipe, protocol=pickle.HIGHEST_PROTOCOL)
+        except BrokenPipeError:
+            self.close()  # the writer has ended: its error, if it gave one
+            raise OSError("the trace writer process ended early") from None
+
+    def write(self, block: TickBlock) -> None:
+        self._send(block)
+
+    def close(self) -> None:
+        """Wait for the writer to close the trace; raises its OSError if it had one."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(BrokenPipeError):
+            self._pipe.close()
+        assert self._proc.stderr is not None
+        error = self._proc.stderr.read().decode("utf-8", "replace").strip()
+        if self._proc.wait() != 0:
+            code, _, text = error.rpartition("\n")[2].partition(" ")
+            if code.isdigit():
+                raise OSError(int(code), text)
+            raise OSError(f"the trace writer process failed: {error or self._proc.returncode}")
+
+    def __enter__(self) -> TraceProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _serve(stream: BinaryIO) -> None:
+    job = cast(TraceJob, pickle.load(stream))
+    scenario = job.loaded.scenario
+    every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
+    keys = Keys(job.run_id)
+    with TraceWriter(job.path, keys, job.loaded, job.producer, job.extra_metadata) as writer:
+        blocks = BlockWriter(writer, scenario, every, omit_rk)
+        while True:
+            try:
+                block = cast(TickBlock, pickle.load(stream))
+            except EOFError:
+                return
+            blocks.write(block)
+
+
+def main() -> int:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    try:
+        _serve(sys.stdin.buffer)
+    except OSError as exc:
+        print(f"{exc.errno or 0} {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
