@@ -166,6 +166,38 @@ class McapWriter:
         if self._chunk_bytes >= self._chunk_size:
             self._finish_chunk()
 
+    def add_messages(
+        self,
+        channel_ids: list[int],
+        sequences: list[int],
+        log_time: int,
+        publish_time: int,
+        payloads: list[bytes],
+    ) -> None:
+        """:meth:`add_message` of each payload in turn, all with the same times (one tick's
+        messages): the same records, with the per-call work done once."""
+        offset = self._chunk_bytes
+        chunk, index, counts, pack = self._chunk, self._index, self._counts, _MESSAGE.pack
+        for channel_id, sequence, data in zip(channel_ids, sequences, payloads, strict=True):
+            size = len(data)
+            chunk.append(pack(5, _MESSAGE_FIXED + size, channel_id, sequence, log_time,
+                              publish_time))  # fmt: skip
+            chunk.append(data)
+            entries = index.get(channel_id)
+            if entries is None:
+                entries = index[channel_id] = []
+            entries.append((log_time, offset))
+            counts[channel_id] += 1
+            offset += _MESSAGE.size + size
+        self._chunk_bytes = offset
+        self._chunk_messages += len(payloads)
+        if self._chunk_start is None or log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        if offset >= self._chunk_size:
+            self._finish_chunk()
+
     # -- chunks
     def flush(self) -> None:
         """Write the open chunk out now, so that a reader of the file gets it even if this

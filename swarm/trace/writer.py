@@ -164,6 +164,19 @@ class TraceWriter:
             sequence=sequence,
         )
 
+    def write_raws(
+        self, keys: list[str], payloads: list[bytes], publish_ns: int, log_ns: int
+    ) -> None:
+        """:meth:`write_raw` of each (key, payload) in turn, all with the same times."""
+        channels, sequences = [], []
+        sequence_of, counts = self._sequence, self.counts
+        for key in keys:
+            channels.append(self._channel(key))
+            sequence = sequence_of[key] = sequence_of[key] + 1
+            sequences.append(sequence)
+            counts[key] += 1
+        self._writer.add_messages(channels, sequences, log_ns, publish_ns, payloads)
+
     def write(self, key: str, message: Message, log_ns: int | None = None) -> None:
         self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
 
@@ -180,6 +193,14 @@ class TraceWriter:
         self, topic: str, message: dict[str, Any], publish_ns: int, log_ns: int | None = None
     ) -> None:
         """One message of a typed JSON channel (``swarm.trace.plottable.SCHEMA_OF_TOPIC``)."""
+        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
+        self.write_json_bytes(topic, data, publish_ns, log_ns)
+
+    def write_json_bytes(
+        self, topic: str, data: bytes, publish_ns: int, log_ns: int | None = None
+    ) -> None:
+        """:meth:`write_json` of a message already serialised (what ``orjson.dumps`` of it
+        returns)."""
         channel = self._json_channels.get(topic)
         if channel is None:
             name = SCHEMA_OF_TOPIC[topic]
@@ -194,7 +215,6 @@ class TraceWriter:
         sequence = self._json_sequence[topic] = self._json_sequence[topic] + 1
         self.json_counts[topic] += 1
         log_ns = time.time_ns() if log_ns is None else log_ns
-        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
         self._writer.add_message(
             channel, log_time=log_ns, data=data, publish_time=publish_ns, sequence=sequence
         )
