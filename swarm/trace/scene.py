@@ -17,6 +17,7 @@ previous one instead of piling up.
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from importlib import resources
 from typing import Any
 
@@ -131,6 +132,16 @@ def ring_segments(centres: np.ndarray, radius: float, n: int = RING_SEGMENTS) ->
     return np.stack([circle[:, :-1], circle[:, 1:]], axis=2).reshape(-1, 2, 2)
 
 
+@lru_cache(maxsize=8)
+def _ring_lines(centres: bytes, radius: float, color: str) -> dict[str, Any]:
+    """The LINE_LIST of the rings around ``centres`` (float64 [x, y] bytes), kept while the
+    centres stay: a scene's 64-chord rings were most of its cost, and obstacles often stand
+    still. The dict is shared between scenes, which only serialise it."""
+    xy = np.frombuffer(centres, dtype=float).reshape(-1, 2)
+    colors = {"obstacle": OBSTACLE_RING_COLOR, "target": TARGET_RING_COLOR}
+    return _line_list(ring_segments(xy, radius), RING_THICKNESS, colors[color])
+
+
 def scene_update(
     t: float,
     p: np.ndarray,
@@ -155,15 +166,13 @@ def scene_update(
             t,
             "obstacles",
             spheres=_spheres(obstacle_p, OBSTACLE_DIAMETER, OBSTACLE_COLOR),
-            lines=[
-                _line_list(ring_segments(obstacle_p, r_beta), RING_THICKNESS, OBSTACLE_RING_COLOR)
-            ],
+            lines=[_ring_lines(obstacle_p.tobytes(), r_beta, "obstacle")],
         ),
         _entity(
             t,
             "target",
             spheres=_spheres(target, TARGET_DIAMETER, TARGET_COLOR),
-            lines=[_line_list(ring_segments(target, r_tau), RING_THICKNESS, TARGET_RING_COLOR)],
+            lines=[_ring_lines(target.tobytes(), r_tau, "target")],
         ),
         _entity(
             t,
