@@ -31,6 +31,7 @@ from swarm.trace.plottable import (
     TicksView,
     TickView,
     block_poses,
+    block_poses_json,
     block_summaries,
     robot_poses,
     tick_summary,
@@ -130,6 +131,7 @@ def test_block_summaries_and_poses_are_the_per_tick_ones_byte_for_byte(
     assert [orjson.dumps(s) for s in block_summaries(view, constants)] == dumps
     poses = [orjson.dumps(robot_poses(float(view.t[k]), view.p[k], view.v[k])) for k in range(b)]
     assert [orjson.dumps(pose) for pose in block_poses(view)] == poses
+    assert block_poses_json(view) == poses
 
 
 @settings(max_examples=60, deadline=None)

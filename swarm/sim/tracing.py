@@ -24,7 +24,7 @@ from swarm.trace.plottable import (
     Constants,
     TicksView,
     TickView,
-    block_poses,
+    block_poses_json,
     block_summaries,
     robot_poses,
     tick_summary,
@@ -174,41 +174,46 @@ class BlockWriter:
         self._sensing = [keys.sensing(i) for i in range(n)]
 
     def write(self, block: TickBlock) -> None:
-        writer, templates, write = self.writer, self._templates, self.writer.write_raw
+        writer, templates = self.writer, self._templates
         ctrl, n = self.scenario.controller, block.p.shape[1]
         view = block.view()
         summaries = block_summaries(view, self._constants)
-        poses = block_poses(view)
-        sensing_rows = np.asarray(block.sensed.any(axis=2))
+        poses = block_poses_json(view)
+        robot, tick_of = np.nonzero(np.asarray(block.sensed.any(axis=2)).T)
+        sensing: list[list[int]] = [[] for _ in range(block.tick.shape[0])]
+        for k, i in zip(tick_of.tolist(), robot.tolist(), strict=True):
+            sensing[k].append(i)  # each tick's sensing robots, ascending
         everyone = list(range(n))
         times = zip(block.tick.tolist(), block.t.tolist(), block.stamp_ns.tolist(), strict=True)
         for k, (tick, t, stamp) in enumerate(times):
             log_ns = sim_ns(t)
             pieces = templates.tick(tick, t, stamp)
-            sensed = np.flatnonzero(sensing_rows[k]).tolist()
+            sensed = sensing[k]
             p, obstacle_p, obstacle_v = block.p[k], block.obstacle_p[k], block.obstacle_v[k]
-            state = templates.state(pieces, p, block.v[k], block.target_p[k],
-                                    block.target_v[k], sensed)  # fmt: skip
-            write(self._state, state, stamp, log_ns)
+            # the tick's wire messages in send order (tick_messages), written at once
+            keys = [self._state]
+            payloads = [templates.state(pieces, p, block.v[k], block.target_p[k],
+                                        block.target_v[k], sensed)]  # fmt: skip
             for i in sensed:
                 ids = np.flatnonzero(block.sensed[k, i])
-                payload = templates.sensing(pieces, i, ids, obstacle_p[ids], obstacle_v[ids])
-                write(self._sensing[i], payload, stamp, log_ns)
-            write(self._obstacles, templates.obstacles(pieces, obstacle_p, obstacle_v), stamp,
-                  log_ns)  # fmt: skip
+                keys.append(self._sensing[i])
+                payloads.append(templates.sensing(pieces, i, ids, obstacle_p[ids],
+                                                  obstacle_v[ids]))  # fmt: skip
+            keys.append(self._obstacles)
+            payloads.append(templates.obstacles(pieces, obstacle_p, obstacle_v))
             senders = sensed if self.omit_rk else everyone
-            repulsions = templates.repulsions(pieces, senders, block.magnitude_sum[k],
-                                              block.count[k], len(senders))  # fmt: skip
-            for i, payload in zip(senders, repulsions, strict=True):
-                write(self._repulsions[i], payload, stamp, log_ns)
+            keys.extend(self._repulsions[i] for i in senders)
+            payloads.extend(templates.repulsions(pieces, senders, block.magnitude_sum[k],
+                                                 block.count[k], len(senders)))  # fmt: skip
             if sensed or not self.omit_rk:
-                rk = templates.rk(pieces, block.r_k[k], block.r_alpha[k], block.k_d[k])
-                write(self._rk, rk, stamp, log_ns)
-            for key, payload in zip(self._commands, templates.commands(pieces, block.u[k]),
-                                    strict=True):  # fmt: skip
-                write(key, payload, stamp, log_ns)
+                keys.append(self._rk)
+                payloads.append(templates.rk(pieces, block.r_k[k], block.r_alpha[k],
+                                             block.k_d[k]))  # fmt: skip
+            keys.extend(self._commands)
+            payloads.extend(templates.commands(pieces, block.u[k]))
+            writer.write_raws(keys, payloads, stamp, log_ns)
             writer.write_json(SUMMARY_TOPIC, summaries[k], stamp, log_ns)
-            writer.write_json(ROBOTS_TOPIC, poses[k], stamp, log_ns)
+            writer.write_json_bytes(ROBOTS_TOPIC, poses[k], stamp, log_ns)
             if tick % self.every == 0:
                 scene = scene_update(
                     t, p, float(block.r_alpha[k]), obstacle_p, ctrl.r_beta, block.target_p[k],

@@ -24,6 +24,7 @@ from importlib import resources
 from typing import Any
 
 import numpy as np
+import orjson
 
 from swarm.config.scenario import Scenario
 from swarm.trace.graph import (
@@ -196,6 +197,39 @@ def block_poses(view: TicksView) -> list[dict[str, Any]]:
 
 
 SUMMARY_BLOCK_PAIRS = 1 << 15  # robot pairs a block's summaries take at once: in cache
+
+
+_POSE = (b'{"position":{"x":', b',"y":', b',"z":0.0},"orientation":{"x":0.0,"y":0.0,"z":',
+         b',"w":', b"}},")  # fmt: skip
+
+
+def block_poses_json(view: TicksView) -> list[bytes]:
+    """``orjson.dumps`` of each :func:`block_poses` dict, byte for byte, without building
+    the dicts: the numbers are formatted by one ``orjson`` call for the whole block (the
+    same shortest round-trip form), and each tick's text is joined from a template. At
+    N = 100 the 500 dicts of a tick's poses cost more than all else in them."""
+    p, v = view.p, view.v
+    n = p.shape[1]
+    half_yaw = np.arctan2(v[..., 1], v[..., 0]) / 2.0
+    numbers = np.stack([p[..., 0], p[..., 1], np.sin(half_yaw), np.cos(half_yaw)], axis=1)
+    texts = orjson.dumps(numbers.reshape(-1), option=orjson.OPT_SERIALIZE_NUMPY)[1:-1]
+    values = texts.split(b",")
+    parts: list[bytes] = [_POSE[0], b"", _POSE[1], b"", _POSE[2], b"", _POSE[3], b"", _POSE[4]]
+    parts *= n
+    parts[-1] = b"}}"
+    frame = orjson.dumps(FRAME_ID)
+    out = []
+    for k, t in enumerate(view.t.tolist()):
+        base = 4 * n * k
+        for field in range(4):
+            first = base + field * n
+            parts[2 * field + 1 :: 9] = values[first : first + n]
+        t_ns = max(0, round(t * 1e9))
+        head = b'{"timestamp":{"sec":%d,"nsec":%d},"frame_id":%b,"poses":[' % (
+            t_ns // 1_000_000_000, t_ns % 1_000_000_000, frame,
+        )  # fmt: skip
+        out.append(b"".join((head, *parts, b"]}")))
+    return out
 
 
 def block_summaries(view: TicksView, constants: Constants) -> list[dict[str, Any]]:

@@ -106,6 +106,8 @@ class WireTemplates:
     ) -> list[bytes]:
         """The Repulsion of each of ``robots`` (``agent.messages.repulsion_message``), from
         rows ``robots`` of the (N,) eq. 19 inputs."""
+        if not robots:
+            return []
         head, stamp = _REPULSION + pieces.tick_t, pieces.stamp
         tail = _K_SENSING + _pack(sensing)
         magnitudes, counts = magnitude_sum.tolist(), count.tolist()
