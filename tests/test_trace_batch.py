@@ -37,7 +37,7 @@ from swarm.trace.plottable import (
     tick_summary,
 )
 from swarm.trace.reader import read_run
-from swarm.trace.wire_batch import WireTemplates
+from swarm.trace.wire_batch import WireTemplates, f64_bytes
 from swarm.trace.writer import TraceWriter
 from swarm.wire.keys import Keys
 from swarm.wire.messages import encode
@@ -66,7 +66,7 @@ def test_command_repulsion_and_rk_templates_are_the_codecs_bytes(
     pieces = templates.tick(tick, t, stamp)
     u = data.draw(_arrays((n, 2)))
     want = [encode(command_message(KEYS, tick, t, i, u[i], stamp)[1]) for i in range(n)]
-    assert templates.commands(pieces, u) == want
+    assert templates.commands(pieces, f64_bytes(u)) == want
 
     force = ObstacleForce(np.zeros((n, 2)), data.draw(_arrays((n,))), data.draw(_arrays((n,))))
     robots = sorted(data.draw(st.sets(st.integers(0, n - 1))))
@@ -93,11 +93,12 @@ def test_state_sensing_and_obstacles_templates_are_the_codecs_bytes(
     templates = WireTemplates(n)
     pieces = templates.tick(tick, t, stamp)
     rows = np.flatnonzero(sensed.any(axis=1)).tolist()
-    got = [templates.state(pieces, obs.p, obs.v, obs.target_p, obs.target_v, rows)]
+    vectors = (f64_bytes(x) for x in (obs.p, obs.v, obs.target_p, obs.target_v))
+    got = [templates.state(pieces, *vectors, rows)]
     for i in rows:
         ids = np.flatnonzero(sensed[i])
         got.append(templates.sensing(pieces, i, ids, obs.obstacle_p[ids], obs.obstacle_v[ids]))
-    got.append(templates.obstacles(pieces, obs.obstacle_p, obs.obstacle_v))
+    got.append(templates.obstacles(pieces, f64_bytes(obs.obstacle_p), f64_bytes(obs.obstacle_v)))
     assert got == want
 
 

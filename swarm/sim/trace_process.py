@@ -8,8 +8,10 @@ the same file the loop would write itself. A thread would not do: building the m
 pure Python, which holds the GIL. The child is a fresh interpreter (``subprocess``, not a
 fork: a forked Zenoh runtime would deadlock, and this one needs none), reads its job and then
 blocks from its stdin until EOF, and then closes the trace; so the trace is whole however the
-parent ends, even killed (-9), up to the last block it sent. The pipe is the back-pressure: a
-parent that outruns the writer waits on a full pipe.
+parent ends, even killed (-9), up to the last block it sent. The parent's blocks go through
+a bounded queue and a sender thread (which holds the GIL only to pickle: the pipe's write
+releases it), so the loop runs on while the child starts its interpreter (~0.3 s, 3,000
+ticks at N = 4); a full queue is the back-pressure on a loop that outruns the writer.
 
 The child ignores SIGINT and SIGTERM, which a terminal sends to the whole process group: the
 parent decides when the run stops (between ticks) and the child writes what it was sent. It
@@ -21,9 +23,11 @@ from __future__ import annotations
 
 import contextlib
 import pickle
+import queue
 import signal
 import subprocess
 import sys
+import threading
 from dataclasses import dataclass
 from typing import BinaryIO, cast
 
@@ -45,6 +49,9 @@ class TraceJob:
     extra_metadata: dict[str, str]
 
 
+QUEUED_BLOCKS = 32  # blocks the loop may run ahead of the pipe (~4 MB at N = 4)
+
+
 class TraceProcess:
     """The parent's end: :meth:`write` sends a block, :meth:`close` waits for the trace."""
 
@@ -56,23 +63,34 @@ class TraceProcess:
         )
         self._pipe = cast(BinaryIO, self._proc.stdin)
         self._closed = False
-        self._send(job)
+        self._broken = threading.Event()
+        self._queue: queue.Queue[object] = queue.Queue(QUEUED_BLOCKS)
+        self._sender = threading.Thread(target=self._send, name="trace-sender", daemon=True)
+        self._queue.put(job)
+        self._sender.start()
 
-    def _send(self, item: object) -> None:
-        try:
-            pickle.dump(item, self._pipe, protocol=pickle.HIGHEST_PROTOCOL)
-        except BrokenPipeError:
-            self.close()  # the writer has ended: its error, if it gave one
-            raise OSError("the trace writer process ended early") from None
+    def _send(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._broken.is_set():
+                continue  # drained, so that a put never waits on a queue nobody empties
+            try:
+                pickle.dump(item, self._pipe, protocol=pickle.HIGHEST_PROTOCOL)
+            except (BrokenPipeError, ValueError):
+                self._broken.set()  # the writer has ended; close() says why
 
     def write(self, block: TickBlock) -> None:
-        self._send(block)
+        if self._broken.is_set():
+            self.close()  # raises the writer's error, if it gave one
+            raise OSError("the trace writer process ended early")
+        self._queue.put(block)
 
     def close(self) -> None:
         """Wait for the writer to close the trace; raises its OSError if it had one."""
         if self._closed:
             return
         self._closed = True
+        self._queue.put(None)
+        self._sender.join()
         with contextlib.suppress(BrokenPipeError):
             self._pipe.close()
         assert self._proc.stderr is not None

@@ -30,7 +30,7 @@ from swarm.trace.plottable import (
     tick_summary,
 )
 from swarm.trace.scene import scene_update
-from swarm.trace.wire_batch import WireTemplates
+from swarm.trace.wire_batch import WireTemplates, f64_bytes
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Out, State
@@ -184,23 +184,29 @@ class BlockWriter:
         for k, i in zip(tick_of.tolist(), robot.tolist(), strict=True):
             sensing[k].append(i)  # each tick's sensing robots, ascending
         everyone = list(range(n))
+        # each vector field's bytes once per block; a tick's are a slice of them
+        p_bytes, v_bytes, u_bytes = f64_bytes(block.p), f64_bytes(block.v), f64_bytes(block.u)
+        target_p, target_v = f64_bytes(block.target_p), f64_bytes(block.target_v)
+        obstacle_p, obstacle_v = f64_bytes(block.obstacle_p), f64_bytes(block.obstacle_v)
+        robots, obstacles = 16 * n, 16 * block.obstacle_p.shape[1]
         times = zip(block.tick.tolist(), block.t.tolist(), block.stamp_ns.tolist(), strict=True)
         for k, (tick, t, stamp) in enumerate(times):
             log_ns = sim_ns(t)
             pieces = templates.tick(tick, t, stamp)
             sensed = sensing[k]
-            p, obstacle_p, obstacle_v = block.p[k], block.obstacle_p[k], block.obstacle_v[k]
+            rows, pair = slice(robots * k, robots * (k + 1)), slice(16 * k, 16 * (k + 1))
+            obs = slice(obstacles * k, obstacles * (k + 1))
             # the tick's wire messages in send order (tick_messages), written at once
             keys = [self._state]
-            payloads = [templates.state(pieces, p, block.v[k], block.target_p[k],
-                                        block.target_v[k], sensed)]  # fmt: skip
+            payloads = [templates.state(pieces, p_bytes[rows], v_bytes[rows], target_p[pair],
+                                        target_v[pair], sensed)]  # fmt: skip
             for i in sensed:
                 ids = np.flatnonzero(block.sensed[k, i])
                 keys.append(self._sensing[i])
-                payloads.append(templates.sensing(pieces, i, ids, obstacle_p[ids],
-                                                  obstacle_v[ids]))  # fmt: skip
+                payloads.append(templates.sensing(pieces, i, ids, block.obstacle_p[k, ids],
+                                                  block.obstacle_v[k, ids]))  # fmt: skip
             keys.append(self._obstacles)
-            payloads.append(templates.obstacles(pieces, obstacle_p, obstacle_v))
+            payloads.append(templates.obstacles(pieces, obstacle_p[obs], obstacle_v[obs]))
             senders = sensed if self.omit_rk else everyone
             keys.extend(self._repulsions[i] for i in senders)
             payloads.extend(templates.repulsions(pieces, senders, block.magnitude_sum[k],
@@ -210,13 +216,13 @@ class BlockWriter:
                 payloads.append(templates.rk(pieces, block.r_k[k], block.r_alpha[k],
                                              block.k_d[k]))  # fmt: skip
             keys.extend(self._commands)
-            payloads.extend(templates.commands(pieces, block.u[k]))
+            payloads.extend(templates.commands(pieces, u_bytes[rows]))
             writer.write_raws(keys, payloads, stamp, log_ns)
             writer.write_json(SUMMARY_TOPIC, summaries[k], stamp, log_ns)
             writer.write_json_bytes(ROBOTS_TOPIC, poses[k], stamp, log_ns)
             if tick % self.every == 0:
                 scene = scene_update(
-                    t, p, float(block.r_alpha[k]), obstacle_p, ctrl.r_beta, block.target_p[k],
-                    ctrl.r_tau,
+                    t, block.p[k], float(block.r_alpha[k]), block.obstacle_p[k], ctrl.r_beta,
+                    block.target_p[k], ctrl.r_tau,
                 )  # fmt: skip
                 writer.write_scene(scene, stamp, log_ns)

@@ -17,6 +17,7 @@ tests/test_trace_batch.py checks that over random inputs.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 import msgpack
@@ -56,8 +57,16 @@ _BIN16 = b"\xc4\x10"  # msgpack bin 8 of 16 bytes: one [x, y] pair of float64
 _SENDER_WORLD, _SENDER_COORDINATOR = _K_SENDER + _pack(WORLD), _K_SENDER + _pack(COORDINATOR)
 
 
-def _f64_bytes(values: np.ndarray) -> bytes:
+_DOUBLE = struct.Struct(">Bd").pack  # a msgpack float 64: 0xcb, big-endian
+
+
+def f64_bytes(values: np.ndarray) -> bytes:
+    """The little-endian float64 bytes a vector field carries (``swarm.wire.messages``)."""
     return np.ascontiguousarray(values, dtype=FLOAT64).tobytes()
+
+
+def _double(x: float) -> bytes:
+    return _DOUBLE(0xCB, x)
 
 
 @dataclass(frozen=True)
@@ -70,10 +79,14 @@ class TickPieces:
 
 class WireTemplates:
     """Encodes the messages of an ``n``-robot run; each method returns what
-    :func:`~swarm.wire.messages.encode` returns for the message its builder makes."""
+    :func:`~swarm.wire.messages.encode` returns for the message its builder makes. Vector
+    fields come as their float64 bytes (:func:`f64_bytes`; a (N, 2) field's row i is bytes
+    16i to 16i + 16), so that a block of ticks is converted once, not a row at a time."""
 
     def __init__(self, n: int) -> None:
         self.n = n
+        # one Packer for the run: msgpack.packb builds a new one per call, ~1 us
+        self._pack = msgpack.Packer(use_bin_type=True).pack
         senders = [_K_SENDER + _pack(agent_name(i)) for i in range(n)]
         robots = [_K_ROBOT + _pack(i) for i in range(n)]
         # per robot, what sits between the tick's pieces and the values of its own
@@ -82,17 +95,16 @@ class WireTemplates:
         self._repulsion_tail = [robot + _K_MAGNITUDE for robot in robots]
         self._sensing_tail = [robot + _K_IDS for robot in robots]
 
-    @staticmethod
-    def tick(tick: int, t: float, stamp_ns: int) -> TickPieces:
-        return TickPieces(_K_TICK + _pack(tick) + _K_T + _pack(float(t)),
-                          _K_STAMP + _pack(stamp_ns))  # fmt: skip
+    def tick(self, tick: int, t: float, stamp_ns: int) -> TickPieces:
+        pack = self._pack
+        return TickPieces(_K_TICK + pack(tick) + _K_T + _double(t), _K_STAMP + pack(stamp_ns))
 
-    def commands(self, pieces: TickPieces, u: np.ndarray) -> list[bytes]:
-        """Every robot's Command (``agent.messages.command_message``), robot order."""
-        head = _COMMAND + pieces.tick_t
-        stamp, rows = pieces.stamp, _f64_bytes(u)
+    def commands(self, pieces: TickPieces, u: bytes) -> list[bytes]:
+        """Every robot's Command (``agent.messages.command_message``), robot order, from
+        the (N, 2) commands' bytes."""
+        head, stamp = _COMMAND + pieces.tick_t, pieces.stamp
         return [
-            b"".join((head, sender, stamp, tail, rows[16 * i : 16 * i + 16]))
+            b"".join((head, sender, stamp, tail, u[16 * i : 16 * i + 16]))
             for i, (sender, tail) in enumerate(zip(self._agent, self._command_tail, strict=True))
         ]
 
@@ -109,11 +121,11 @@ class WireTemplates:
         if not robots:
             return []
         head, stamp = _REPULSION + pieces.tick_t, pieces.stamp
-        tail = _K_SENSING + _pack(sensing)
+        tail = _K_SENSING + self._pack(sensing)
         magnitudes, counts = magnitude_sum.tolist(), count.tolist()
         return [
             b"".join((head, self._agent[i], stamp, self._repulsion_tail[i],
-                      _pack(float(magnitudes[i])), _K_COUNT, _pack(float(counts[i])), tail))
+                      _double(magnitudes[i]), _K_COUNT, _double(counts[i]), tail))
             for i in robots
         ]  # fmt: skip
 
@@ -121,35 +133,35 @@ class WireTemplates:
     def rk(pieces: TickPieces, r_k: float, r_alpha: float, k_d: float) -> bytes:
         """The coordinator's Rk (``coordinator.messages.rk_message``)."""
         return b"".join((_RK, pieces.tick_t, _SENDER_COORDINATOR, pieces.stamp, _K_RK,
-                         _pack(float(r_k)), _K_R_ALPHA, _pack(float(r_alpha)), _K_K_D,
-                         _pack(float(k_d))))  # fmt: skip
+                         _double(r_k), _K_R_ALPHA, _double(r_alpha), _K_K_D,
+                         _double(k_d)))  # fmt: skip
 
-    @staticmethod
     def state(
+        self,
         pieces: TickPieces,
-        p: np.ndarray,
-        v: np.ndarray,
-        target_p: np.ndarray,
-        target_v: np.ndarray,
+        p: bytes,
+        v: bytes,
+        target_p: bytes,
+        target_v: bytes,
         sensed: list[int],
     ) -> bytes:
         """The world's State (``world.messages.world_messages``, its first message)."""
+        pack = self._pack
         return b"".join((_STATE, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
-                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v)),
-                         _K_TARGET_P, _pack(_f64_bytes(target_p)),
-                         _K_TARGET_V, _pack(_f64_bytes(target_v)),
-                         _K_SENSED, _pack(sensed)))  # fmt: skip
+                         _K_P, pack(p), _K_V, pack(v), _K_TARGET_P, pack(target_p),
+                         _K_TARGET_V, pack(target_v), _K_SENSED, pack(sensed)))  # fmt: skip
 
     def sensing(
         self, pieces: TickPieces, robot: int, ids: np.ndarray, p: np.ndarray, v: np.ndarray
     ) -> bytes:
         """Robot ``robot``'s Sensing: obstacles ``ids`` and their positions and velocities."""
+        pack = self._pack
         return b"".join((_SENSING, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
-                         self._sensing_tail[robot], _pack(ids.tolist()),
-                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v))))  # fmt: skip
+                         self._sensing_tail[robot], pack(ids.tolist()),
+                         _K_P, pack(f64_bytes(p)), _K_V, pack(f64_bytes(v))))  # fmt: skip
 
-    @staticmethod
-    def obstacles(pieces: TickPieces, p: np.ndarray, v: np.ndarray) -> bytes:
-        """The world's Obstacles, the recorder's ground truth."""
+    def obstacles(self, pieces: TickPieces, p: bytes, v: bytes) -> bytes:
+        """The world's Obstacles, the recorder's ground truth, from the (M, 2) fields' bytes."""
+        pack = self._pack
         return b"".join((_OBSTACLES, pieces.tick_t, _SENDER_WORLD, pieces.stamp,
-                         _K_P, _pack(_f64_bytes(p)), _K_V, _pack(_f64_bytes(v))))  # fmt: skip
+                         _K_P, pack(p), _K_V, pack(v)))  # fmt: skip
