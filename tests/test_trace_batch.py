@@ -4,6 +4,7 @@ whole trace is the same message for message (swarm.trace.wire_batch, swarm.sim.t
 
 from __future__ import annotations
 
+import io
 import itertools
 import subprocess
 import sys
@@ -14,7 +15,8 @@ import orjson
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from mcap.reader import make_reader
+from mcap.reader import SeekingReader, make_reader
+from mcap.stream_reader import StreamReader
 
 from agent.forces import ObstacleForce
 from agent.messages import command_message, repulsion_message
@@ -26,6 +28,7 @@ from swarm.sim.reference import simulate
 from swarm.sim.trace_process import TraceJob, TraceProcess
 from swarm.sim.tracing import BlockWriter, TickBlock, scene_every, write_reference_tick
 from swarm.trace.graph import distance_matrix
+from swarm.trace.mcap_writer import McapWriter, message_records
 from swarm.trace.plottable import (
     Constants,
     TicksView,
@@ -195,3 +198,52 @@ def test_a_trace_process_killed_parent_leaves_a_whole_trace(tmp_path: Path) -> N
     process.close()
     run = read_run(path)
     assert run.tick.tolist() == list(range(60)) and run.incomplete_ticks == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.tuples(st.booleans(), st.integers(0, 2), st.integers(0, 2**40),
+                       st.binary(min_size=1, max_size=40)), max_size=60),
+    st.integers(64, 2048),
+)  # fmt: skip
+def test_records_built_as_arrays_read_back_as_the_messages_written_one_by_one(
+    written: list[tuple[bool, int, int, bytes]], chunk_size: int
+) -> None:
+    # each item: as a bulk record (add_records, the three channels at once) or a message
+    def read(bulk_allowed: bool) -> list[tuple[int, int, bytes, int, int]]:
+        buffer = io.BytesIO()
+        writer = McapWriter(buffer, profile="", library="test", chunk_size=chunk_size)
+        channels = np.array([writer.register_channel(f"/c{k}", "msgpack", 0) for k in range(3)])
+        sequence = 0
+        for bulk, k, log_time, data in written:
+            if bulk and bulk_allowed:
+                payloads = np.frombuffer(data * 3, np.uint8).reshape(1, 3, -1)
+                sequences = np.arange(sequence, sequence + 3)[None]
+                records = message_records(channels, sequences, np.array([log_time]),
+                                          np.array([log_time + 7]), payloads)  # fmt: skip
+                offsets = np.arange(3) * records.shape[2]
+                writer.add_records(channels, log_time, records[0].tobytes(), offsets)
+            elif bulk:
+                for c in range(3):
+                    writer.add_message(channels[c], log_time, data, log_time + 7, sequence + c)
+            else:
+                writer.add_message(channels[k], log_time, data, log_time + 7, sequence)
+            sequence += 3 if bulk else 1
+        writer.finish()
+        raw = buffer.getvalue()
+        assert sum(1 for _ in StreamReader(io.BytesIO(raw), validate_crcs=True).records)
+        reader = SeekingReader(io.BytesIO(raw), validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        got = [(ch.id, m.log_time, m.data, m.publish_time, m.sequence)
+               for _, ch, m in reader.iter_messages(log_time_order=False)]  # fmt: skip
+        assert summary.statistics.message_count == len(got)
+        counts = summary.statistics.channel_message_counts
+        assert sum(counts.values()) == len(got)
+        # the message indexes: every channel's messages in time order
+        for c in range(3):
+            topic = [m.log_time for _, _, m in reader.iter_messages(topics=[f"/c{c}"])]
+            assert topic == sorted(x[1] for x in got if x[0] == channels[c])
+        return got
+
+    assert read(bulk_allowed=True) == read(bulk_allowed=False)

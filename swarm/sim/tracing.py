@@ -18,6 +18,7 @@ from agent.messages import command_message, repulsion_message
 from coordinator.messages import rk_message
 from swarm.config.scenario import Scenario
 from swarm.sim.reference import TickRecord
+from swarm.trace.mcap_writer import message_records
 from swarm.trace.plottable import (
     ROBOTS_TOPIC,
     SUMMARY_TOPIC,
@@ -30,7 +31,7 @@ from swarm.trace.plottable import (
     tick_summary,
 )
 from swarm.trace.scene import scene_update
-from swarm.trace.wire_batch import WireTemplates, f64_bytes
+from swarm.trace.wire_batch import TickPieces, WireTemplates, f64_bytes
 from swarm.trace.writer import TraceWriter, sim_ns
 from swarm.wire.keys import Keys
 from swarm.wire.messages import Out, State
@@ -185,14 +186,16 @@ class BlockWriter:
             sensing[k].append(i)  # each tick's sensing robots, ascending
         everyone = list(range(n))
         # each vector field's bytes once per block; a tick's are a slice of them
-        p_bytes, v_bytes, u_bytes = f64_bytes(block.p), f64_bytes(block.v), f64_bytes(block.u)
+        p_bytes, v_bytes = f64_bytes(block.p), f64_bytes(block.v)
         target_p, target_v = f64_bytes(block.target_p), f64_bytes(block.target_v)
         obstacle_p, obstacle_v = f64_bytes(block.obstacle_p), f64_bytes(block.obstacle_v)
         robots, obstacles = 16 * n, 16 * block.obstacle_p.shape[1]
-        times = zip(block.tick.tolist(), block.t.tolist(), block.stamp_ns.tolist(), strict=True)
-        for k, (tick, t, stamp) in enumerate(times):
-            log_ns = sim_ns(t)
-            pieces = templates.tick(tick, t, stamp)
+        ticks, times, stamps = block.tick.tolist(), block.t.tolist(), block.stamp_ns.tolist()
+        logs = [sim_ns(t) for t in times]
+        tick_pieces = [templates.tick(*tts) for tts in zip(ticks, times, stamps, strict=True)]
+        channels, commands = self._command_records(tick_pieces, block.u, logs, block.stamp_ns)
+        for k, (tick, t, stamp) in enumerate(zip(ticks, times, stamps, strict=True)):
+            log_ns, pieces = logs[k], tick_pieces[k]
             sensed = sensing[k]
             rows, pair = slice(robots * k, robots * (k + 1)), slice(16 * k, 16 * (k + 1))
             obs = slice(obstacles * k, obstacles * (k + 1))
@@ -215,9 +218,8 @@ class BlockWriter:
                 keys.append(self._rk)
                 payloads.append(templates.rk(pieces, block.r_k[k], block.r_alpha[k],
                                              block.k_d[k]))  # fmt: skip
-            keys.extend(self._commands)
-            payloads.extend(templates.commands(pieces, u_bytes[rows]))
             writer.write_raws(keys, payloads, stamp, log_ns)
+            writer.write_records(channels, log_ns, *commands[k])
             writer.write_json(SUMMARY_TOPIC, summaries[k], stamp, log_ns)
             writer.write_json_bytes(ROBOTS_TOPIC, poses[k], stamp, log_ns)
             if tick % self.every == 0:
@@ -226,3 +228,36 @@ class BlockWriter:
                     block.target_p[k], ctrl.r_tau,
                 )  # fmt: skip
                 writer.write_scene(scene, stamp, log_ns)
+
+    def _command_records(
+        self, pieces: list[TickPieces], u: np.ndarray, logs: list[int], stamps: np.ndarray
+    ) -> tuple[np.ndarray, list[tuple[bytes, np.ndarray]]]:
+        """The command channels and, per tick, its N Command records (robot order) and
+        where each starts: built as arrays a run of ticks at a time (a run: ticks whose
+        tick and stamp encode to as many bytes; a block is one run but where the tick
+        crosses 128, 256, 65,536...)."""
+        b = len(pieces)
+        channels, sequences = self.writer.reserve(self._commands, b)
+        log_ns = np.array(logs, dtype=np.int64)
+        out: list[tuple[bytes, np.ndarray]] = []
+        first = 0
+        for k in range(1, b + 1):
+            if k < b and _lengths(pieces[k]) == _lengths(pieces[first]):
+                continue
+            run = slice(first, k)
+            parts = [
+                message_records(
+                    channels[robots], sequences[run, robots], log_ns[run], stamps[run], payloads
+                )
+                for robots, payloads in self._templates.command_block(pieces[run], u[run])
+            ]
+            sizes = np.concatenate([np.full(part.shape[1], part.shape[2]) for part in parts])
+            offsets = np.concatenate([[0], np.cumsum(sizes[:-1])])
+            for j in range(k - first):
+                out.append((b"".join([part[j].tobytes() for part in parts]), offsets))
+            first = k
+        return channels, out
+
+
+def _lengths(pieces: TickPieces) -> tuple[int, int]:
+    return len(pieces.tick_t), len(pieces.stamp)

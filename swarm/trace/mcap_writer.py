@@ -24,6 +24,7 @@ import struct
 import zlib
 from typing import BinaryIO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -61,6 +62,28 @@ def _message_index(channel_id: int, records: list[tuple[int, int]]) -> bytes:
                        len(pairs)) + pairs  # fmt: skip
 
 
+def message_records(
+    channel_ids: np.ndarray,
+    sequences: np.ndarray,
+    log_times: np.ndarray,
+    publish_times: np.ndarray,
+    payloads: np.ndarray,
+) -> np.ndarray:
+    """(B, R, 31 + L) uint8: the Message records of B ticks of R channels (``channel_ids``,
+    (R,)), whose payloads are all L bytes long ((B, R, L) uint8), with (B, R) ``sequences``
+    and (B,) times: each the bytes :meth:`McapWriter.add_message` writes for it."""
+    b, r, size = payloads.shape
+    records = np.empty((b, r, _MESSAGE.size + size), dtype=np.uint8)
+    records[..., 0] = Opcode.MESSAGE
+    records[..., 1:9] = np.array([_MESSAGE_FIXED + size], dtype="<u8").view(np.uint8)
+    records[..., 9:11] = channel_ids.astype("<u2")[:, None].view(np.uint8)
+    records[..., 11:15] = sequences.astype("<u4")[..., None].view(np.uint8)
+    records[..., 15:23] = log_times.astype("<u8")[:, None, None].view(np.uint8)
+    records[..., 23:31] = publish_times.astype("<u8")[:, None, None].view(np.uint8)
+    records[..., _MESSAGE.size :] = payloads
+    return records
+
+
 class McapWriter:
     """Streams one MCAP file; ``finish`` writes the summary and the footer."""
 
@@ -88,6 +111,8 @@ class McapWriter:
         self._chunk_start: int | None = None
         self._chunk_end = 0
         self._index: dict[int, list[tuple[int, int]]] = {}
+        # the index of what add_records wrote: (channel ids, log time, offsets) per call
+        self._bulk: list[tuple[np.ndarray, int, np.ndarray]] = []
         stream.write(MAGIC)
         self._write_records(Header(profile=profile, library=library))
 
@@ -198,6 +223,67 @@ class McapWriter:
         if offset >= self._chunk_size:
             self._finish_chunk()
 
+    def add_records(
+        self, channel_ids: np.ndarray, log_time: int, records: bytes, offsets: np.ndarray
+    ) -> None:
+        """Messages whose records are already built (:func:`message_records`), all logged
+        at ``log_time``: ``records`` holds one per channel of ``channel_ids``, starting at
+        ``offsets`` within it. Their index entries are kept as arrays and merged into the
+        chunk's message indexes when it ends."""
+        offset = self._chunk_bytes
+        self._chunk.append(records)
+        self._bulk.append((channel_ids, log_time, offsets + offset))
+        self._chunk_bytes = offset + len(records)
+        self._chunk_messages += len(channel_ids)
+        if self._chunk_start is None or log_time < self._chunk_start:
+            self._chunk_start = log_time
+        if log_time > self._chunk_end:
+            self._chunk_end = log_time
+        if self._chunk_bytes >= self._chunk_size:
+            self._finish_chunk()
+
+    def _index_parts(self, index_start: int) -> tuple[list[bytes], dict[int, int]]:
+        """The open chunk's MessageIndex records and each one's file offset, one per channel
+        in the order of the channel's first message."""
+        parts: list[bytes] = []
+        offsets: dict[int, int] = {}
+        size = 0
+        if not self._bulk:
+            for channel_id, records in self._index.items():
+                offsets[channel_id] = index_start + size
+                part = _message_index(channel_id, records)
+                parts.append(part)
+                size += len(part)
+            return parts, offsets
+        channels = [np.concatenate([ids for ids, _, _ in self._bulk])]
+        logs = [np.concatenate([np.full(len(ids), log) for ids, log, _ in self._bulk])]
+        places = [np.concatenate([at for _, _, at in self._bulk])]
+        ids_of, counts = np.unique(channels[0], return_counts=True)
+        for channel_id, count in zip(ids_of.tolist(), counts.tolist(), strict=True):
+            self._counts[channel_id] += count
+        for channel_id, records in self._index.items():
+            pairs = np.array(records, dtype=np.int64).reshape(-1, 2)
+            channels.append(np.full(len(records), channel_id))
+            logs.append(pairs[:, 0])
+            places.append(pairs[:, 1])
+        channel, log, place = (np.concatenate(x) for x in (channels, logs, places))
+        order = np.lexsort((place, channel))
+        channel, log, place = channel[order], log[order], place[order]
+        starts = np.flatnonzero(np.diff(channel, prepend=-1))
+        ends = np.append(starts[1:], len(channel))
+        for first in np.argsort(place[starts], kind="stable").tolist():
+            a, z = int(starts[first]), int(ends[first])
+            channel_id = int(channel[a])
+            pairs = np.empty((z - a, 2), dtype="<u8")
+            pairs[:, 0], pairs[:, 1] = log[a:z], place[a:z]
+            body = pairs.tobytes()
+            part = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), channel_id,
+                               len(body)) + body  # fmt: skip
+            offsets[channel_id] = index_start + size
+            parts.append(part)
+            size += len(part)
+        return parts, offsets
+
     # -- chunks
     def flush(self) -> None:
         """Write the open chunk out now, so that a reader of the file gets it even if this
@@ -212,6 +298,7 @@ class McapWriter:
         self._chunk_start = None
         self._chunk_end = 0
         self._index = {}
+        self._bulk = []
 
     def _finish_chunk(self) -> None:
         if not self._chunk_messages:
@@ -224,15 +311,7 @@ class McapWriter:
                       uncompressed_size=len(raw))  # fmt: skip
         chunk_offset = self._stream.tell()
         chunk_length = self._write_records(chunk)
-        index_start = self._stream.tell()
-        parts: list[bytes] = []
-        offsets: dict[int, int] = {}
-        size = 0
-        for channel_id, records in self._index.items():
-            offsets[channel_id] = index_start + size
-            part = _message_index(channel_id, records)
-            parts.append(part)
-            size += len(part)
+        parts, offsets = self._index_parts(self._stream.tell())
         index_bytes = b"".join(parts)
         self._stream.write(index_bytes)
         self._chunk_indexes.append(

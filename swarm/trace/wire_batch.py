@@ -65,6 +65,11 @@ def f64_bytes(values: np.ndarray) -> bytes:
     return np.ascontiguousarray(values, dtype=FLOAT64).tobytes()
 
 
+def _rows(pieces: list[bytes]) -> np.ndarray:
+    """(R, L) uint8 of R byte strings of one length L."""
+    return np.frombuffer(b"".join(pieces), np.uint8).reshape(len(pieces), -1)
+
+
 def _double(x: float) -> bytes:
     return _DOUBLE(0xCB, x)
 
@@ -94,6 +99,16 @@ class WireTemplates:
         self._command_tail = [robot + _K_U + _BIN16 for robot in robots]
         self._repulsion_tail = [robot + _K_MAGNITUDE for robot in robots]
         self._sensing_tail = [robot + _K_IDS for robot in robots]
+        # runs of robots whose sender and command tail have one length: (robots, (R, S)
+        # sender bytes, (R, T) tail bytes)
+        self._runs: list[tuple[slice, np.ndarray, np.ndarray]] = []
+        first = 0
+        for i in range(1, n + 1):
+            if i == n or (len(senders[i]), len(self._command_tail[i])) != (
+                len(senders[first]), len(self._command_tail[first])):  # fmt: skip
+                self._runs.append((slice(first, i), _rows(senders[first:i]),
+                                   _rows(self._command_tail[first:i])))  # fmt: skip
+                first = i
 
     def tick(self, tick: int, t: float, stamp_ns: int) -> TickPieces:
         pack = self._pack
@@ -107,6 +122,31 @@ class WireTemplates:
             b"".join((head, sender, stamp, tail, u[16 * i : 16 * i + 16]))
             for i, (sender, tail) in enumerate(zip(self._agent, self._command_tail, strict=True))
         ]
+
+    def command_block(
+        self, pieces: list[TickPieces], u: np.ndarray
+    ) -> list[tuple[slice, np.ndarray]]:
+        """:meth:`commands` of B ticks at once, as arrays: for each run of robots whose
+        messages have one length (their names and indices, ``agent/9`` and ``agent/10``
+        differ), (the run's robots, (B, R, L) uint8 payloads). The B ticks' ``pieces``
+        must have one length each (a tick and a stamp of as many bytes)."""
+        b = len(pieces)
+        heads = np.frombuffer(b"".join(_COMMAND + p.tick_t for p in pieces), np.uint8)
+        stamps = np.frombuffer(b"".join(p.stamp for p in pieces), np.uint8)
+        heads, stamps = heads.reshape(b, -1), stamps.reshape(b, -1)
+        rows = np.ascontiguousarray(u, dtype=FLOAT64).view(np.uint8).reshape(b, self.n, 16)
+        out = []
+        for robots, senders, tails in self._runs:
+            columns = [heads[:, None, :], senders[None], stamps[:, None, :], tails[None],
+                       rows[:, robots]]  # fmt: skip
+            size = sum(c.shape[2] for c in columns)
+            payloads = np.empty((b, robots.stop - robots.start, size), dtype=np.uint8)
+            at = 0
+            for column in columns:
+                payloads[..., at : at + column.shape[2]] = column
+                at += column.shape[2]
+            out.append((robots, payloads))
+        return out
 
     def repulsions(
         self,

@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 import orjson
 
 from swarm import __version__
@@ -176,6 +177,23 @@ class TraceWriter:
             sequences.append(sequence)
             counts[key] += 1
         self._writer.add_messages(channels, sequences, log_ns, publish_ns, payloads)
+
+    def reserve(self, keys: list[str], ticks: int) -> tuple[np.ndarray, np.ndarray]:
+        """The channel ids of ``keys`` (R,) and the (ticks, R) sequences of their next
+        ``ticks`` messages each, counted as written: for :meth:`write_records`."""
+        channels = np.array([self._channel(key) for key in keys], dtype=np.int64)
+        first = np.array([self._sequence[key] for key in keys], dtype=np.int64)
+        for key in keys:
+            self._sequence[key] += ticks
+            self.counts[key] += ticks
+        return channels, first + np.arange(1, ticks + 1)[:, None]
+
+    def write_records(
+        self, channels: np.ndarray, log_ns: int, records: bytes, offsets: np.ndarray
+    ) -> None:
+        """Messages already built as MCAP records (``mcap_writer.message_records``) on
+        channels of :meth:`reserve`, starting at ``offsets`` in ``records``."""
+        self._writer.add_records(channels, log_ns, records, offsets)
 
     def write(self, key: str, message: Message, log_ns: int | None = None) -> None:
         self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
