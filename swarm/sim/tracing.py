@@ -105,6 +105,12 @@ def write_reference_tick(
         writer.write_scene(scene, stamp, log_ns)
 
 
+def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
+    """``np.stack(arrays)`` of arrays of one shape, at a third of its cost on small arrays
+    (it makes a view of each first): the loop pays this for every block it hands over."""
+    return np.concatenate(arrays).reshape(len(arrays), *arrays[0].shape)
+
+
 @dataclass(frozen=True)
 class TickBlock:
     """What the trace of B consecutive reference ticks is made of, stacked on a first axis:
@@ -136,16 +142,16 @@ class TickBlock:
             np.array([o.tick for o in obs], dtype=np.int64),
             np.array([o.t for o in obs], dtype=float),
             np.array(stamps_ns, dtype=np.int64),
-            np.stack([o.p for o in obs]),
-            np.stack([o.v for o in obs]),
-            np.stack([r.u for r in records]),
-            np.stack([o.target_p for o in obs]),
-            np.stack([o.target_v for o in obs]),
-            np.stack([o.obstacle_p for o in obs]),
-            np.stack([o.obstacle_v for o in obs]),
-            np.stack([o.sensed for o in obs]),
-            np.stack([r.repulsion.magnitude_sum for r in records]),
-            np.stack([r.repulsion.count for r in records]),
+            _stacked([o.p for o in obs]),
+            _stacked([o.v for o in obs]),
+            _stacked([r.u for r in records]),
+            _stacked([o.target_p for o in obs]),
+            _stacked([o.target_v for o in obs]),
+            _stacked([o.obstacle_p for o in obs]),
+            _stacked([o.obstacle_v for o in obs]),
+            _stacked([o.sensed for o in obs]),
+            _stacked([r.repulsion.magnitude_sum for r in records]),
+            _stacked([r.repulsion.count for r in records]),
             np.array([a.r_k for a in ads], dtype=float),
             np.array([a.r_alpha for a in ads], dtype=float),
             np.array([a.k_d for a in ads], dtype=float),
