@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import orjson
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -23,7 +24,7 @@ from agent.messages import command_message, repulsion_message
 from coordinator.adaptation import Adaptation
 from coordinator.messages import rk_message
 from swarm.channel.model import rk_omitted
-from swarm.config.scenario import load_scenario
+from swarm.config.scenario import load_scenario, with_network_flags
 from swarm.sim.reference import simulate
 from swarm.sim.trace_process import TraceJob, TraceProcess
 from swarm.sim.tracing import BlockWriter, TickBlock, scene_every, write_reference_tick
@@ -155,12 +156,17 @@ def _messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
                 for _, c, m in make_reader(f).iter_messages(log_time_order=False)]  # fmt: skip
 
 
-def test_a_block_written_trace_holds_the_per_tick_writers_messages(tmp_path: Path) -> None:
+@pytest.mark.parametrize("latency", [[], ["state=3ticks+-2ticks,loss=0.2"]])
+def test_a_block_written_trace_holds_the_per_tick_writers_messages(
+    tmp_path: Path, latency: list[str]
+) -> None:
     # paper-fig5's robots sense obstacles from ~125 s: ticks 12,500-12,800 have sensing,
-    # repulsions and r_k messages besides the state, the commands and the scenes
-    loaded = load_scenario("paper-fig5")
+    # repulsions and r_k messages besides the state, the commands and the scenes; with a
+    # channel model every robot sends a repulsion and r_k goes every tick
+    loaded = with_network_flags(load_scenario("paper-fig5"), latency, seed=1)
     scenario = loaded.scenario
     every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
+    assert omit_rk == (not latency)
     records = list(itertools.islice(simulate(scenario, n_ticks=12_800), 12_500, None))
     assert any(r.obs.sensed.any() for r in records)
     stamps = [1_765_000_000_000_000_000 + 997 * k for k in range(len(records))]

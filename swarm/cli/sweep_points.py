@@ -11,8 +11,8 @@ from swarm.analysis.sweep import GridPoint, SweepConfig, SweepError, point_resul
 from swarm.channel.model import rk_omitted
 from swarm.cli.args import node_argv, scenario_argv
 from swarm.config.scenario import LoadedScenario, load_scenario, with_network_flags
-from swarm.sim.reference import simulate
-from swarm.sim.tracing import scene_every, write_reference_tick
+from swarm.sim.record import run_into
+from swarm.sim.tracing import BlockWriter, scene_every
 from swarm.trace.reader import read_run
 from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
@@ -28,8 +28,7 @@ def _write_lockstep_trace(config: SweepConfig, point: GridPoint, path: Path, run
     with TraceWriter(
         path, Keys(run_id), loaded, producer="swarm sweep", extra_metadata=extra
     ) as writer:
-        for record in simulate(scenario):
-            write_reference_tick(writer, record, scenario, every, omit_rk)
+        run_into(loaded, BlockWriter(writer, scenario, every, omit_rk))
 
 
 def load_point(config: SweepConfig, point: GridPoint) -> LoadedScenario:

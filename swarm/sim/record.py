@@ -49,20 +49,22 @@ def reference_trace(
     if live is None:
         job = TraceJob(str(output), keys.run, loaded, "swarm simulate", extra)
         with TraceProcess(job) as process:
-            return _run(loaded, process, BLOCK_TICKS, on_tick, should_stop)
+            return run_into(loaded, process, BLOCK_TICKS, on_tick, should_stop)
     every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
     with TraceWriter(output, keys, loaded, "swarm simulate", extra, live=live) as writer:
         blocks = BlockWriter(writer, scenario, every, omit_rk)
-        return _run(loaded, blocks, LIVE_BLOCK_TICKS, on_tick, should_stop)
+        return run_into(loaded, blocks, LIVE_BLOCK_TICKS, on_tick, should_stop)
 
 
-def _run(
+def run_into(
     loaded: LoadedScenario,
     sink: BlockSink,
-    block_ticks: int,
-    on_tick: Callable[[int], None] | None,
-    should_stop: Callable[[], bool] | None,
+    block_ticks: int = BLOCK_TICKS,
+    on_tick: Callable[[int], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> int:
+    """Run the reference on ``loaded``, handing ``sink`` its ticks in blocks of
+    ``block_ticks`` (a :class:`BlockWriter` or a :class:`TraceProcess`); returns the ticks."""
     ticks = 0
     records: list[TickRecord] = []
     stamps: list[int] = []
