@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Protocol
 
 from swarm.channel.model import rk_omitted
-from swarm.config.scenario import LoadedScenario
+from swarm.config.scenario import LoadedScenario, Scenario
 from swarm.sim.reference import TickRecord, simulate
 from swarm.sim.trace_process import TraceJob, TraceProcess
 from swarm.sim.tracing import BlockWriter, TickBlock, scene_every
@@ -17,7 +17,18 @@ from swarm.trace.live import LiveView
 from swarm.trace.writer import TraceWriter, network_metadata
 from swarm.wire.keys import Keys
 
-BLOCK_TICKS = 256  # ticks per block handed to the writer: ~40 KB at N = 4, ~1 MB at N = 100
+BLOCK_TICKS = 256  # ticks per block handed to the writer (at most): ~120 KB at N = 4
+BLOCK_BYTES = 2 << 20  # ... and at most ~this much of arrays: the writer's queue holds 32
+
+
+def block_ticks(scenario: Scenario) -> int:
+    """Ticks per block: BLOCK_TICKS, fewer for a swarm whose ticks are large, so that what
+    waits for the writer stays under ~64 MiB (N = 100: 256 ticks of ~7 KB; N = 1,000: 30)."""
+    n, m = scenario.n_robots, len(scenario.obstacles)
+    tick_bytes = 8 * (6 * n + 4 * m + 2 * n + 10) + n * m  # TickBlock's arrays, one tick
+    return max(1, min(BLOCK_TICKS, BLOCK_BYTES // tick_bytes))
+
+
 LIVE_BLOCK_TICKS = 1  # a live viewer sees each tick as it is computed
 
 
@@ -49,7 +60,7 @@ def reference_trace(
     if live is None:
         job = TraceJob(str(output), keys.run, loaded, "swarm simulate", extra)
         with TraceProcess(job) as process:
-            return run_into(loaded, process, BLOCK_TICKS, on_tick, should_stop)
+            return run_into(loaded, process, block_ticks(scenario), on_tick, should_stop)
     every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
     with TraceWriter(output, keys, loaded, "swarm simulate", extra, live=live) as writer:
         blocks = BlockWriter(writer, scenario, every, omit_rk)
