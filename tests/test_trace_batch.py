@@ -8,6 +8,7 @@ import io
 import itertools
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -156,19 +157,26 @@ def _messages(path: Path) -> list[tuple[str, int, int, int, bytes]]:
                 for _, c, m in make_reader(f).iter_messages(log_time_order=False)]  # fmt: skip
 
 
-@pytest.mark.parametrize("latency", [[], ["state=3ticks+-2ticks,loss=0.2"]])
+@pytest.mark.parametrize(
+    ("latency", "first", "shift"),
+    [([], 12_500, 0), (["state=3ticks+-2ticks,loss=0.2"], 12_500, 0), ([], 100, 0),
+     ([], 100, 65_300)],
+)  # fmt: skip
 def test_a_block_written_trace_holds_the_per_tick_writers_messages(
-    tmp_path: Path, latency: list[str]
+    tmp_path: Path, latency: list[str], first: int, shift: int
 ) -> None:
     # paper-fig5's robots sense obstacles from ~125 s: ticks 12,500-12,800 have sensing,
     # repulsions and r_k messages besides the state, the commands and the scenes; with a
-    # channel model every robot sends a repulsion and r_k goes every tick
+    # channel model every robot sends a repulsion and r_k goes every tick. Ticks 100-400
+    # cross 128 and 256, where a tick's msgpack integer grows (shifted: 65,536)
     loaded = with_network_flags(load_scenario("paper-fig5"), latency, seed=1)
     scenario = loaded.scenario
     every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
     assert omit_rk == (not latency)
-    records = list(itertools.islice(simulate(scenario, n_ticks=12_800), 12_500, None))
-    assert any(r.obs.sensed.any() for r in records)
+    records = list(itertools.islice(simulate(scenario, n_ticks=first + 300), first, None))
+    records = [replace(r, obs=replace(r.obs, tick=r.obs.tick + shift)) for r in records]
+    assert first > 1_000 or not any(r.obs.sensed.any() for r in records)
+    assert first < 1_000 or any(r.obs.sensed.any() for r in records)
     stamps = [1_765_000_000_000_000_000 + 997 * k for k in range(len(records))]
     with TraceWriter(tmp_path / "tick.mcap", KEYS, loaded, producer="test") as writer:
         for record, stamp in zip(records, stamps, strict=True):
