@@ -9,9 +9,10 @@ pure Python, which holds the GIL. The child is a fresh interpreter (``subprocess
 fork: a forked Zenoh runtime would deadlock, and this one needs none), reads its job and then
 blocks from its stdin until EOF, and then closes the trace; so the trace is whole however the
 parent ends, even killed (-9), up to the last block it sent. The parent's blocks go through
-a bounded queue and a sender thread (which holds the GIL only to pickle: the pipe's write
-releases it), so the loop runs on while the child starts its interpreter (~0.3 s, 3,000
-ticks at N = 4); a full queue is the back-pressure on a loop that outruns the writer.
+a bounded queue and a sender thread (the loop pickles each block; the thread writes it with
+one ``os.write``, which releases the GIL while the pipe is full), so the loop runs on while
+the child starts its interpreter (~0.3 s, 3,000 ticks at N = 4); a full queue is the
+back-pressure on a loop that outruns the writer.
 
 The child ignores SIGINT and SIGTERM, which a terminal sends to the whole process group: the
 parent decides when the run stops (between ticks) and the child writes what it was sent. It
@@ -22,6 +23,7 @@ reports an ``OSError`` (the output cannot be written, a full disk) as one line o
 from __future__ import annotations
 
 import contextlib
+import os
 import pickle
 import queue
 import signal
@@ -64,25 +66,32 @@ class TraceProcess:
         self._pipe = cast(BinaryIO, self._proc.stdin)
         self._closed = False
         self._broken = threading.Event()
-        self._queue: queue.Queue[object] = queue.Queue(QUEUED_BLOCKS)
+        self._queue: queue.Queue[bytes | None] = queue.Queue(QUEUED_BLOCKS)
         self._sender = threading.Thread(target=self._send, name="trace-sender", daemon=True)
-        self._queue.put(job)
+        self._queue.put(_pickled(job))
         self._sender.start()
 
     def _send(self) -> None:
-        while (item := self._queue.get()) is not None:
+        # One os.write per block, which holds no GIL while it blocks on a full pipe:
+        # pickle.dump into the pipe wrote each array separately, and the thread then waited
+        # for the GIL after every one (up to the loop's 5 ms switch interval), so the writer
+        # starved: 5,500 ticks/s at N = 4 on an idle machine, the queue full.
+        fd = self._pipe.fileno()
+        while (data := self._queue.get()) is not None:
             if self._broken.is_set():
                 continue  # drained, so that a put never waits on a queue nobody empties
             try:
-                pickle.dump(item, self._pipe, protocol=pickle.HIGHEST_PROTOCOL)
-            except (BrokenPipeError, ValueError):
-                self._broken.set()  # the writer has ended; close() says why
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(fd, view) :]
+            except OSError:  # BrokenPipeError: the writer has ended; close() says why
+                self._broken.set()
 
     def write(self, block: TickBlock) -> None:
         if self._broken.is_set():
             self.close()  # raises the writer's error, if it gave one
             raise OSError("the trace writer process ended early")
-        self._queue.put(block)
+        self._queue.put(_pickled(block))
 
     def close(self) -> None:
         """Wait for the writer to close the trace; raises its OSError if it had one."""
@@ -106,6 +115,10 @@ class TraceProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _pickled(item: object) -> bytes:
+    return pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def _serve(stream: BinaryIO) -> None:
