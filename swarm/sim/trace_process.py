@@ -65,6 +65,7 @@ class TraceProcess:
         )
         self._pipe = cast(BinaryIO, self._proc.stdin)
         self._closed = False
+        self._error: OSError | None = None
         self._broken = threading.Event()
         self._queue: queue.Queue[bytes | None] = queue.Queue(QUEUED_BLOCKS)
         self._sender = threading.Thread(target=self._send, name="trace-sender", daemon=True)
@@ -90,7 +91,7 @@ class TraceProcess:
     def write(self, block: TickBlock) -> None:
         if self._broken.is_set():
             self.close()  # raises the writer's error, if it gave one
-            raise OSError("the trace writer process ended early")
+            raise self._error or OSError("the trace writer process ended early")
         self._queue.put(_pickled(block))
 
     def close(self) -> None:
@@ -107,8 +108,10 @@ class TraceProcess:
         if self._proc.wait() != 0:
             code, _, text = error.rpartition("\n")[2].partition(" ")
             if code.isdigit():
-                raise OSError(int(code), text)
-            raise OSError(f"the trace writer process failed: {error or self._proc.returncode}")
+                self._error = OSError(int(code), text)
+            else:
+                self._error = OSError(f"the trace writer failed: {error or self._proc.returncode}")
+            raise self._error  # and again on any later write (the loop's last block)
 
     def __enter__(self) -> TraceProcess:
         return self
