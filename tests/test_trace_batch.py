@@ -192,7 +192,8 @@ def test_simulate_into_an_unwritable_path_is_one_line_and_exit_2(tmp_path: Path)
     # the trace is opened by the writer process: its error comes back to the command
     blocker = tmp_path / "a-file"
     blocker.write_text("")
-    cmd = [sys.executable, "-m", "swarm.cli", "simulate", "paper-fig5", "--duration", "1"]
+    # the whole run: long enough for the writer process (record.PROCESS_ROBOT_TICKS)
+    cmd = [sys.executable, "-m", "swarm.cli", "simulate", "paper-fig5"]
     done = subprocess.run([*cmd, "-o", str(blocker / "t.mcap"), "--no-progress"],
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 2, done.stderr

@@ -30,6 +30,10 @@ def block_ticks(scenario: Scenario) -> int:
 
 
 LIVE_BLOCK_TICKS = 1  # a live viewer sees each tick as it is computed
+# ticks x robots from which the writer process pays: its ~0.3-0.5 s start-up against the
+# ~45 us per tick (N = 4) or ~550 (N = 100) the block writer costs the loop; 2,000 ticks at
+# N = 4 ran at 4,483 ticks/s with the process, 10,424 without (bench/bench_trace.py)
+PROCESS_ROBOT_TICKS = 40_000
 
 
 class BlockSink(Protocol):
@@ -52,19 +56,22 @@ def reference_trace(
     Raises OSError if ``output`` cannot be written.
 
     The trace is written by a second process (``swarm.sim.trace_process``) in blocks of
-    ticks, so that the loop and the writer run on two cores at once; with ``live`` it is
-    written here, a tick at a time, since the live view's server lives in this process."""
+    ticks, so that the loop and the writer run on two cores at once; a short run (below
+    PROCESS_ROBOT_TICKS) writes its blocks here, since it would not earn back the writer's
+    start-up, and with ``live`` it is written here a tick at a time, since the live view's
+    server lives in this process."""
     scenario = loaded.scenario
     keys = Keys(run_id or re.sub(r"[^A-Za-z0-9_-]", "-", scenario.meta.name)[:64] or "run")
     extra = network_metadata(loaded)
-    if live is None:
+    if live is None and scenario.n_ticks * scenario.n_robots >= PROCESS_ROBOT_TICKS:
         job = TraceJob(str(output), keys.run, loaded, "swarm simulate", extra)
         with TraceProcess(job) as process:
             return run_into(loaded, process, block_ticks(scenario), on_tick, should_stop)
     every, omit_rk = scene_every(scenario), rk_omitted("lockstep", scenario)
+    ticks = block_ticks(scenario) if live is None else LIVE_BLOCK_TICKS
     with TraceWriter(output, keys, loaded, "swarm simulate", extra, live=live) as writer:
         blocks = BlockWriter(writer, scenario, every, omit_rk)
-        return run_into(loaded, blocks, LIVE_BLOCK_TICKS, on_tick, should_stop)
+        return run_into(loaded, blocks, ticks, on_tick, should_stop)
 
 
 def run_into(
