@@ -7,7 +7,8 @@
   --robots); then the same loop writing the same trace three ways: a tick at a time in the
   loop (``write_reference_tick``, what ``swarm simulate`` did before its writer process),
   in blocks in the loop (``BlockWriter``), and as ``swarm simulate`` writes it
-  (``reference_trace``: blocks handed to a writer process, its start-up included); besides
+  (``reference_trace``: blocks handed to a writer process, its start-up included; a run
+  under ``record.PROCESS_ROBOT_TICKS`` robot-ticks writes its blocks in the loop); besides
   each loop's CPU per tick, and the writer process's (``RUSAGE_CHILDREN``);
 - zstd at levels 3 (the ``mcap`` package's) and 1 (the trace's) on the chunks of a trace;
 - the writers, us per message (100-byte payloads, 7 channels, zstd chunks): the ``mcap``
