@@ -12,7 +12,7 @@ builds no dataclass and no dict per message: at N = 100 the builders and the cod
 
 What the bytes must be is the codec's: :func:`swarm.wire.messages.encode` of the message the
 node's builder makes (``agent.messages``, ``coordinator.messages``, ``world.messages``);
-tests/test_trace_batch.py checks that over random inputs.
+tests/unit/test_trace_batch.py checks that over random inputs.
 """
 
 from __future__ import annotations
