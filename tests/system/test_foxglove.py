@@ -281,7 +281,7 @@ def test_a_lockstep_tick_summary_needs_every_message_in_any_order() -> None:
         messages = [m for _, m in tick_messages(Keys("x"), record, 1, omit_rk=True)]
         assert len(messages) > 7  # sensing, repulsions and rk too
         rng.shuffle(messages)
-        parts = TickParts(4)
+        parts = TickParts(4, scenario.scenario.robots.mass)
         needed = [m for m in messages if type(m).__name__ != "Repulsion"]
         for k, message in enumerate(messages):
             assert parts.view(True, nothing) is None or k > messages.index(needed[-1]), k
