@@ -192,8 +192,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     add_router_timeout(parser)
     parser.add_argument(
         "--restart", choices=("on-failure", "never"), default="on-failure",
-        help="restart an agent or the coordinator that dies during the run (on-failure: a "
-             "non-zero exit or a signal; docs/reliability.md)",
+        help="restart an agent, the coordinator or the recorder that dies during the run "
+             "(on-failure: a non-zero exit or a signal; the router is restarted either way; "
+             "docs/reliability.md)",
     )  # fmt: skip
     parser.add_argument(
         "--max-restarts", type=int, default=3, metavar="N",
