@@ -319,8 +319,9 @@ class Agent(Logic):
 
     # -- the coordinator lost: hold the last r_k, then fall back (RK_HOLD_S)
     def _fault_event(self, event: str, detected: float, recovered: float) -> Out:
-        header = Header(max(self.repulsion_tick, 0), self._t(), agent_name(self.robot),
-                        self.clock())  # fmt: skip
+        # realtime has no repulsion tick of its own: the event is at the state it acts on
+        tick = self.state.header.tick if self.realtime and self.state else self.repulsion_tick
+        header = Header(max(tick, 0), self._t(), agent_name(self.robot), self.clock())
         fault = Fault(header, COORDINATOR, event, max(detected, 0.0), max(recovered, 0.0))
         return (self.keys.fault(agent_name(self.robot)), fault)
 
@@ -379,7 +380,7 @@ class Agent(Logic):
         self.rk = rk
         self.rk_at = time.monotonic()
         if self.realtime:
-            return self._resumed()
+            return []  # resumed at the next timer, if the world counts on the coordinator too
         return self._lockstep_command(self._adaptation(rk), rk.header.tick)
 
     def _lockstep_command(self, adaptation: Adaptation, tick: int, held: bool = False) -> list[Out]:
@@ -423,9 +424,18 @@ class Agent(Logic):
         # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
         adaptation = self.unsensed if rk is None else self._adaptation(rk)
         events: list[Out] = []
-        if rk is not None and (self.hold.lost_notice or now - self.rk_at > RK_HOLD_S):
+        # Lost: its token went, or the world's state says so (which resets lost_notice, and
+        # usually comes first: the world sees the loss 0.5 s before a client's departure
+        # check lets it through, docs/reliability.md "Router lost").
+        told = self.hold.lost_notice or not state.coordinator
+        if rk is not None and (told or now - self.rk_at > RK_HOLD_S):
             since = None if self.hold.lost_notice else self.rk_at
             adaptation, events = self._held_adaptation(now, since)
+        else:
+            # A fresh r_k and a state that counts on the coordinator: resumed. Not on the r_k
+            # alone: a restarted coordinator's first r_k comes before the world readmits it,
+            # and the next state (still without it) would start a second hold.
+            events = self._resumed()
         u = self._command(view, repulsion, adaptation)
         stamp = self.clock()
         return [

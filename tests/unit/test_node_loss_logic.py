@@ -296,4 +296,54 @@ def test_realtime_the_world_brakes_a_lost_robot_and_an_agent_falls_back_on_a_sta
     assert events == ["held", "fallback"]  # older than RK_HOLD_S wall seconds: r_0^alpha
     later = agent.on_rk(Rk(type(rk.header)(rk.header.tick + 1, rk.header.t, COORDINATOR, 2),
                            rk.r_k, rk.r_alpha, rk.k_d))  # fmt: skip
-    assert [m.event for _, m in later if isinstance(m, Fault)] == ["resumed"]
+    assert not later  # resumed at its next command, on the fresh r_k
+    resumed = agent.on_timer(time.monotonic())
+    assert [m.event for _, m in resumed if isinstance(m, Fault)] == ["resumed"]
+
+
+def test_realtime_an_agent_holds_on_the_worlds_word_and_resumes_once() -> None:
+    """The world sees a coordinator's loss first (a client's departure check takes 0.5 s,
+    and the state saying so resets the agent's own notice): its state alone starts the hold.
+    A restarted coordinator's first r_k comes before the world readmits it: no second hold
+    on the next state, one ``resumed`` once the world counts on it again."""
+    loaded = load_scenario("paper-fig5", OVERRIDES, duration=1.0)
+    config = RunConfig(loaded, "realtime", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("loss-rt2")
+    world = World(keys, config, Counter())
+    world.slots.claimed.update(range(4))
+    world.start(time.monotonic())
+
+    def state() -> State:
+        return next(m for _, m in world.on_timer(time.monotonic()) if isinstance(m, State))
+
+    agent = Agent(3, keys, config, Counter())
+    first = state()
+    agent.on_state(first)
+    r_k = agent.unsensed.r_k * 0.9
+    rk = Rk(type(first.header)(first.header.tick, first.header.t, COORDINATOR, 1), r_k,
+            interaction_range(r_k, agent.ctrl), balance_gain(r_k, agent.ctrl))  # fmt: skip
+    agent.on_rk(rk)
+    assert not [m for _, m in agent.on_timer(time.monotonic()) if isinstance(m, Fault)]
+
+    def faults() -> list[tuple[str, int]]:
+        out = agent.on_timer(time.monotonic())
+        return [(m.event, m.header.tick) for _, m in out if isinstance(m, Fault)]
+
+    world.on_presence(Presence(COORDINATOR, False))
+    without = state()
+    assert not without.coordinator
+    agent.on_state(without)
+    assert faults() == [("held", without.header.tick)]  # at the state's tick, not 0
+    agent.on_presence(Presence(COORDINATOR, False))  # its own notice, 0.5 s later
+    assert faults() == []
+    agent.on_rk(Rk(type(rk.header)(without.header.tick, without.header.t, COORDINATOR, 2),
+                   rk.r_k, rk.r_alpha, rk.k_d))  # fmt: skip  # the restarted one's first
+    agent.on_presence(Presence(COORDINATOR, True))
+    agent.on_state(state())  # the world has not readmitted it yet
+    assert faults() == []
+    world.on_presence(Presence(COORDINATOR, True))
+    back = state()
+    assert back.coordinator
+    agent.on_state(back)
+    assert faults() == [("resumed", back.header.tick)]
+    assert faults() == []
