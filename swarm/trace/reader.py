@@ -248,7 +248,7 @@ class _Columns:
             state = cast(State, msg)
             column[tick] = (
                 state.header.t, state.p, state.v, state.target_p, state.target_v, state.sensed,
-                state.coordinator,
+                state.coordinator, state.lost,
             )  # fmt: skip
         elif kind == "rk":
             rk = cast(Rk, msg)
@@ -562,14 +562,18 @@ def _held(values: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:
 
 
 def _held_per_robot(column: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:
-    """A command channel held forward per robot (a channel may carry several robots)."""
+    """A command channel held forward per robot (a channel may carry several robots), but
+    not onto a tick whose state lists the robot as lost: the world braked it then, so no
+    command acted (its u is missing, as in lockstep, where no command comes)."""
+    lost = {k: set(s[7].tolist()) for k, s in states.items() if s[7].size}
     by_robot: dict[int, dict[int, Any]] = {}
     for tick, value in column.items():
         by_robot.setdefault(value[0], {})[tick] = value
     out: dict[int, Any] = {}
-    for values in by_robot.values():
+    for robot, values in by_robot.items():
         for tick, value in _held(values, states).items():
-            out.setdefault(tick, value)
+            if robot not in lost.get(tick, ()):
+                out.setdefault(tick, value)
     return out
 
 
