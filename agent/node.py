@@ -424,12 +424,14 @@ class Agent(Logic):
         # no r_k yet: eq. 19 with nothing sensed, i.e. r_0^alpha
         adaptation = self.unsensed if rk is None else self._adaptation(rk)
         events: list[Out] = []
-        # Lost: its token went, or the world's state says so (which resets lost_notice, and
-        # usually comes first: the world sees the loss 0.5 s before a client's departure
-        # check lets it through, docs/reliability.md "Router lost").
+        # Lost: its token went, or the world's state says so (which resets lost_notice);
+        # either may come first, the world's notice passing the same 0.5 s router-loss
+        # check as the agent's own (docs/reliability.md, "Router lost").
         told = self.hold.lost_notice or not state.coordinator
         if rk is not None and (told or now - self.rk_at > RK_HOLD_S):
-            since = None if self.hold.lost_notice else self.rk_at
+            # from the last r_k, however the loss was learnt: so every agent falls back at
+            # the same moment, whether its own notice or the world's state came first
+            since = self.rk_at
             adaptation, events = self._held_adaptation(now, since)
         else:
             # A fresh r_k and a state that counts on the coordinator: resumed. Not on the r_k

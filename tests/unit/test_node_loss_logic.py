@@ -347,3 +347,29 @@ def test_realtime_an_agent_holds_on_the_worlds_word_and_resumes_once() -> None:
     agent.on_state(back)
     assert faults() == [("resumed", back.header.tick)]
     assert faults() == []
+
+
+def test_realtime_the_hold_counts_from_the_last_r_k_however_the_loss_was_learnt() -> None:
+    """Its own notice first (not the world's state): the fallback still comes RK_HOLD_S
+    after the last r_k, as for an agent that learnt it from the state, so they agree."""
+    loaded = load_scenario("paper-fig5", OVERRIDES, duration=1.0)
+    config = RunConfig(loaded, "realtime", 1.0, 100.0, 100.0, 10.0, False)
+    keys = Keys("loss-rt3")
+    world = World(keys, config, Counter())
+    world.slots.claimed.update(range(4))
+    world.start(time.monotonic())
+    state = next(m for _, m in world.on_timer(time.monotonic()) if isinstance(m, State))
+    agent = Agent(3, keys, config, Counter())
+    agent.on_state(state)
+    r_k = agent.unsensed.r_k * 0.9
+    rk = Rk(type(state.header)(state.header.tick, state.header.t, COORDINATOR, 1), r_k,
+            interaction_range(r_k, agent.ctrl), balance_gain(r_k, agent.ctrl))  # fmt: skip
+    agent.on_rk(rk)
+    last_rk = time.monotonic()
+    agent.on_presence(Presence(COORDINATOR, False))
+
+    def events(at: float) -> list[str]:
+        return [m.event for _, m in agent.on_timer(at) if isinstance(m, Fault)]
+
+    assert events(last_rk + 1.0) == ["held"]
+    assert events(last_rk + RK_HOLD_S + 0.1) == ["fallback"]
