@@ -31,6 +31,7 @@ REALTIME = ["--mode", "realtime", "--duration", "30", "--speed", "2",
             "--set", "controller.r_beta=250.0"]  # fmt: skip
 TICKS = 3000
 AGENTS = {f"agent/{i}" for i in range(4)}
+LAG_TICKS = 25  # an agent's view of the world's tick may lag: 0.125 s of wall time here
 
 
 def assert_completed(killed: Killed) -> None:
@@ -80,7 +81,9 @@ def test_realtime_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path)
     assert set(held) == set(resumed) == AGENTS and set(fallback) <= AGENTS
     for agent in AGENTS:
         assert 0 <= held[agent]["detected_after_s"] < 1.0
-        assert held[agent]["tick"] <= lost["tick"] + 5  # with the world's notice, or before
+        # with the world's notice or before: the agent says it at its next command, on the
+        # latest state it has, and it commands at its own rate (a few ticks apart here)
+        assert held[agent]["tick"] <= lost["tick"] + LAG_TICKS
         assert resumed[agent]["tick"] >= rejoined["tick"]  # once the world counts on it
         if agent in fallback:
             assert held[agent]["tick"] < fallback[agent]["tick"] < resumed[agent]["tick"]
