@@ -25,8 +25,11 @@ version: "3.8"
 x-node: &node
   image: ${SWARM_IMAGE:-swarm-formation:latest}
   depends_on: [router]
-  # Compose; a stack uses deploy.restart_policy. A node that fails (say the start barrier
-  # timed out) is tried again; one that ends its run (status 0) is done.
+  # Compose; a stack uses deploy.restart_policy. A node that fails is tried again, at most
+  # 3 times like `swarm run --max-restarts`: an agent or the coordinator killed mid-run
+  # rejoins it from the current state, a recorder writes the next part of the trace
+  # (docs/reliability.md, deploy/README.md "When a container dies"); one that ends its run
+  # (status 0) is done. The world overrides this: its exit ends the run.
   restart: on-failure:3
   networks: [swarm]
   deploy: &deploy
@@ -77,6 +80,12 @@ services:
       args:
         BASE_IMAGE: ${SWARM_BASE_IMAGE:-python:3.11-slim-bookworm}
     command: ["world"]
+    # Never restarted: the world's exit ends the run (docs/reliability.md), and a new world
+    # would start another run from tick 0 under the same run id and trace name.
+    restart: "no"
+    deploy:
+      <<: *deploy
+      restart_policy: {condition: none}
     environment:
       <<: *env
       SWARM_SCENARIO: ${SWARM_SCENARIO:-paper-fig5}
