@@ -35,7 +35,18 @@ case "$role" in
   record)
     [ -n "${SWARM_START_TIMEOUT:-}" ] && set -- "$@" --start-timeout "$SWARM_START_TIMEOUT"
     wait_for_router
-    exec swarm record -o "${SWARM_TRACE:-/traces/${SWARM_RUN:-run}.mcap}" "$@"
+    trace="${SWARM_TRACE:-/traces/${SWARM_RUN:-run}.mcap}"
+    # A trace already there is this run's earlier part: Docker restarted this recorder (the
+    # same container under Compose, a new task in a stack) and the first file must stay. The
+    # next free <stem>.part<K>.mcap is this one's, as `swarm run` names a restart's part.
+    if [ -e "$trace" ]; then
+      stem="${trace%.mcap}"
+      part=2
+      while [ -e "$stem.part$part.mcap" ]; do part=$((part + 1)); done
+      trace="$stem.part$part.mcap"
+      set -- "$@" --part "$part"
+    fi
+    exec swarm record -o "$trace" "$@"
     ;;
   "" | -h | --help)
     exec swarm --help
