@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -292,3 +293,103 @@ def wait_gone(label: str, timeout: float) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and any(leftovers(label).values()):
         time.sleep(0.5)
+
+
+def wait_for_file(path: Path, size: int, container: str, timeout: float) -> None:
+    """Until ``path`` holds ``size`` bytes (the recorder flushes at least every second): the
+    run is under way. Fails early if ``container`` (the world) has exited meanwhile."""
+    deadline = time.monotonic() + timeout
+    while not (path.is_file() and path.stat().st_size >= size):
+        running = sh("docker", "inspect", "--format", "{{.State.Running}}", container).strip()
+        assert running == "true", f"the world exited before {path} held {size} bytes"
+        assert time.monotonic() < deadline, f"{path} did not reach {size} bytes in {timeout} s"
+        time.sleep(0.2)
+
+
+def crash(container: str) -> None:
+    """SIGKILL to the container's main process from the host, as the OOM killer or a crash
+    would end it. Not ``docker kill``: the engine counts that as a manual stop and its restart
+    policy then leaves the container down (seen here: Exited (137), never restarted)."""
+    pid = sh("docker", "inspect", "--format", "{{.State.Pid}}", container).strip()
+    os.kill(int(pid), signal.SIGKILL)
+
+
+def wait_for_restart(container: str, timeout: float) -> None:
+    """Until Docker has restarted ``container`` once (its restart policy) and it runs."""
+    deadline = time.monotonic() + timeout
+    while True:
+        state = sh(
+            "docker", "inspect", "--format", "{{.RestartCount}} {{.State.Running}}", container
+        ).split()
+        if state == ["1", "true"]:
+            return
+        assert time.monotonic() < deadline, f"{container} not restarted in {timeout} s: {state}"
+        time.sleep(0.2)
+
+
+@pytest.mark.timeout(900)
+def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) -> None:
+    """deploy/README.md, "When a container dies": SIGKILL to the recorder,
+    then to one agent, mid-run. Docker's restart policy starts each again in the same
+    container: the recorder writes ``<trace>.part2.mcap`` and leaves the first file whole, the
+    agent claims the free slot and rejoins from the current state, and the run completes.
+    The two parts, joined by ``swarm analyze``, show both nodes lost and rejoined, and no
+    collision."""
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    run, duration = "ci-restart", "300"  # 30,000 lockstep ticks: time for two restarts
+    compose = Compose(
+        image,
+        traces,
+        SWARM_SCENARIO="paper-fig5",
+        SWARM_RUN=run,
+        SWARM_DURATION=duration,
+        SWARM_ROBOTS="4",
+    )
+    first, second = traces / f"{run}.mcap", traces / f"{run}.part2.mcap"
+    start = time.monotonic()
+    try:
+        compose("up", "--detach", "--scale", "agent=4")
+        world = compose.container("world")
+        wait_for_file(first, 64 * 1024, world, timeout=300)
+        recorder = compose.container("recorder")
+        crash(recorder)
+        killed_recorder = time.monotonic()
+        wait_for_restart(recorder, timeout=60)
+        wait_for_file(second, 64 * 1024, world, timeout=120)
+        recorder_back = time.monotonic() - killed_recorder
+        agent = compose("ps", "-q", "agent").split()[1]
+        crash(agent)
+        killed_agent = time.monotonic()
+        wait_for_restart(agent, timeout=60)
+        agent_back = time.monotonic() - killed_agent
+        world_status = compose.exit_code("world", timeout=600)
+        recorder_status = int(sh("docker", "wait", recorder, timeout=60).strip())
+        logs = compose("logs", "--no-color", "world", "recorder", "agent")
+        assert (world_status, recorder_status) == (0, 0), logs[-4000:]
+        for cid in compose("ps", "-q", "agent").split():
+            assert sh("docker", "wait", cid, timeout=60).strip() == "0", logs[-4000:]
+        print(
+            f"\nrestart run {time.monotonic() - start:.1f} s; recorder container restarted and "
+            f"writing part 2 {recorder_back:.1f} s after its kill, agent container running "
+            f"again {agent_back:.1f} s after its kill",
+            file=sys.stderr,
+        )
+    finally:
+        compose.down()
+    analyzed = swarm("analyze", "--json", str(first), str(second))
+    assert analyzed.returncode == 0, analyzed.stderr
+    metrics = json.loads(analyzed.stdout)
+    assert metrics["collisions"] == 0, metrics
+    assert [p["part"] for p in metrics["parts"]] == [1, 2], metrics["parts"]
+    assert metrics["parts"][0]["first_tick"] == 0  # the first file was not overwritten
+    faults = metrics["faults"]
+    print(json.dumps(faults, indent=1), file=sys.stderr)
+    lost_agents = [f["node"] for f in faults if f["kind"] == "lost" and f["node"] != "recorder"]
+    assert len(lost_agents) == 1 and lost_agents[0].startswith("agent/"), faults
+    for node in ("recorder", lost_agents[0]):
+        (lost,) = [f for f in faults if f["node"] == node and f["kind"] == "lost"]
+        (rejoined,) = [f for f in faults if f["node"] == node and f["kind"] == "rejoined"]
+        assert rejoined["tick"] > lost["tick"], faults
+    last_tick = max(p["last_tick"] for p in metrics["parts"])
+    assert last_tick >= 29_999, metrics["parts"]  # to the end of the run
