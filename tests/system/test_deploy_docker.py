@@ -393,3 +393,47 @@ def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) ->
         assert rejoined["tick"] > lost["tick"], faults
     last_tick = max(p["last_tick"] for p in metrics["parts"])
     assert last_tick >= 29_999, metrics["parts"]  # to the end of the run
+
+
+@pytest.mark.timeout(900)
+def test_compose_router_killed_mid_run_resumes(image: str, tmp_path: Path) -> None:
+    """deploy/README.md, "When a container dies": SIGKILL to the router mid-run. Docker
+    restarts it (``unless-stopped``), every node reconnects by the service's name, lockstep
+    resumes where it stopped, and the run ends equal to the reference."""
+    traces = tmp_path / "traces"
+    traces.mkdir()
+    run, duration = "ci-router", "300"
+    compose = Compose(
+        image,
+        traces,
+        SWARM_SCENARIO="paper-fig5",
+        SWARM_RUN=run,
+        SWARM_DURATION=duration,
+        SWARM_ROBOTS="4",
+    )
+    trace = traces / f"{run}.mcap"
+    start = time.monotonic()
+    try:
+        compose("up", "--detach", "--scale", "agent=4")
+        world = compose.container("world")
+        wait_for_file(trace, 64 * 1024, world, timeout=300)
+        router = compose.container("router")
+        crash(router)
+        killed = time.monotonic()
+        wait_for_restart(router, timeout=60)
+        router_back = time.monotonic() - killed
+        world_status = compose.exit_code("world", timeout=600)
+        recorder_status = compose.exit_code("recorder", timeout=60)
+        logs = compose("logs", "--no-color", "world", "recorder")
+        assert (world_status, recorder_status) == (0, 0), logs[-4000:]
+        print(
+            f"\nrouter run {time.monotonic() - start:.1f} s; router container running again "
+            f"{router_back:.1f} s after its kill",
+            file=sys.stderr,
+        )
+    finally:
+        compose.down()
+    metrics = check_trace(trace, ["paper-fig5", "--duration", duration, "--robots", "4"], tmp_path)
+    faults = [f for f in metrics["faults"] if f["node"] == "router"]
+    print(json.dumps(metrics["faults"], indent=1), file=sys.stderr)
+    assert [f["kind"] for f in faults] == ["lost", "rejoined"], metrics["faults"]
