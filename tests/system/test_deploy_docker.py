@@ -4,9 +4,11 @@ docker-compose (agents as scaled identical replicas) and as a Docker Swarm stack
 Each run's trace, written by the recorder container to a bind-mounted directory, must show no
 collision and the target reached (``swarm analyze``) and be bit-identical to ``swarm simulate``
 with the same settings (``swarm compare``: deviation 0). Afterwards no container, network or
-volume of the run is left. ``deploy/ci-docker.sh`` installs Docker and starts an engine if
-needed and builds the image offline; ``SWARM_SKIP_DOCKER=1`` skips these tests, and any other
-failure to get an engine fails them with the reason.
+volume of the run is left. Containers killed mid-run (the recorder, an agent, the router) are
+restarted by Docker's restart policies and the run completes. ``deploy/ci-docker.sh``
+installs Docker and starts an engine if needed and builds the image offline;
+``SWARM_SKIP_DOCKER=1`` skips these tests, and any other failure to get an engine fails them
+with the reason.
 """
 
 from __future__ import annotations
