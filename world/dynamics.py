@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 def integrate(
@@ -34,6 +35,6 @@ def integrate(
 BRAKE_RATE_PER_S = 1.0
 
 
-def braking(v: np.ndarray, mass: float) -> np.ndarray:
+def braking(v: NDArray[np.float64], mass: float) -> NDArray[np.float64]:
     """The braking command u = -c m v of robots with velocities ``v`` (c: BRAKE_RATE_PER_S)."""
     return (-BRAKE_RATE_PER_S * mass) * v
