@@ -16,13 +16,13 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PATH=/opt/swarm/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin
 
-# Dependencies first, so a change to the sources rebuilds only the last layers.
+# Dependencies first, so a change to the sources rebuilds only the last layers: exactly the
+# lock's runtime part (deploy/requirements.txt, made by scripts/lock.sh), hash-checked.
 COPY deploy/wheels/ /tmp/wheels/
-COPY pyproject.toml /src/
+COPY deploy/requirements.txt pyproject.toml /src/
 RUN python3 -m venv /opt/swarm \
  && if ls /tmp/wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links /tmp/wheels; fi \
- && python3 -c 'import tomllib; print("\n".join(tomllib.load(open("/src/pyproject.toml", "rb"))["project"]["dependencies"]))' >/tmp/requirements.txt \
- && /opt/swarm/bin/pip install --quiet "$@" -r /tmp/requirements.txt \
+ && /opt/swarm/bin/pip install --quiet "$@" --require-hashes -r /src/requirements.txt \
  && /opt/swarm/bin/python -c 'import matplotlib.pyplot, zenoh'
 
 COPY README.md /src/
@@ -30,9 +30,14 @@ COPY swarm/ /src/swarm/
 COPY agent/ /src/agent/
 COPY world/ /src/world/
 COPY coordinator/ /src/coordinator/
+# The project itself, built by the setuptools that pyproject.toml's [tool.uv] pins (installed
+# for the build, then removed: the image holds the lock's packages and the project only).
 RUN if ls /tmp/wheels/*.whl >/dev/null 2>&1; then set -- --no-index --find-links /tmp/wheels; fi \
- && /opt/swarm/bin/pip install --quiet "$@" /src \
- && rm -rf /src /tmp/requirements.txt \
+ && setuptools="$(python3 -c 'import tomllib; print(tomllib.load(open("/src/pyproject.toml", "rb"))["tool"]["uv"]["build-constraint-dependencies"][0])')" \
+ && /opt/swarm/bin/pip install --quiet "$@" "$setuptools" \
+ && /opt/swarm/bin/pip install --quiet "$@" --no-deps --no-build-isolation /src \
+ && /opt/swarm/bin/pip uninstall --quiet --yes setuptools \
+ && rm -rf /src \
  && swarm --help >/dev/null
 
 COPY deploy/entrypoint.sh /usr/local/bin/swarm-entrypoint

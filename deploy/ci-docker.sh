@@ -3,7 +3,8 @@
 #   1. the Docker packages (Debian's docker.io and docker-compose), if missing;
 #   2. a Docker engine (dockerd --iptables=false), if none answers;
 #   3. a base image made with debootstrap and `docker import` (kept: skipped when it exists);
-#   4. the wheels of the project's dependencies in deploy/wheels/ (kept: skipped when present);
+#   4. the wheels of the locked dependencies (deploy/requirements.txt) in deploy/wheels/ (kept:
+#      skipped when present);
 #   5. the image, built from deploy/Dockerfile on that base.
 # Prints the built image's tag as its last line. Needs root for steps 1-3 when they are due.
 #
@@ -61,21 +62,24 @@ if ! docker image inspect "$BASE" >/dev/null 2>&1; then
 fi
 flock -u 9
 
-# The dependencies' wheels for the image's Python (bookworm's 3.11, like this host's), plus
-# setuptools to build the project itself offline. A stamp names what was downloaded.
-deps="$("$PY" - <<'PY'
+# The dependencies' wheels for the image's Python (bookworm's 3.11, like this host's): the
+# lock's runtime part (deploy/requirements.txt, hash-checked) and the pinned setuptools that
+# builds the project itself offline. A stamp names what was downloaded.
+setuptools="$("$PY" - <<'PY'
 import tomllib
 with open("pyproject.toml", "rb") as f:
-    print(" ".join(["setuptools>=68", "wheel", *tomllib.load(f)["project"]["dependencies"]]))
+    print(tomllib.load(f)["tool"]["uv"]["build-constraint-dependencies"][0])
 PY
 )"
-if [ "$(cat deploy/wheels/.stamp 2>/dev/null)" != "$deps" ]; then
+stamp="$(sha256sum deploy/requirements.txt | cut -d' ' -f1) $setuptools"
+if [ "$(cat deploy/wheels/.stamp 2>/dev/null)" != "$stamp" ]; then
   say "downloading wheels into deploy/wheels/"
   rm -f deploy/wheels/*.whl
-  # shellcheck disable=SC2086
-  "$PY" -m pip download --quiet --only-binary=:all: --dest deploy/wheels $deps \
-    || die "pip download of the dependencies failed"
-  echo "$deps" >deploy/wheels/.stamp
+  "$PY" -m pip download --quiet --only-binary=:all: --require-hashes --dest deploy/wheels \
+    -r deploy/requirements.txt || die "pip download of the locked dependencies failed"
+  "$PY" -m pip download --quiet --only-binary=:all: --no-deps --dest deploy/wheels "$setuptools" \
+    || die "pip download of $setuptools failed"
+  echo "$stamp" >deploy/wheels/.stamp
 fi
 
 say "building $TAG on $BASE"
