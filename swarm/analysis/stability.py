@@ -25,6 +25,7 @@ takes k_d and r^alpha from coordinator/adaptation.py.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -36,8 +37,12 @@ from agent.forces import target_gain
 from coordinator.adaptation import balance_gain, in_formation, interaction_range
 from swarm.config.scenario import Controller
 
-Channel = Literal["state", "command", "rk"]
+Channel = Literal["state", "command", "rk", "neighbour"]
+CHANNELS: tuple[Channel, ...] = ("state", "neighbour", "command", "rk")
 TargetZone = Literal["far", "near"]
+# A scalar kernel of the loop, evaluated at a frequency (rad/s, continuous) or an angle
+# (rad/tick, sampled): the mean dynamics of a random age of information (swarm/analysis/age.py).
+Kernel = Callable[[np.ndarray], np.ndarray]
 
 # Frequency-sweep resolution: points on the log grid between the bounds where a crossing
 # can lie, and the bisection steps that refine each bracket to double precision.
@@ -46,6 +51,8 @@ _BISECTIONS = 60
 # Eigenvalues of the undelayed loop closer than this to 0 (continuous) or 1 (sampled) are
 # the neutral translation and rotation modes (no stiffness resists them), not instabilities.
 _NEUTRAL = 1e-7
+# Eigenvalues this close to the unit circle at a refined crossing cross there together.
+_SAME_CROSSING = 1e-7
 
 
 @dataclass(frozen=True)
@@ -114,7 +121,10 @@ def hexagon(r: float) -> np.ndarray:
 
 
 def linearise(
-    ctrl: Controller, positions: np.ndarray, r_k: float, target_zone: TargetZone = "far"
+    ctrl: Controller,
+    positions: np.ndarray,
+    r_k: float,
+    target_zone: TargetZone | np.ndarray = "far",
 ) -> Linearisation:
     """K and C of the formation at rest at ``positions`` (an equilibrium: links of r_k).
 
@@ -124,7 +134,8 @@ def linearise(
     exactly. Eq. 14's damping is k_iv^j times the graph Laplacian, isotropic; eq. 22's is
     k_iv^t on every robot. Eq. 23 far from the target (``far``, d >= r^tau) has constant
     magnitude: no stiffness along the formation (its transverse k_t/d -> 0 as d grows is
-    dropped); inside r^tau (``near``) it adds k_t/r^tau on every robot.
+    dropped); inside r^tau (``near``) it adds k_t/r^tau on every robot. ``target_zone`` may
+    also be an (N,) bool array: True for the robots inside r^tau (a formation astride it).
     """
     p = np.asarray(positions, dtype=float)
     if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 2:
@@ -155,12 +166,40 @@ def linearise(
             laplacian[j, i] -= 1.0
     if not links:
         raise ValueError(f"no two robots are within r_alpha = {r_alpha} of each other")
-    if target_zone == "near":
-        stiffness += (target_gain(r_k, ctrl) / ctrl.r_tau) * np.eye(2 * n)
-    elif target_zone != "far":
-        raise ValueError(f"target_zone must be 'far' or 'near', got {target_zone!r}")
+    near = _near_rows(target_zone, n)
+    stiffness += (target_gain(r_k, ctrl) / ctrl.r_tau) * np.diag(np.repeat(near, 2).astype(float))
     damping = ctrl.k_iv_j * np.kron(laplacian, np.eye(2)) + ctrl.k_iv_t * np.eye(2 * n)
     return Linearisation(stiffness, damping, tuple(links), kappa)
+
+
+def _near_rows(target_zone: TargetZone | np.ndarray, n: int) -> np.ndarray:
+    if isinstance(target_zone, np.ndarray):
+        if target_zone.shape != (n,):
+            raise ValueError(f"target_zone must have one entry per robot ({n})")
+        return target_zone.astype(bool)
+    if target_zone not in ("far", "near"):
+        raise ValueError(f"target_zone must be 'far' or 'near', got {target_zone!r}")
+    return np.full(n, target_zone == "near")
+
+
+def neighbour_split(
+    k: np.ndarray, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(K_self, C_self, K_nb, C_nb): the 2x2 diagonal blocks of K and C, which act on robot
+    i's own p_i, v_i, and the rest, which act on the neighbours' p_j, v_j (j != i).
+
+    Per link, eq. 17's force on i is -kappa e e^T (x_i - x_j) and eq. 14's -k_iv^j (v_i - v_j):
+    the x_i, v_i halves are self terms (as are eq. 22's k_iv^t and the target's stiffness),
+    the x_j, v_j halves neighbour terms. K_self + K_nb = K, C_self + C_nb = C.
+    """
+    n = k.shape[0] // 2
+    own = np.kron(np.eye(n), np.ones((2, 2))).astype(bool)
+    return (
+        np.where(own, k, 0.0),
+        np.where(own, c, 0.0),
+        np.where(own, 0.0, k),
+        np.where(own, 0.0, c),
+    )
 
 
 def critical_delay(
@@ -169,10 +208,20 @@ def critical_delay(
     r_k: float,
     channel: Channel = "state",
     dt: float = 0.01,
-    target_zone: TargetZone = "far",
+    target_zone: TargetZone | np.ndarray = "far",
     mass: float = 1.0,
+    kernel: tuple[Kernel, Kernel] | None = None,
 ) -> CriticalDelay:
     """The critical delay of ``channel`` for the formation at ``positions`` (see module doc).
+
+    ``neighbour`` delays only what robot i hears of robot j != i: its own p_i, v_i, its
+    damping and the target term stay undelayed (:func:`neighbour_split`), so the loop is
+    det(s^2 I + K_self + s C_self + e^{-s tau} (K_nb + s C_nb)) = 0.
+
+    ``kernel``: (continuous, sampled) evaluations of W_X, the generating function of the
+    excess age X of the data beyond the constant delay (jitter and loss,
+    swarm/analysis/age.py); the loop's delayed part is then multiplied by W_X and the answer
+    is the critical *base* delay of the mean dynamics. None: a constant delay (W_X = 1).
 
     ``state`` and ``command`` close the same single loop, so they share the answer (with
     both delayed, the loop delay is their sum). ``rk`` delays only r_k^alpha, which is
@@ -184,8 +233,8 @@ def critical_delay(
     Off its equilibrium a compressed link pushes sideways (the F(d)/d term) and the layout
     can read as unstable without delay (0).
     """
-    if channel not in ("state", "command", "rk"):
-        raise ValueError(f"channel must be 'state', 'command' or 'rk', got {channel!r}")
+    if channel not in CHANNELS:
+        raise ValueError(f"channel must be one of {', '.join(CHANNELS)}, got {channel!r}")
     if not dt > 0.0 or not mass > 0.0:
         raise ValueError(f"dt and mass must be positive, got dt={dt}, mass={mass}")
     lin = linearise(ctrl, positions, r_k, target_zone)
@@ -206,20 +255,56 @@ def critical_delay(
         )
     if not undelayed_stable(k, c):
         return CriticalDelay(0.0, 0.0, math.nan, 0.0, 0, math.nan, math.nan, -1, **common)
-    tau, omega, vec = _continuous_margin(k, c)
-    sampled = _sampled_margin(k, c, dt)
+    if channel == "neighbour" or kernel is not None:
+        if channel == "neighbour":
+            now_k, now_c, old_k, old_c = neighbour_split(k, c)
+        else:
+            now_k, now_c, old_k, old_c = np.zeros_like(k), np.zeros_like(c), k, c
+        w_cont, w_samp = kernel if kernel is not None else (_one, _one)
+        tau, omega, vec = split_continuous_margin(now_k, now_c, old_k, old_c, w_cont)
+        sampled = split_sampled_margin(now_k, now_c, old_k, old_c, dt, w_samp)
+    else:
+        tau, omega, vec = _continuous_margin(k, c)
+        sampled = _sampled_margin(k, c, dt)
     index = int(np.argmax(np.abs(np.linalg.eigh(k)[1].conj().T @ vec)))
     return CriticalDelay(
         delay_s=tau,
         ticks=tau / dt,
         omega=omega,
         sampled_ticks=sampled,
-        first_unstable_tick=None if math.isinf(sampled) else math.floor(sampled) + 1,
+        first_unstable_tick=(None if math.isinf(sampled) else max(0, math.floor(sampled) + 1)),
         mode_stiffness=float(np.real(vec.conj() @ k @ vec)),
         mode_damping=float(np.real(vec.conj() @ c @ vec)),
         mode_stiffness_index=index,
         **common,
     )
+
+
+def sampled_margin(
+    ctrl: Controller,
+    positions: np.ndarray,
+    r_k: float,
+    channel: Channel,
+    dt: float,
+    target_zone: TargetZone | np.ndarray = "far",
+    mass: float = 1.0,
+    kernel: Kernel | None = None,
+) -> float:
+    """Only :attr:`CriticalDelay.sampled_ticks` of :func:`critical_delay` (no continuous
+    sweep): what a search over loss rates needs at each step."""
+    lin = linearise(ctrl, positions, r_k, target_zone)
+    k, c = lin.stiffness / mass, lin.damping / mass
+    if channel == "rk":
+        return math.inf
+    if not undelayed_stable(k, c):
+        return 0.0
+    if channel == "neighbour":
+        now_k, now_c, old_k, old_c = neighbour_split(k, c)
+    elif kernel is None:
+        return _sampled_margin(k, c, dt)
+    else:
+        now_k, now_c, old_k, old_c = np.zeros_like(k), np.zeros_like(c), k, c
+    return split_sampled_margin(now_k, now_c, old_k, old_c, dt, kernel or _one)
 
 
 def undelayed_stable(k: np.ndarray, c: np.ndarray) -> bool:
@@ -333,5 +418,139 @@ def sampled_spectral_radius(k: np.ndarray, c: np.ndarray, dt: float, n: int) -> 
     a[d : 2 * d, old[1]] += -dt * c
     # The history shifts down one slot per tick.
     a[2 * d :, : 2 * d * n] = np.eye(2 * d * n)
+    z = np.linalg.eigvals(a)
+    return float(np.max(np.abs(z[np.abs(z - 1.0) > _NEUTRAL])))
+
+
+def _one(x: np.ndarray) -> np.ndarray:
+    return np.ones(np.shape(x), dtype=complex)
+
+
+def as_channel(name: str) -> Channel:
+    """``name`` as a channel of the theory; ValueError if it is not one."""
+    for channel in CHANNELS:
+        if channel == name:
+            return channel
+    raise ValueError(f"channel must be one of {', '.join(CHANNELS)}, got {name!r}")
+
+
+def _numerical_range_bound(
+    now_k: np.ndarray, now_c: np.ndarray, old_k: np.ndarray, old_c: np.ndarray
+) -> float:
+    """An omega above which det(-w^2 I + A + zeta B) has no root with |zeta| <= 1.
+
+    sigma_min(A - w^2 I) >= distance of its numerical range from 0, which is at least
+    sqrt(max(0, w^2 - a_max)^2 + (w c_min)^2) since v^H A v = v^H K_self v + j w v^H C_self v;
+    and ||B|| <= ||K_nb|| + w ||C_nb||. Past the first w where the first exceeds the second
+    (it grows as w^2, the second as w) there is no crossing.
+    """
+    a_max = float(np.linalg.eigvalsh(now_k)[-1]) if now_k.any() else 0.0
+    c_min = float(np.linalg.eigvalsh(now_c)[0]) if now_c.any() else 0.0
+    b_k, b_c = float(np.linalg.norm(old_k, 2)), float(np.linalg.norm(old_c, 2))
+    w = max(1.0, math.sqrt(a_max))
+    while math.hypot(max(0.0, w * w - a_max), w * c_min) <= b_k + w * b_c:
+        w *= 2.0
+    return w
+
+
+def _unit_crossing_delay(
+    eig: Callable[[float], np.ndarray], lo: float, hi: float
+) -> tuple[float, float, int]:
+    """The smallest (arg(nu) mod 2 pi) / x over the x in [lo, hi] where an eigenvalue nu(x)
+    reaches |nu| = 1; (inf, nan, -1) if none does. Also returns that eigenvalue's index."""
+    best = (math.inf, math.nan, -1)
+    for x in _crossings(eig, lambda _: 1.0, lo, hi):
+        values = eig(x)
+        gap = np.abs(np.abs(values) - 1.0)
+        # Modes that reach |nu| = 1 at the same x (a symmetric pair's in-phase and
+        # anti-phase motions do) differ in phase: each gives its own delay.
+        for i in np.flatnonzero(gap <= max(_SAME_CROSSING, float(gap.min()))).tolist():
+            delay = float(np.angle(values[i]) % (2.0 * math.pi)) / x
+            if delay < best[0]:
+                best = (delay, float(x), i)
+    return best
+
+
+def split_continuous_margin(
+    now_k: np.ndarray,
+    now_c: np.ndarray,
+    old_k: np.ndarray,
+    old_c: np.ndarray,
+    kernel: Kernel = _one,
+) -> tuple[float, float, np.ndarray]:
+    """The critical tau of x'' = -(A x + A_c x')(t) - W_X * (B x + B_c x')(t - tau).
+
+    On s = j w: (A(w) - w^2 I) v = -e^{-j w tau} W_X(w) B(w) v, so e^{j w tau} is an
+    eigenvalue nu of -W_X (A(w) - w^2 I)^{-1} B(w): |nu| = 1 fixes w, tau = (arg nu mod 2 pi)/w.
+    With A = 0 and W_X = 1 this is the state channel's |lambda(K + j w C)| = w^2 (tested).
+    """
+    d = now_k.shape[0]
+    hi = 1.01 * _numerical_range_bound(now_k, now_c, old_k, old_c)
+    eye = np.eye(d)
+
+    def matrix(w: float) -> np.ndarray:
+        a = now_k + 1j * w * now_c - (w * w) * eye
+        return -complex(kernel(np.array([w]))[0]) * np.linalg.solve(a, old_k + 1j * w * old_c)
+
+    def eig(w: float) -> np.ndarray:
+        return np.linalg.eigvals(matrix(w))
+
+    tau, omega, _ = _unit_crossing_delay(eig, 1e-5 * hi, hi)
+    if math.isinf(tau):
+        return tau, omega, np.zeros(d, dtype=complex)
+    values, vectors = np.linalg.eig(matrix(omega))
+    i = int(np.argmin(np.abs(values - np.exp(1j * omega * tau))))
+    return tau, omega, vectors[:, i] / np.linalg.norm(vectors[:, i])
+
+
+def split_sampled_margin(
+    now_k: np.ndarray,
+    now_c: np.ndarray,
+    old_k: np.ndarray,
+    old_c: np.ndarray,
+    dt: float,
+    kernel: Kernel = _one,
+) -> float:
+    """The lockstep margin in ticks of u_k = -(A x_k + A_c v_k) - W_X * (B x_{k-n} + B_c v_{k-n}).
+
+    det((z-1)^2 I + P_A(z) + z^{-n} W_X(z) Q_B(z)) = 0 with P(z) = K dt^2 (z+1)/2 + C dt (z-1);
+    on z = e^{j theta}, z^n is an eigenvalue of -W_X ((z-1)^2 I + P_A)^{-1} Q_B.
+    """
+    d = now_k.shape[0]
+    eye = np.eye(d)
+
+    def eig(theta: float) -> np.ndarray:
+        z = complex(math.cos(theta), math.sin(theta))
+        a = (z - 1.0) ** 2 * eye + now_k * (dt * dt * (z + 1.0) / 2.0) + now_c * (dt * (z - 1.0))
+        b = old_k * (dt * dt * (z + 1.0) / 2.0) + old_c * (dt * (z - 1.0))
+        w = complex(kernel(np.array([theta]))[0])
+        return np.linalg.eigvals(-w * np.linalg.solve(a, b))
+
+    return _unit_crossing_delay(eig, 1e-6, math.pi)[0]
+
+
+def split_spectral_radius(
+    now_k: np.ndarray,
+    now_c: np.ndarray,
+    old_k: np.ndarray,
+    old_c: np.ndarray,
+    dt: float,
+    n: int,
+) -> float:
+    """:func:`sampled_spectral_radius` for a loop whose undelayed part is (A, A_c) and whose
+    n-tick-delayed part is (B, B_c): the companion matrix, no frequency sweep."""
+    d = now_k.shape[0]
+    size = 2 * d * (n + 1)
+    a = np.zeros((size, size))
+    eye = np.eye(d)
+    old = 2 * d * n
+    for (row, scale), (col, gain) in itertools.product(
+        ((0, dt * dt / 2.0), (d, dt)), ((0, now_k), (d, now_c), (old, old_k), (old + d, old_c))
+    ):
+        a[row : row + d, col : col + d] -= scale * gain
+    a[:d, :d] += eye
+    a[:d, d : 2 * d] += dt * eye
+    a[d : 2 * d, d : 2 * d] += eye
+    a[2 * d :, : 2 * d * n] += np.eye(2 * d * n)
     z = np.linalg.eigvals(a)
     return float(np.max(np.abs(z[np.abs(z - 1.0) > _NEUTRAL])))

@@ -14,8 +14,20 @@ from swarm.sim.record import reference_trace
 from swarm.sim.rundata import reference_run
 from swarm.trace.reader import read_run
 
-ARRAYS = ("tick", "t", "p", "v", "target_p", "target_v", "obstacle_p", "r_k", "r_alpha", "k_d",
-          "u", "sensed_count")  # fmt: skip
+ARRAYS = (
+    "tick",
+    "t",
+    "p",
+    "v",
+    "target_p",
+    "target_v",
+    "obstacle_p",
+    "r_k",
+    "r_alpha",
+    "k_d",
+    "u",
+    "sensed_count",
+)
 
 
 @pytest.mark.parametrize(
