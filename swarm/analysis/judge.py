@@ -8,12 +8,14 @@ theory (swarm/analysis/stability.py) applies. The verdict is the first that hold
 - ``collides``: analyze counts a contact, anywhere in the run;
 - ``unjudged``: the window holds no free-space tick (too short, or ending among obstacles);
 - ``split``: the window has more alpha-graph components than the run had reached before it;
-- ``unjudged``: the window is disconnected and was never less so (never one formation), or
-  its formation is another shape than the one the prediction assumes (``expected``);
+- ``unjudged``: the window is disconnected and was never less so (never one formation);
 - ``oscillates`` / ``diverges`` / ``unjudged``: the linked pair distances swing by more than
   :data:`OSCILLATION_FRACTION` r_0^alpha; ``diverges`` when the swing grows over the window
   (second half > :data:`TREND` x first half), ``unjudged`` (not settled) when it decays
-  (second half < first half / :data:`TREND`), ``oscillates`` when it holds;
+  (second half < first half / :data:`TREND`), ``oscillates`` when it holds. A formation the
+  delay has shaken into another shape still fails: the predicted one did not hold;
+- ``unjudged``: at rest, but in another shape than the one the prediction linearises
+  (``expected``): a stable formation the prediction is not for;
 - ``ok``.
 
 Every verdict comes with a ``reason``, one sentence with the figures that decided it.
@@ -68,7 +70,8 @@ class Shape:
 
     def describe(self) -> str:
         degrees = ",".join(str(d) for d in self.degrees)
-        return f"{self.robots} robots, {self.links} links (degrees {degrees})"
+        links = "link" if self.links == 1 else "links"
+        return f"{self.robots} robots, {self.links} {links} (degrees {degrees})"
 
     def to_json(self) -> dict[str, Any]:
         return {**asdict(self), "degrees": list(self.degrees), "spectrum": list(self.spectrum)}
@@ -91,6 +94,17 @@ def shape_of(positions: np.ndarray, r_alpha: float) -> Shape:
         tuple(sorted(degrees.tolist(), reverse=True)),
         rounded,
         components,
+    )
+
+
+def shape_from_json(data: dict[str, Any]) -> Shape:
+    """The inverse of :meth:`Shape.to_json`."""
+    return Shape(
+        int(data["robots"]),
+        int(data["links"]),
+        tuple(data["degrees"]),
+        tuple(data["spectrum"]),
+        int(data["components"]),
     )
 
 
@@ -243,24 +257,26 @@ def _verdict(
             f"disconnected: {w.components} alpha-components in the last {window_s:g} s and"
             f" never fewer before; no one formation to judge (a longer run may join them)"
         )
-    if expected is not None and not w.shape.matches(expected):
-        return "unjudged", (
-            f"another shape: the window holds {w.shape.describe()}; the prediction"
-            f" linearises {expected.describe()}"
-        )
+    shape_differs = expected is not None and not w.shape.matches(expected)
+    another = (
+        f"another shape: the window holds {w.shape.describe()}; the prediction linearises"
+        f" {expected.describe()}"
+        if expected is not None
+        else ""
+    )
     if swing is not None and swing[0] > limit:
         first, second = swing[1]
         trend = f"{_m(first)} then {_m(second)} over the window's halves"
         if second > TREND * first:
             return "diverges", f"the pair distances swing {_m(swing[0])} RMS and grow: {trend}"
         if second * TREND < first:
-            return "unjudged", (
-                f"not settled: the pair distances swing {_m(swing[0])} RMS but decay:"
-                f" {trend}; a longer run would tell"
-            )
+            why = f"the pair distances swing {_m(swing[0])} RMS but decay: {trend}"
+            return "unjudged", f"{another or 'not settled'}: {why}; a longer run would tell"
         return "oscillates", (
             f"the pair distances swing {_m(swing[0])} RMS (limit {_m(limit)}): {trend}"
         )
+    if shape_differs:
+        return "unjudged", f"{another}, at rest: a formation the prediction is not for"
     steady = "no linked pair" if swing is None else f"{_m(swing[0])} RMS"
     return "ok", (
         f"one formation of {w.shape.describe()}, pair distances steady to {steady}"

@@ -93,6 +93,9 @@ class CriticalDelay:
     n_robots: int
     n_links: int
     link_stiffness: float
+    # The crossing eigen-branch's unit vector over (x_0, y_0, x_1, ...): how each robot moves
+    # in the mode that goes unstable (None when no mode crosses).
+    mode: np.ndarray | None = None
 
 
 def link_stiffness(r_k: float, ctrl: Controller) -> float:
@@ -276,6 +279,7 @@ def critical_delay(
         mode_stiffness=float(np.real(vec.conj() @ k @ vec)),
         mode_damping=float(np.real(vec.conj() @ c @ vec)),
         mode_stiffness_index=index,
+        mode=vec,
         **common,
     )
 

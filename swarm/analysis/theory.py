@@ -45,6 +45,10 @@ from swarm.trace.reader import RunData
 _NEWTON_STEPS = 50
 _RESIDUAL = 1e-9  # N: the largest force left on a robot at the polished equilibrium
 _LOSS_BISECTIONS = 20  # p to 1e-6
+# The critical loss is searched below this: beyond it the age's tail is thousands of ticks long
+# (the mean age is p / (1 - p) ticks), and a loop that survives 99 % loss is stable for the
+# study's purposes (None: "none below 99 %").
+MAX_LOSS = 0.99
 LOOP_CHANNELS = ("state", "command")  # one loop: their ages add (docs/latency.md)
 
 
@@ -115,7 +119,7 @@ def _reference_name(shape: Shape, r_k: float) -> str:
     for name, positions in known.items():
         if shape_of(positions, r_alpha).matches(shape):
             return name
-    return f"{shape.robots} robots, {shape.links} links"
+    return f"{shape.robots} robots, {shape.links} link{'s' if shape.links != 1 else ''}"
 
 
 def equilibrium(
@@ -297,8 +301,16 @@ def predict(
     kernel = loop_kernel(scenario, channel, spec)
     if isinstance(kernel, str):
         return Prediction(channel, None, 0.0, True, kernel)
-    pair = None if kernel.trivial else (kernel.continuous(scenario.sim.dt), kernel.sampled)
     ctrl = scenario.controller
+    if not kernel.trivial:
+        constant = _constant_margin(formation, scenario, channel)
+        if kernel.mean >= constant:
+            note = (
+                f"the mean age jitter and loss add ({kernel.mean:.2f} ticks) is past the"
+                f" constant-delay margin ({constant:.2f} ticks): unstable at any base delay"
+            )
+            return Prediction(channel, None, kernel.mean, kernel.exact, note)
+    pair = None if kernel.trivial else (kernel.continuous(scenario.sim.dt), kernel.sampled)
     result = critical_delay(
         ctrl,
         formation.positions,
@@ -321,6 +333,19 @@ def predict(
     return Prediction(channel, result, kernel.mean, kernel.exact, note)
 
 
+def _constant_margin(formation: Formation, scenario: Scenario, channel: str) -> float:
+    """The lockstep margin in ticks of a constant delay on ``channel`` (no jitter, no loss)."""
+    return sampled_margin(
+        scenario.controller,
+        formation.positions,
+        formation.r_k,
+        as_channel(channel),
+        scenario.sim.dt,
+        formation.near_target,
+        scenario.robots.mass,
+    )
+
+
 def critical_loss(
     formation: Formation,
     scenario: Scenario,
@@ -330,15 +355,24 @@ def critical_loss(
 ) -> float | None:
     """The Bernoulli loss at which the mean dynamics lose stability at a constant delay of
     ``delay_ticks`` with ``spec``'s jitter: the p where the critical base delay falls to it.
-    0 if the delay alone is already unstable; None when there is no prediction."""
+    0 if the delay alone is already unstable; None when there is no prediction or the loop is
+    stable up to :data:`MAX_LOSS`."""
+    if channel not in ("state", "command", "neighbour"):
+        return None
+    if isinstance(loop_kernel(scenario, channel, LinkSpec()), str):
+        return None
+    constant = _constant_margin(formation, scenario, channel)
 
-    def margin(p: float) -> float | None:
-        loss = LinkSpec(
-            spec.delay, spec.jitter, spec.distribution, Bernoulli(p) if p > 0.0 else None
+    def margin(p: float) -> float:
+        loss = Bernoulli(p) if p > 0.0 else None
+        kernel = loop_kernel(
+            scenario, channel, LinkSpec(spec.delay, spec.jitter, spec.distribution, loss)
         )
-        kernel = loop_kernel(scenario, channel, loss)
-        if isinstance(kernel, str) or channel not in ("state", "command", "neighbour"):
-            return None
+        assert not isinstance(kernel, str)  # the loop was checked above
+        if kernel.trivial:
+            return constant
+        if kernel.mean >= constant:
+            return 0.0  # as predict(): the added mean age alone is past the margin
         return sampled_margin(
             scenario.controller,
             formation.positions,
@@ -347,22 +381,20 @@ def critical_loss(
             scenario.sim.dt,
             formation.near_target,
             scenario.robots.mass,
-            None if kernel.trivial else kernel.sampled,
+            kernel.sampled,
         )
 
     first = margin(0.0)
-    if first is None or not math.isfinite(first):
+    if not math.isfinite(first):
         return None
     if delay_ticks >= first:
         return 0.0
-    lo, hi = 0.0, 1.0 - 1e-6
-    last = margin(hi)
-    if last is not None and delay_ticks < last:
-        return None  # stable even at a loss of 1 - 1e-6
+    lo, hi = 0.0, MAX_LOSS
+    if delay_ticks < margin(hi):
+        return None  # stable even at the largest loss searched
     for _ in range(_LOSS_BISECTIONS):
         mid = 0.5 * (lo + hi)
-        value = margin(mid)
-        if value is not None and delay_ticks < value:
+        if delay_ticks < margin(mid):
             lo = mid
         else:
             hi = mid

@@ -8,10 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from swarm.analysis.judge import judge
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import gaps_line, summary_lines
+from swarm.analysis.summary import gaps_line, judge_window, summary_lines
 from swarm.config.errors import UserError
 from swarm.trace.reader import RunData, read_run
 
@@ -26,10 +27,11 @@ def run_analyze(args: argparse.Namespace) -> int:
     for line in _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
-        document = {**result.to_json(), **_parts_json(run, paths)}
+        judged = judge(run, result, judge_window(result)).to_json()
+        document = {**result.to_json(), **_parts_json(run, paths), "judgement": judged}
         print(json.dumps(document, indent=2))
     elif not args.quiet:
-        print("\n".join(summary_lines(result)))
+        print("\n".join(summary_lines(result, run)))
         gaps = gaps_line(run)
         if gaps is not None:
             print(gaps)

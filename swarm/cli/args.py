@@ -56,10 +56,21 @@ def run_with(parser: argparse.ArgumentParser, target: str) -> None:
     parser.set_defaults(handler=handler)
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+def add_scenario_arguments(parser: argparse.ArgumentParser, robots_list: bool = False) -> None:
+    """The scenario and its overrides; ``robots_list``: ``--robots`` takes a list (a sweep
+    axis, parsed by the command) instead of one count."""
     parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
     parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
-    parser.add_argument("--robots", type=int, metavar="N", help="scale the scenario to N robots")
+    if robots_list:
+        parser.add_argument(
+            "--robots",
+            metavar="LIST",
+            help="robot counts to sweep, e.g. 4,6,8 (each scales the scenario as --robots N does)",
+        )
+    else:
+        parser.add_argument(
+            "--robots", type=int, metavar="N", help="scale the scenario to N robots"
+        )
     parser.add_argument(
         "--set",
         action="append",

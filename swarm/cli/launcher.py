@@ -752,7 +752,7 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
             gaps = gaps_line(run)
-            print("\n".join([*summary_lines(result), *([gaps] if gaps else [])]), flush=True)
+            print("\n".join([*summary_lines(result, run), *([gaps] if gaps else [])]), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):

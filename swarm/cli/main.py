@@ -129,24 +129,27 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "sweep",
-        help="a grid of delays/losses, each run judged, against the predicted critical delay",
+        help="a grid of delays/losses/scenario values, each run judged, against the theory",
         description=(
-            "Run a scenario over a grid of channel models (delays x losses x seeds), in\n"
-            "parallel, judge every run from its trace (analyze metrics, an oscillation\n"
-            "measure, a verdict) and report the measured critical delay next to the one the\n"
-            "linearised controller predicts (docs/latency.md, 'Sweep results').\n\n"
-            "LIST: comma-separated values; delays take one unit at the end (ms, s, ticks),\n"
-            "losses an optional % at the end. --loss applies Bernoulli loss to the channel of\n"
-            "the first --latency flag (state if there is none) unless it names one.\n\n"
+            "Run a scenario over a grid (scenario values x robot counts x delays x jitter x\n"
+            "losses x seeds), in parallel or on a Dask cluster, judge every run (analyze's\n"
+            "metrics, an oscillation measure, a verdict with its reason) and hold the measured\n"
+            "critical delay against the one the linearised controller predicts for the\n"
+            "formation the undelayed run settles into (docs/latency.md, 'Sweep results').\n\n"
+            "LIST: comma-separated values; delays and jitter take one unit at the end (ms, s,\n"
+            "ticks), losses an optional % at the end. --loss and --jitter apply to the channel\n"
+            "of the first --latency flag (state if there is none) unless they name one.\n\n"
             "examples:\n"
             "  swarm sweep paper-fig5 --latency state=0,10,20,24,25,30ticks --plots sweep/\n"
-            "  swarm sweep paper-fig5 --latency rk=0,50,100,200ticks --json\n"
-            "  swarm sweep paper-fig5 --loss state=0,10,20,40% --seeds 3\n"
-            "  swarm sweep paper-fig5 --latency state=0,25,30ticks --set network.compensate=true"
+            "  swarm sweep paper-fig5 --robots 6 --latency state=0,15,20,25ticks --json\n"
+            "  swarm sweep paper-fig5 --vary controller.k_iv_j=0.5,1,2 \\\n"
+            "      --latency state=15,20,25,30ticks --seeds 3 --csv out.csv --report report/\n"
+            "  swarm sweep paper-fig5 --latency state=20ticks --loss 0,50,80,90% --seeds 3\n"
+            "  swarm sweep paper-fig5 --latency state=0,25ticks --scheduler tcp://127.0.0.1:8786"
         ),
         formatter_class=formatter,
     )
-    add_scenario_arguments(parser)
+    add_scenario_arguments(parser, robots_list=True)
     parser.add_argument(
         "--latency",
         action="append",
@@ -158,7 +161,26 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--loss", metavar="[CHANNEL=]LIST", help="Bernoulli losses to sweep, e.g. 0,5,10%%"
     )
-    parser.add_argument("--seeds", type=int, default=1, metavar="K", help="seeds per point (1)")
+    parser.add_argument(
+        "--jitter",
+        metavar="[CHANNEL=]LIST[:DIST]",
+        help="jitter around each delay, e.g. 0,5,10ticks or 0,20ms:normal (uniform, normal, exp)",
+    )
+    parser.add_argument(
+        "--vary",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=LIST",
+        help="a scenario value to sweep, e.g. controller.k_iv_j=0.5,1,2 (TOML values, as --set); "
+        "repeatable",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        metavar="K",
+        help="seeds per point (1); with K > 1 each point gets means and 95%% intervals",
+    )
     parser.add_argument(
         "--seed", type=int, metavar="S", help="the first seed (network.seed); then S+1, ..."
     )
@@ -174,9 +196,24 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         help="judge the free-space ticks of the last S seconds (100, at most half the run)",
     )
     parser.add_argument("--jobs", type=int, metavar="J", help="parallel runs (CPU count)")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the points as tasks on a Dask cluster (dask scheduler / dask worker), "
+        "e.g. tcp://127.0.0.1:8786; lockstep only",
+    )
     add_output(parser, "DIR", "keep each point's trace in DIR", dest="out")
     parser.add_argument("--out", dest="out", metavar="DIR", help=argparse.SUPPRESS)
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument(
+        "--csv", metavar="FILE", help="write one row per point (seeds aggregated) to FILE"
+    )
+    parser.add_argument(
+        "--report",
+        metavar="DIR",
+        help="write DIR/index.html: a self-contained page of the question, the grid, the "
+        "figures, the table and the command that reproduces it",
+    )
     add_plots(
         parser, "write DIR/sweep.png (or --format); a path ending in .png, .pdf or .svg is "
         "the figure itself", metavar="DIR|FILE.png",
@@ -185,6 +222,52 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     run_with(parser, "swarm.cli.sweep:run_sweep")
+
+
+def _add_theory(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "theory",
+        help="the predicted critical delay per channel, for the formation a scenario settles in",
+        description=(
+            "Run the scenario without any channel model (the reference, in memory), judge its\n"
+            "final window, polish the formation it settles into to an exact equilibrium, and\n"
+            "print per channel the critical delay of the linearised loop: continuous, in\n"
+            "lockstep ticks, the frequency of the mode that goes unstable (docs/latency.md,\n"
+            "'Theory for any swarm'). --latency CHANNEL=SPEC adds that channel's jitter and\n"
+            "loss (the mean dynamics of the age of information) and the critical loss rate.\n\n"
+            "examples:\n"
+            "  swarm theory paper-fig5\n"
+            "  swarm theory paper-fig5 --robots 6 --channel state --plots theory/\n"
+            "  swarm theory paper-fig5 --latency state=15ticks,loss=20%% --json"
+        ),
+        formatter_class=formatter,
+    )
+    add_scenario_arguments(parser)
+    parser.add_argument(
+        "--channel",
+        action="append",
+        choices=("state", "neighbour", "command", "rk", "repulsion"),
+        help="the channels to predict (every channel); repeatable",
+    )
+    parser.add_argument(
+        "--latency",
+        action="append",
+        default=[],
+        metavar="CHANNEL=SPEC",
+        help="a channel's jitter and loss for the prediction (its delay is what is predicted), "
+        "e.g. state=10ticks+-5ticks,loss=10%%; repeatable",
+    )
+    parser.add_argument(
+        "--window",
+        type=float,
+        metavar="S",
+        help="judge the undelayed run's last S seconds (100, at most half the run)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the prediction as JSON")
+    add_plots(parser, "write the formation and each channel's critical mode to DIR")
+    add_figure_style(parser)
+
+    run_with(parser, "swarm.cli.theory:run_theory")
 
 
 def _add_completion(sub: argparse._SubParsersAction) -> None:
@@ -220,6 +303,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_simulate,
     _add_analyze,
     _add_sweep,
+    _add_theory,
     _add_distributed,
     _add_completion,
 )

@@ -3,6 +3,7 @@ construction (two robots, whose theory is a closed form: docs/latency.md)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import subprocess
 import sys
@@ -14,11 +15,19 @@ from swarm.analysis.metrics import EXTRA_KEYS, KEYS
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.sweep import (
     DelayAxis,
+    JitterAxis,
     LossAxis,
     SweepError,
+    Variant,
+    VaryAxis,
     grid,
+    groups,
+    measured_critical_delay,
     parse_delay_list,
+    parse_jitter_list,
     parse_loss_list,
+    parse_robots,
+    parse_vary,
 )
 from swarm.cli import main
 from swarm.cli.sweep import JSON_KEYS
@@ -44,6 +53,8 @@ POINT_KEYS = {
     "index", "delay_channel", "delay_s", "delay_ticks", "delays_s", "loss_channel", "loss",
     "seed", "latency", "window_s", "window_ticks", "oscillation_m", "oscillation_limit_m",
     "window_components", "fewest_components_before", "verdict", "trace",
+    "group", "vary", "jitter_channel", "jitter_s", "oscillation_halves_m", "window_shape",
+    "reason",
 }  # fmt: skip
 
 
@@ -203,3 +214,178 @@ def test_a_realtime_sweep_runs_each_point_distributed_with_its_injected_delay(
     state = latency_stats(traces[1])["state"]
     assert state["decided"] > 0 and state["injected_s"]["p50"] == pytest.approx(0.01)
     assert state["measured_s"]["p50"] >= state["injected_s"]["p50"]
+
+
+# --- issue 25: honest verdicts, any parameter, statistics, CSV, report, theory ------------------
+
+
+def test_vary_robots_and_jitter_lists_parse_and_make_the_grid() -> None:
+    vary = parse_vary("controller.k_iv_j=0.5,1,2")
+    assert vary == VaryAxis("controller.k_iv_j", ("0.5", "1", "2"))
+    arrays = parse_vary("robots.positions=[[0,0],[22,0]],[[0,0],[30,0]]")
+    assert arrays.values == ("[[0,0],[22,0]]", "[[0,0],[30,0]]")
+    assert parse_robots("4,6") == (4, 6)
+    jitter = parse_jitter_list("0,5ticks:normal", "state")
+    assert jitter == JitterAxis("state", (0.0, 5.0), "ticks", "normal")
+    points = grid(
+        [DelayAxis("state", (10.0, 20.0), "ticks")],
+        LossAxis("state", (0.1,)),
+        [0, 1],
+        jitter=jitter,
+        scenarios=groups([vary], (4, 6)),
+    )
+    assert len(points) == 3 * 2 * 2 * 2 * 2
+    assert points[0].group == Variant((("controller.k_iv_j", "0.5"),), 4)
+    assert points[2].latency_flags() == ["state=10ticks+-5ticks:normal,loss=0.1"]
+    assert points[-1].group.robots == 6 and points[-1].seed == 1
+    for bad in ("controller.k_iv_j", "controller.k_iv_j=", "x=1,1", "controller.k_iv_j=1,,2"):
+        with pytest.raises(SweepError, match="--vary"):
+            parse_vary(bad)
+    for bad in ("4,x", "4,4", ""):
+        with pytest.raises(SweepError, match="--robots"):
+            parse_robots(bad)
+
+
+def _row(delay: float, verdict: str, seed: int = 0) -> dict:
+    return {
+        "delay_channel": "state",
+        "delay_s": delay,
+        "loss": 0.0,
+        "verdict": verdict,
+        "seed": seed,
+    }
+
+
+@pytest.mark.parametrize(
+    ("verdicts", "seconds", "note"),
+    [
+        (["ok", "ok", "oscillates"], 0.3, ""),
+        (["unjudged", "unjudged", "split"], None, "unjudged: not bracketed"),
+        (["oscillates", "split", "split"], None, "already fails"),
+        (["ok", "unjudged", "ok"], None, "no swept delay failed"),
+        (["unjudged", "unjudged", "unjudged"], None, "could be judged"),
+    ],
+)
+def test_the_measured_critical_delay_needs_a_judged_pass_right_below_it(
+    verdicts: list[str], seconds: float | None, note: str
+) -> None:
+    rows = [_row(0.1 * (i + 1), v) for i, v in enumerate(verdicts)]
+    measured = measured_critical_delay(rows, 0.01)
+    assert measured["seconds"] == (None if seconds is None else pytest.approx(seconds))
+    assert note in measured["note"]
+
+
+def test_one_failing_seed_fails_the_delay_and_one_unjudged_seed_does_not_pass_it() -> None:
+    rows = [
+        _row(0.1, "ok"),
+        _row(0.1, "ok", 1),
+        _row(0.2, "ok"),
+        _row(0.2, "unjudged", 1),
+        _row(0.3, "ok"),
+        _row(0.3, "collides", 1),
+    ]
+    measured = measured_critical_delay(rows, 0.01)
+    assert measured["seconds"] is None and measured["first_failure_s"] == pytest.approx(0.3)
+
+
+def test_a_too_short_duration_says_so_at_the_start_and_judges_nothing(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """paper-fig5's first 20 s: a 3-robot chain and a lone robot (issue 25)."""
+    args = [
+        "sweep",
+        "paper-fig5",
+        "--latency",
+        "state=0,25,35ticks",
+        "--duration",
+        "20",
+        "--json",
+        "--no-progress",
+        "--jobs",
+        "1",
+    ]
+    assert main(args) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert "--duration 20 s (the scenario runs 600 s)" in captured.err
+    assert result["measured_critical_delay"]["seconds"] is None
+    assert result["predicted_critical_delay"]["seconds"] is None
+    assert [p["verdict"] for p in result["points"]][:2] == ["unjudged", "unjudged"]
+    assert all(p["reason"].startswith("disconnected") for p in result["points"][:2])
+
+
+def test_seeds_give_means_intervals_and_shares_and_the_csv_has_one_row_per_point(
+    pair: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    csv_path = tmp_path / "out.csv"
+    result = sweep_json(
+        capsys,
+        pair,
+        "--vary",
+        "controller.k_iv_j=1,2",
+        "--latency",
+        "state=0,60ticks",
+        "--loss",
+        "30%",
+        "--seeds",
+        "3",
+        "--duration",
+        "6",
+        "--window",
+        "3",
+        "--csv",
+        str(csv_path),
+        "--report",
+        str(tmp_path / "report"),
+    )
+    assert len(result["points"]) == 2 * 2 * 3 and len(result["aggregates"]) == 4
+    first = result["aggregates"][0]
+    assert first["seeds"] == [0, 1, 2] and first["vary"] == {"controller.k_iv_j": "1"}
+    values = [p["min_robot_distance"] for p in result["points"][:3]]
+    m = first["metrics"]["min_robot_distance"]
+    assert m["mean"] == pytest.approx(sum(values) / 3)
+    assert m["low"] < m["mean"] < m["high"]
+    assert sum(s["share"] for s in first["verdicts"].values()) == pytest.approx(1.0)
+    rows = list(csv.DictReader(csv_path.open()))
+    assert len(rows) == 4 and float(rows[0]["min_robot_distance_mean"]) == pytest.approx(m["mean"])
+    assert {r["controller.k_iv_j"] for r in rows} == {"1", "2"}
+    # the pair's constant-delay ticks are 34 (k_iv_j = 1) and 28 (k_iv_j = 2); loss takes from
+    # them, more damping too
+    ticks = [s["predicted"]["first_unstable_tick"] for s in result["series"]]
+    assert ticks[0] <= 34 and ticks[1] <= 28 and ticks[1] < ticks[0]
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert "data:image/png;base64," in page and "swarm sweep" in page
+    assert "--vary controller.k_iv_j=1,2" in result["command"]
+
+
+def test_swarm_theory_prints_every_channel_for_the_settled_pair(
+    pair: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["theory", pair, "--duration", "20", "--json", "--plots", str(tmp_path)]) == 0
+    document = json.loads(capsys.readouterr().out)
+    predictions = document["predictions"]
+    assert document["baseline"]["formation"]["name"] == "pair"
+    assert predictions["state"]["seconds"] == pytest.approx(0.3371, abs=1e-4)
+    assert predictions["neighbour"]["first_unstable_tick"] == 145
+    assert predictions["rk"]["seconds"] is None and "constant" in predictions["rk"]["note"]
+    assert (tmp_path / "formation.png").exists() and (tmp_path / "mode-state.png").exists()
+    assert (
+        main(
+            [
+                "theory",
+                pair,
+                "--duration",
+                "20",
+                "--channel",
+                "state",
+                "--latency",
+                "state=10ticks,loss=50%",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    lossy = json.loads(capsys.readouterr().out)["predictions"]["state"]
+    assert lossy["excess_age_ticks"] == pytest.approx(1.0)
+    assert lossy["sampled_ticks"] < predictions["state"]["sampled_ticks"]
+    assert 0.5 < lossy["critical_loss"] < 1.0

@@ -7,6 +7,12 @@ a hand-built run with rejection tallies and a truncated file, and ``swarm sweep 
 pair under two state delays (the sweep spreads the analysis into each point). Key order is
 part of what is compared: a reader may rely on it (the JSON is printed, not re-sorted).
 One key was added since, by hand, last: ``faults`` (issue 14's node-loss events; [] here).
+Issue 25 added keys and no value: ``judgement`` last in ``swarm analyze --json`` (the judge's
+verdict and reason), and in ``swarm sweep --json`` each point's ``group``, ``vary``,
+``jitter_channel``, ``jitter_s``, ``oscillation_halves_m``, ``window_shape`` and ``reason``, the
+prediction's mode and excess age, the measurement's ``first_failure_s`` and the document's
+axes, groups, series, aggregates, command and version. Every earlier key kept its value and its
+place (checked when the files were rewritten).
 """
 
 from __future__ import annotations
