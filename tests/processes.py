@@ -10,13 +10,17 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import queue
 import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from swarm.trace.reader import read_run
 from swarm.wire.keys import topic_kind
@@ -71,32 +75,113 @@ def _signal_group(proc: subprocess.Popen[str], signum: signal.Signals) -> None:
         os.killpg(proc.pid, signum)  # the group's id is its leader's pid (start_new_session)
 
 
-class InterruptedRun:
-    """``swarm run ARGS``, started and read on stderr up to its first ``progress:`` line (the
-    world's first report: every node is up and ticking), to be interrupted as Ctrl-C would.
+# How long a test waits for the next line it expects from a run: generous, because a loaded
+# machine (CI with other jobs, a CPU hog) may run the nodes at a fraction of their speed, and
+# a hang still fails within the test's own timeout.
+LINE_TIMEOUT_S = 180.0
+# A run's progress lines: "progress: tick K/TOTAL, ..." every 2 s of wall time.
+PROGRESS = re.compile(r"^progress: tick (?P<tick>\d+)/")
 
-    Its stdout is not read. If a test fails before :meth:`interrupt`, the reaper ends it."""
 
-    def __init__(self, reaper: Reaper, args: list[str]) -> None:
+class LiveRun:
+    """``swarm run ARGS`` as a test drives it: its stderr read as it comes (on a thread), the
+    test waiting for the lines that say what happened (events, not sleeps), a node of the
+    launcher's killed by its name, then the run interrupted as Ctrl-C would or left to end.
+
+    Its stdout is not read. If a test fails before the run has ended, the reaper ends it."""
+
+    def __init__(self, reaper: Reaper, args: list[str], env: dict[str, str] | None = None) -> None:
         self.proc = reaper.start(
-            [*SWARM, "run", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+            [*SWARM, "run", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env
         )
-        self._lines: list[str] = []
+        self.lines: list[str] = []
+        self._unread: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self._pids: dict[str, int] | None = None
+
+    def _read(self) -> None:
         assert self.proc.stderr is not None
         for line in self.proc.stderr:
-            self._lines.append(line)
-            if line.startswith("progress:"):
-                break
+            self._unread.put(line)
+        self._unread.put(None)  # the end of its stderr: the launcher has exited
+
+    def expect(
+        self, pattern: str | re.Pattern[str], timeout: float = LINE_TIMEOUT_S
+    ) -> re.Match[str]:
+        """The next line (from here on) that matches ``pattern``; fails if the run ends first."""
+        while True:
+            try:
+                line = self._unread.get(timeout=timeout)
+            except queue.Empty:
+                raise AssertionError(
+                    f"no line matching {pattern!r} within {timeout:g} s:\n{self.output}"
+                ) from None
+            if line is None:
+                self._unread.put(None)
+                raise AssertionError(
+                    f"the run ended before a line matching {pattern!r}:\n{self.output}"
+                )
+            self.lines.append(line)
+            match = re.search(pattern, line)
+            if match is not None:
+                return match
+
+    def progressed(self) -> int:
+        """Waits for the next progress line; the tick it reports."""
+        return int(self.expect(PROGRESS)["tick"])
+
+    def past(self, tick: int) -> int:
+        """Waits for a progress line at or past ``tick``; the tick it reports."""
+        while (reported := self.progressed()) < tick:
+            pass
+        return reported
+
+    @property
+    def pids(self) -> dict[str, int]:
+        """The launcher's nodes by name (its first line names them, before any node starts)."""
+        if self._pids is None:
+            named = r"\d+ node processes \("
+            seen = [line for line in self.lines if re.search(named, line)]
+            self._pids = node_pids(seen[0] if seen else self.expect(named).string)
+        return self._pids
+
+    def kill(self, node: str, signum: int = signal.SIGKILL) -> int:
+        """``kill -SIGNUM`` of a node, by the launcher's name for it; its pid."""
+        pid = self.pids[node]
+        os.kill(pid, signum)
+        return pid
 
     def interrupt(self, timeout: float = 60.0) -> str:
         """SIGINT to the launcher alone; its whole stderr, once it has ended."""
         self.proc.send_signal(signal.SIGINT)
-        _, rest = self.proc.communicate(timeout=timeout)
-        return "".join(self._lines) + rest
+        return self.finish(timeout)
+
+    def finish(self, timeout: float = LINE_TIMEOUT_S) -> str:
+        """Its whole stderr, once the launcher has ended of itself."""
+        self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=timeout)
+        while (line := self._unread.get()) is not None:
+            self.lines.append(line)
+        self._unread.put(None)
+        return self.output
+
+    @property
+    def output(self) -> str:
+        return "".join(self.lines)
 
     @property
     def returncode(self) -> int | None:
         return self.proc.returncode
+
+
+class InterruptedRun(LiveRun):
+    """``swarm run ARGS``, started and read on stderr up to its first ``progress:`` line (the
+    world's first report: every node is up and ticking), to be interrupted as Ctrl-C would."""
+
+    def __init__(self, reaper: Reaper, args: list[str]) -> None:
+        super().__init__(reaper, args)
+        self.progressed()
 
 
 def node_env(port: int, run: str) -> dict[str, str]:
@@ -150,6 +235,24 @@ def simulate(out: Path, args: list[str]) -> Path:
     )
     assert done.returncode == 0, done.stderr
     return out
+
+
+def assert_a_prefix_of_the_reference(trace: Path, args: list[str], tmp_path: Path) -> None:
+    """Every tick of a run (interrupted, so shorter than its scenario) equals the same tick of
+    ``swarm simulate ARGS`` run as long: positions and velocities bit for bit, and every
+    command the trace holds (the last tick's may be missing, cut by the interrupt)."""
+    run = read_run(trace)
+    ticks = int(run.tick[-1]) + 1
+    assert np.array_equal(run.tick, np.arange(ticks)), "a tick is missing from the run"
+    duration = ["--duration", repr(ticks * run.dt)]
+    reference = read_run(simulate(tmp_path / "reference.mcap", [*args, *duration]))
+    assert reference.tick.size == ticks
+    np.testing.assert_array_equal(run.p, reference.p)
+    np.testing.assert_array_equal(run.v, reference.v)
+    assert run.u is not None and reference.u is not None
+    held = np.isfinite(run.u)
+    assert held[:-1].all(), "a command before the last tick is missing"
+    np.testing.assert_array_equal(run.u[held], reference.u[held])
 
 
 def max_position_deviation(a: Path, b: Path) -> float:

@@ -7,11 +7,8 @@ control."""
 from __future__ import annotations
 
 import json
-import os
-import re
-import signal
 import subprocess
-import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,37 +18,24 @@ import pytest
 
 from agent.node import RK_HOLD_S
 from swarm.trace.reader import RunData, read_run
+from tests.processes import PROGRESS, SWARM, LiveRun, Reaper, gone
 from world.dynamics import BRAKE_RATE_PER_S
 
 pytestmark = pytest.mark.timeout(420)
 
-SWARM = [sys.executable, "-m", "swarm.cli"]
-
-# 120 s of sim time (12,000 ticks): the kill comes with the launcher's first progress line
-# (2 s of wall time in), and a restarted node needs a few wall seconds to import and join,
-# so the run must outlast both on a fast machine too. r_beta = 250 m: robots 0-2 sense an
-# obstacle from the start, so r_k flows every tick and the coordinator is on the path.
-RUN = ["paper-fig5", "--duration", "120", "--set", "controller.r_beta=250.0"]
+# r_beta = 250 m: robots 0-2 sense an obstacle from the start, so r_k flows every tick and the
+# coordinator is on the path. The kill comes with the launcher's first progress line (2 s of
+# wall time in). A run that waits for a node to come back is long (600 s of sim time) and
+# is interrupted once the node has rejoined and the run has gone on past that: its length in
+# wall time is that of the events, whatever the machine's speed.
+RUN = ["paper-fig5", "--set", "controller.r_beta=250.0"]
+LONG = ["--duration", "600"]
+AFTER_REJOIN_TICKS = 300  # how far past the rejoin a run goes before it is interrupted
+REJOINED = r"\] (?P<node>\S+) rejoined at tick (?P<tick>\d+)"
 # Nobody collided: the paper's robots are points, so the bound is the analysis's own
 # collision radius (docs/trace-format.md), and in any case more than a metre, far below the
 # ~14 m the formation keeps when nothing fails.
 MIN_DISTANCE_M = 1.0
-
-
-def node_pids(output: str) -> dict[str, int]:
-    """The launcher's "N node processes (...): name=pid, ..." line."""
-    match = re.search(r"(\d+) node processes \(.*?\): (.*)", output)
-    assert match, output
-    return {name: int(pid) for name, pid in (i.split("=") for i in match.group(2).split(", "))}
-
-
-def gone(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    with open(f"/proc/{pid}/stat") as f:  # a zombie still answers; the launcher reaps its own
-        return f.read().rsplit(")", 1)[1].split()[0] == "Z"
 
 
 @dataclass(frozen=True)
@@ -63,36 +47,47 @@ class Killed:
     pids: dict[str, int]
 
 
-def run_and_kill(tmp_path: Path, node: str, *flags: str) -> Killed:
+def run_and_kill(
+    tmp_path: Path,
+    reaper: Reaper,
+    node: str,
+    *flags: str,
+    until: Callable[[LiveRun], None] | None = None,
+    at: str = PROGRESS.pattern,
+) -> Killed:
+    """``swarm run`` with ``node`` killed at the first line matching ``at`` (by default the
+    first progress line); then, with ``until``, interrupted once ``until`` returns, else left
+    to end by itself."""
     trace = tmp_path / "run.mcap"
-    launcher = subprocess.Popen(
-        [*SWARM, "run", *RUN, "-o", str(trace), "--no-analysis", *flags],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    lines: list[str] = []
-    try:
-        for line in launcher.stderr:  # type: ignore[union-attr]
-            lines.append(line)
-            if line.startswith("progress:"):
-                break
-        pids = node_pids("".join(lines))
-        os.kill(pids[node], signal.SIGKILL)
-        _, rest = launcher.communicate(timeout=360)
-    finally:
-        if launcher.poll() is None:
-            launcher.kill()
-            launcher.wait()
-    output = "".join(lines) + rest
+    run = LiveRun(reaper, [*RUN, "-o", str(trace), "--no-analysis", *flags])
+    run.expect(at)
+    run.kill(node)
+    if until is None:
+        output = run.finish()
+    else:
+        until(run)
+        output = run.interrupt()
+    status = run.returncode
+    assert status is not None
+    return killed_run(trace, status, output, run.pids)
+
+
+def rejoined_and_on(run: LiveRun) -> None:
+    """Until a lost node has rejoined and the run has gone AFTER_REJOIN_TICKS past that."""
+    rejoined = run.expect(REJOINED)
+    run.past(int(rejoined["tick"]) + AFTER_REJOIN_TICKS)
+
+
+def killed_run(trace: Path, status: int, output: str, pids: dict[str, int]) -> Killed:
     analyzed = subprocess.run(
         [*SWARM, "analyze", str(trace), "--json"], capture_output=True, text=True, check=False
     )
     assert analyzed.returncode == 0, analyzed.stderr
     analysis = json.loads(analyzed.stdout)
-    print(f"kill -9 {node}: status {launcher.returncode}, min robot distance "
-          f"{analysis['min_robot_distance']} m, faults:")  # fmt: skip
+    print(f"status {status}, min robot distance {analysis['min_robot_distance']} m, faults:")
     for fault in analysis["faults"]:
         print(f"  {fault}")
-    return Killed(launcher.returncode, output, analysis, read_run(trace), pids)
+    return Killed(status, output, analysis, read_run(trace), pids)
 
 
 def faults(killed: Killed, node: str, kind: str) -> list[dict[str, Any]]:
@@ -105,10 +100,19 @@ def assert_nobody_collided(killed: Killed) -> None:
     assert a["min_robot_distance"] > max(MIN_DISTANCE_M, a["collision_radius"] or 0.0), a
 
 
-def assert_completed(killed: Killed) -> None:
-    assert "lockstep run of 12000 ticks" in killed.output, killed.output
+def assert_completed(killed: Killed, ticks: int) -> None:
+    """The run ended by itself after all its ``ticks``, every node gone."""
+    assert f"lockstep run of {ticks} ticks" in killed.output, killed.output
     assert "(incomplete run)" not in killed.output, killed.output
-    assert killed.analysis["ticks"] >= 11_990 and not killed.analysis["truncated"]
+    assert killed.analysis["ticks"] >= ticks - 10 and not killed.analysis["truncated"]
+    assert all(gone(pid) for pid in killed.pids.values()), killed.output
+
+
+def assert_interrupted(killed: Killed) -> None:
+    """Stopped by Ctrl-C once the test had seen what it waited for: a complete trace up to
+    the stop, every node gone."""
+    assert killed.status == 130, killed.output
+    assert not killed.analysis["truncated"] and killed.analysis["ticks"] > AFTER_REJOIN_TICKS
     assert all(gone(pid) for pid in killed.pids.values()), killed.output
 
 
@@ -126,16 +130,15 @@ def robot_of(killed: Killed, lost: dict[str, Any]) -> int:
     return int(lost["node"].removeprefix("agent/"))
 
 
-def test_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path) -> None:
-    killed = run_and_kill(tmp_path, "agent#1")
-    assert killed.status == 0, killed.output
+def test_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path, reaper: Reaper) -> None:
+    killed = run_and_kill(tmp_path, reaper, "agent#1", *LONG, until=rejoined_and_on)
+    assert_interrupted(killed)
     assert "agent#1 (pid" in killed.output and "restarted as pid" in killed.output
     (lost,) = [f for f in killed.analysis["faults"] if f["kind"] == "lost"]
     node = lost["node"]
     (rejoined,) = faults(killed, node, "rejoined")
     assert rejoined["tick"] > lost["tick"] and rejoined["recovered_after_s"] > 0
     assert 0 <= lost["detected_after_s"] < 1.0  # the liveliness token: within a second
-    assert_completed(killed)
     assert_nobody_collided(killed)
     robot = robot_of(killed, lost)
     assert_braked(killed.run, robot, lost["tick"], rejoined["tick"] - 1)
@@ -147,9 +150,9 @@ def test_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path) -> N
     assert np.isnan(run.u[while_lost, robot]).all()  # the world braked it meanwhile
 
 
-def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path) -> None:
-    killed = run_and_kill(tmp_path, "coordinator")
-    assert killed.status == 0, killed.output
+def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path, reaper: Reaper) -> None:
+    killed = run_and_kill(tmp_path, reaper, "coordinator", *LONG, until=rejoined_and_on)
+    assert_interrupted(killed)
     assert "coordinator (pid" in killed.output and "restarted as pid" in killed.output
     (lost,) = faults(killed, "coordinator", "lost")
     (rejoined,) = faults(killed, "coordinator", "rejoined")
@@ -167,7 +170,6 @@ def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path) -> None:
             sorted(held, key=lambda f: f["observer"]), strict=True))  # fmt: skip
     else:
         assert not fallback
-    assert_completed(killed)
     assert_nobody_collided(killed)
     # every tick has the r_k the agents used: held, r_0^alpha, then the restarted one's
     run = killed.run
@@ -175,14 +177,21 @@ def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path) -> None:
     assert np.isfinite(run.r_k).all() and int(run.tick[-1]) > rejoined["tick"]
 
 
-def test_with_restart_never_a_lost_agent_brakes_and_the_run_completes(tmp_path: Path) -> None:
-    killed = run_and_kill(tmp_path, "agent#2", "--restart", "never")
+def test_with_restart_never_a_lost_agent_brakes_and_the_run_completes(
+    tmp_path: Path, reaper: Reaper
+) -> None:
+    # 40 s of sim time, so that the run goes on without the agent for thousands of ticks
+    # after the kill (2 s of wall time into the ticking), to its end: the world waits for no
+    # lost agent. (A kill before the first progress is a start-up failure: the launcher then
+    # stops the run.)
+    killed = run_and_kill(tmp_path, reaper, "agent#2", "--restart", "never", "--duration", "40")
     assert killed.status == 1, killed.output  # a node failed, and nothing replaced it
     assert "restarted as pid" not in killed.output
     assert "exited with status -9" in killed.output
     (lost,) = [f for f in killed.analysis["faults"] if f["kind"] == "lost"]
     assert [f["kind"] for f in killed.analysis["faults"]] == ["lost"]
-    assert_completed(killed)
+    assert_completed(killed, 4000)
+    assert lost["tick"] < 3000, "the run must go on well past the kill"
     assert_nobody_collided(killed)
     last = int(killed.run.tick[-1])
     assert_braked(killed.run, robot_of(killed, lost), lost["tick"], last - 1)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.processes import Reaper
 from tests.system.test_node_loss import (
     Killed,
     assert_braked,
@@ -25,10 +26,9 @@ pytestmark = pytest.mark.timeout(420)
 
 # 30 s of sim time at twice the wall clock: 15 s of wall time. The kill comes with the
 # launcher's first progress line (2 s in); a restarted node takes 2-3 s to import and join
-# here, more under load, so the run outlasts that by a wide margin. r_beta = 250 m: robots
-# 0-2 sense from the start, so the coordinator's r_k matters all along.
-REALTIME = ["--mode", "realtime", "--duration", "30", "--speed", "2",
-            "--set", "controller.r_beta=250.0"]  # fmt: skip
+# here, more under load, so the run outlasts that by a wide margin. (test_node_loss.RUN sets
+# r_beta = 250 m: robots 0-2 sense from the start, so the coordinator's r_k matters all along.)
+REALTIME = ["--mode", "realtime", "--duration", "30", "--speed", "2"]
 TICKS = 3000
 AGENTS = {f"agent/{i}" for i in range(4)}
 LAG_TICKS = 25  # an agent's view of the world's tick may lag: 0.125 s of wall time here
@@ -43,8 +43,10 @@ def assert_completed(killed: Killed) -> None:
     assert all(gone(pid) for pid in killed.pids.values()), killed.output
 
 
-def test_realtime_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path) -> None:
-    killed = run_and_kill(tmp_path, "agent#1", *REALTIME)
+def test_realtime_kill_9_of_an_agent_is_braked_restarted_and_rejoins(
+    tmp_path: Path, reaper: Reaper
+) -> None:
+    killed = run_and_kill(tmp_path, reaper, "agent#1", *REALTIME)
     assert_completed(killed)
     assert "agent#1 (pid" in killed.output and "restarted as pid" in killed.output
     (lost,) = [f for f in killed.analysis["faults"] if f["kind"] == "lost"]
@@ -65,8 +67,10 @@ def test_realtime_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: P
     assert len(np.unique(after, axis=0)) > 100, after
 
 
-def test_realtime_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path) -> None:
-    killed = run_and_kill(tmp_path, "coordinator", *REALTIME)
+def test_realtime_kill_9_of_the_coordinator_is_held_then_resumed(
+    tmp_path: Path, reaper: Reaper
+) -> None:
+    killed = run_and_kill(tmp_path, reaper, "coordinator", *REALTIME)
     assert_completed(killed)
     assert "coordinator (pid" in killed.output and "restarted as pid" in killed.output
     (lost,) = faults(killed, "coordinator", "lost")

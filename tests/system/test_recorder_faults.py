@@ -11,8 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.processes import SWARM, gone, node_pids
-from tests.system.test_launcher_faults import finish, started_run
+from tests.processes import SWARM, LiveRun, Reaper, gone
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -24,28 +23,39 @@ def analyze_json(trace: Path) -> dict:
     return json.loads(done.stdout)
 
 
-def test_kill_9_of_the_recorder_leaves_a_readable_trace(tmp_path: Path) -> None:
+# 30 s of sim time: the signal comes with the first progress line (2 s of wall time into the
+# ticking, tick ~1,000-2,000 here), and the run goes on past it to its end.
+RUN = ["paper-fig5", "--duration", "30", "--no-analysis"]
+TICKS = 3000
+
+
+def signalled_recorder(tmp_path: Path, reaper: Reaper, signum: int) -> tuple[LiveRun, str]:
+    """The run, with the recorder sent ``signum`` at the first progress line, to its end."""
+    run = LiveRun(reaper, [*RUN, "-o", str(tmp_path / "run.mcap")])
+    at = run.progressed()
+    assert at < TICKS - 500, "the run must go on well past the signal"
+    run.kill("recorder", signum)
+    return run, run.finish()
+
+
+def test_kill_9_of_the_recorder_leaves_a_readable_trace(tmp_path: Path, reaper: Reaper) -> None:
     trace = tmp_path / "run.mcap"
-    launcher, lines = started_run(trace)
-    pids = node_pids("".join(lines))
-    os.kill(pids["recorder"], signal.SIGKILL)
-    output = finish(launcher, lines)
+    run, output = signalled_recorder(tmp_path, reaper, signal.SIGKILL)
     # the run goes on without its observer (a new recorder writes run.part2.mcap:
     # tests/system/test_recorder_restart.py)
-    assert launcher.returncode == 0, output
+    assert run.returncode == 0, output
+    assert f"[world] {TICKS} ticks in" in output, output
     assert "left the run at tick" not in output and "did not confirm" not in output
-    assert all(gone(pid) for pid in pids.values()), output
+    assert all(gone(pid) for pid in run.pids.values()), output
     result = analyze_json(trace)
     assert result["truncated"] is True and result["ticks"] > 0
 
 
-def test_sigterm_to_the_recorder_closes_a_complete_file(tmp_path: Path) -> None:
+def test_sigterm_to_the_recorder_closes_a_complete_file(tmp_path: Path, reaper: Reaper) -> None:
     trace = tmp_path / "run.mcap"
-    launcher, lines = started_run(trace)
-    pids = node_pids("".join(lines))
-    os.kill(pids["recorder"], signal.SIGTERM)
-    output = finish(launcher, lines)
-    assert launcher.returncode == 0, output  # the run went on; a restarted recorder took over
+    run, output = signalled_recorder(tmp_path, reaper, signal.SIGTERM)
+    assert run.returncode == 0, output  # the run went on; a restarted recorder took over
+    assert f"[world] {TICKS} ticks in" in output, output
     assert "restarted it" in output and (tmp_path / "run.part2.mcap").is_file(), output
     result = analyze_json(trace)
     assert result["truncated"] is False and result["ticks"] > 0

@@ -17,7 +17,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from swarm.analysis.metrics import analyze
 from swarm.trace.reader import read_run
+from tests.processes import LiveRun, Reaper, assert_a_prefix_of_the_reference
+from tests.system.test_node_loss import LONG
+from tests.system.test_secure_faults import resumed_and_on
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -89,33 +93,26 @@ def each_node_said(output: str, text: str) -> list[str]:
 # tick, so each kind of message is in flight when the router dies.
 @pytest.mark.parametrize("channel", [(), ("--latency", "rk=2ticks")], ids=["plain", "rk-delay"])
 def test_a_lockstep_run_resumes_after_a_kill_9_of_the_router_equal_to_the_reference(
-    tmp_path: Path, channel: tuple[str, ...]
+    tmp_path: Path, reaper: Reaper, channel: tuple[str, ...]
 ) -> None:
-    trace, reference = tmp_path / "run.mcap", tmp_path / "sim.mcap"
-    launcher, lines = started_run("paper-fig5", "--duration", "40", *channel, "-o", str(trace))
-    pids = node_pids("".join(lines))
-    os.kill(pids["router"], signal.SIGKILL)
-    output = finish(launcher, lines)
-    assert launcher.returncode == 0, output
-    assert f"the router (pid {pids['router']}) exited with status -9; restarting it" in output
+    trace = tmp_path / "run.mcap"
+    run = LiveRun(reaper, ["paper-fig5", *LONG, *channel, "-o", str(trace), "--no-analysis"])
+    run.progressed()
+    router_pid = run.kill("router")
+    resumed_and_on(run)
+    output = run.interrupt()
+    assert run.returncode == 130, output
+    assert f"the router (pid {router_pid}) exited with status -9; restarting it" in output
     assert not each_node_said(output, "lost the connection to the router; waiting"), output
     assert not each_node_said(output, r"resumed after [\d.]+ s without the router"), output
-    assert "error:" not in output and "(incomplete run)" not in output, output
-    assert "[world] 4000 ticks in" in output, output
-    # a resend that a receiver already holds is dropped as a copy, never rejected
-    assert not each_node_said(output, r".*no message rejected"), output
+    assert "error:" not in output, output
     away = [float(s) for s in re.findall(r"resumed after ([\d.]+) s without the router", output)]
     print(f"router lost to resumed: {min(away):.2f}-{max(away):.2f} s over {len(away)} nodes")
-    done = subprocess.run(
-        [*SWARM, "simulate", "paper-fig5", "--duration", "40", *channel, "-o", str(reference),
-         "--no-progress"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    compared = subprocess.run(
-        [*SWARM, "compare", str(trace), str(reference)], capture_output=True, text=True
-    )
-    assert compared.returncode == 0 and "runs are identical" in compared.stdout, compared.stdout
+    assert_a_prefix_of_the_reference(trace, ["paper-fig5", *channel], tmp_path)
+    # a resend that a receiver already holds is dropped as a copy, never rejected (a node
+    # logs its first rejection of each reason, and counts them in its tally)
+    assert "rejected (" not in output, output
+    assert analyze(trace).rejected.total == 0
     # the world's fault events: the router lost at a tick and back after a positive time
     (lost, back) = [f for f in read_run(trace).faults if f["node"] == "router"]
     assert (lost["kind"], back["kind"]) == ("lost", "rejoined"), (lost, back)
