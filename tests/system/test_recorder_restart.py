@@ -94,9 +94,15 @@ def test_kill_9_of_the_recorder_restarts_it_and_the_two_files_join(
     assert joined["duration_s"] >= later["duration_s"]
     # the world names the loss and the return to the new recorder: its part holds both
     events = [(f["node"], f["kind"], f["tick"]) for f in joined["faults"]]
-    # lost at or after the first file's last tick (it was flushed before the kill); back no
-    # later than the new recorder's first tick (it subscribed before its token came)
-    assert one["last_tick"] <= events[0][2] < events[1][2], events
+    assert [(node, kind) for node, kind, _ in events] == [
+        ("recorder", "lost"),
+        ("recorder", "rejoined"),
+    ], events
+    # lost at or after the first file's last tick (it was flushed before the kill), back at
+    # or after that (the same tick when a loaded world hears of both before it ticks again:
+    # in realtime its ticks follow the wall clock, not these events); back no later than the
+    # new recorder's first tick (it subscribed before its token came)
+    assert one["last_tick"] <= events[0][2] <= events[1][2], events
     assert two["first_tick"] <= events[1][2] + 1, events
 
 
