@@ -11,6 +11,7 @@
 #   SWARM_MODE      lockstep        lockstep | realtime
 #   SWARM_SPEED     (1)             realtime: sim seconds per wall second
 #   SWARM_LATENCY   (none)          channel model, CHANNEL=SPEC words, e.g. "state=5ticks rk=2ticks"
+#   SWARM_SET       (none)          scenario overrides, SECTION.KEY=VALUE words (swarm run --set)
 #   SWARM_SEED      (scenario's)    seed of the channel model
 #   SWARM_DURATION  (scenario's)    sim seconds
 #   SWARM_ROUTER    tcp/router:7447 the router every node connects to
@@ -93,6 +94,7 @@ services:
       SWARM_MODE: ${SWARM_MODE:-lockstep}
       SWARM_SPEED: ${SWARM_SPEED:-}
       SWARM_LATENCY: ${SWARM_LATENCY:-}
+      SWARM_SET: ${SWARM_SET:-}
       SWARM_SEED: ${SWARM_SEED:-}
       SWARM_DURATION: ${SWARM_DURATION:-}
     healthcheck:

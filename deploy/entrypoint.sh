@@ -19,6 +19,8 @@ case "$role" in
   world)
     # SWARM_LATENCY holds one or more CHANNEL=SPEC words, each a --latency flag.
     for spec in ${SWARM_LATENCY:-}; do set -- "$@" --latency "$spec"; done
+    # SWARM_SET holds one or more SECTION.KEY=VALUE words, each a --set flag.
+    for value in ${SWARM_SET:-}; do set -- "$@" --set "$value"; done
     [ -n "${SWARM_DURATION:-}" ] && set -- "$@" --duration "$SWARM_DURATION"
     [ -n "${SWARM_ROBOTS:-}" ] && set -- "$@" --robots "$SWARM_ROBOTS"
     [ -n "${SWARM_SEED:-}" ] && set -- "$@" --seed "$SWARM_SEED"

@@ -33,6 +33,9 @@ ZENOHD_FILE = REPO / "deploy" / "docker-compose.zenohd.yml"
 # The tag the tests build and run; SWARM_TEST_IMAGE gives another, so that two checkouts
 # sharing one engine do not rebuild each other's image under a running test.
 IMAGE = os.environ.get("SWARM_TEST_IMAGE", "swarm-formation:ci")
+# r_beta = 250 m: robots 0-2 sense an obstacle from the first tick, so each tick carries every
+# kind of message (sensing, repulsion, r_k), not only states and commands (deploy's SWARM_SET)
+SENSING = ("--set", "controller.r_beta=250.0")
 
 
 def sh(*cmd: str, timeout: float = 120, check: bool = True, env: dict | None = None) -> str:
@@ -139,15 +142,26 @@ class Compose:
 
 @pytest.mark.timeout(1200)  # includes the image (a cold build: packages, debootstrap, wheels)
 @pytest.mark.parametrize(
-    ("scenario", "robots", "duration", "target"),
-    # paper-fig5 runs to just past its target (reached at 291 s of sim time: README.md,
-    # "Results"). paper-fig9 (830 s to its target, 84,000 lockstep ticks) is cut to its first
-    # 100 s: what it adds here is seven scaled replicas claiming their slots, and the trace must
-    # still equal `swarm simulate` with the same settings. deploy/README.md, "Tests".
-    [("paper-fig5", 4, "300", True), ("paper-fig9", 7, "100", False)],
+    ("scenario", "robots", "duration", "kill_router"),
+    # Short runs in which every kind of message flows from the first tick (SENSING): what a
+    # deployment can get wrong shows in the first ticks and in the faults, and that every
+    # tick equals `swarm simulate` with the same settings is checked either way (that the
+    # reference reaches its targets is tests/system/test_paper_scenarios.py's).
+    # paper-fig5 with its router container killed mid-run (deploy/README.md, "When a
+    # container dies"): Docker restarts it (``unless-stopped``), every node reconnects by the
+    # service's name, lockstep resumes where it stopped, and the run ends equal to the
+    # reference. paper-fig9: seven scaled replicas claiming their slots. deploy/README.md,
+    # "Tests".
+    [("paper-fig5", 4, "60", True), ("paper-fig9", 7, "30", False)],
+    ids=["paper-fig5-router-killed", "paper-fig9"],
 )
 def test_compose_run_is_lockstep_with_the_reference(
-    image: str, tmp_path: Path, scenario: str, robots: int, duration: str, target: bool
+    image: str,
+    tmp_path: Path,
+    scenario: str,
+    robots: int,
+    duration: str,
+    kill_router: bool,
 ) -> None:
     traces = tmp_path / "traces"
     traces.mkdir()
@@ -159,10 +173,20 @@ def test_compose_run_is_lockstep_with_the_reference(
         SWARM_RUN=run,
         SWARM_DURATION=duration,
         SWARM_ROBOTS=str(robots),
+        SWARM_SET=" ".join(SENSING[1::2]),
     )
+    trace = traces / f"{run}.mcap"
     start = time.monotonic()
     try:
         compose("up", "--detach", "--scale", f"agent={robots}")
+        if kill_router:
+            wait_for_file(trace, 64 * 1024, compose.container("world"), timeout=300)
+            router = compose.container("router")
+            crash(router)
+            killed = time.monotonic()
+            wait_for_restart(router, timeout=60)
+            back = time.monotonic() - killed
+            print(f"\nrouter container running again {back:.1f} s after its kill", file=sys.stderr)
         world = compose.exit_code("world", timeout=600)
         recorder = compose.exit_code("recorder", timeout=60)
         logs = compose("logs", "--no-color", "world", "recorder")
@@ -180,10 +204,14 @@ def test_compose_run_is_lockstep_with_the_reference(
         "networks": [],
         "volumes": [],
     }
-    trace = traces / f"{run}.mcap"
-    check_trace(
-        trace, [scenario, "--duration", duration, "--robots", str(robots)], tmp_path, target=target
+    metrics = check_trace(
+        trace,
+        [scenario, "--duration", duration, "--robots", str(robots), *SENSING],
+        tmp_path,
+        target=False,
     )
+    router_faults = [f["kind"] for f in metrics["faults"] if f["node"] == "router"]
+    assert router_faults == (["lost", "rejoined"] if kill_router else []), metrics["faults"]
 
 
 @pytest.mark.timeout(600)
@@ -238,7 +266,7 @@ def test_stack_run_is_lockstep_with_the_reference(
     traces = tmp_path / "traces"
     traces.mkdir()
     stack = f"swarmci{uuid.uuid4().hex[:8]}"
-    run, duration = "ci-stack", "120"  # past the first obstacle (~100 s); no target yet
+    run, duration = "ci-stack", "30"  # with SENSING: every kind of message from the first tick
     env = {
         **os.environ,
         "SWARM_IMAGE": image,
@@ -247,6 +275,7 @@ def test_stack_run_is_lockstep_with_the_reference(
         "SWARM_SCENARIO": "paper-fig5",
         "SWARM_DURATION": duration,
         "SWARM_ROBOTS": "4",
+        "SWARM_SET": " ".join(SENSING[1::2]),
     }
     label = f"com.docker.stack.namespace={stack}"
     start = time.monotonic()
@@ -268,7 +297,7 @@ def test_stack_run_is_lockstep_with_the_reference(
     assert leftovers(label) == {"containers": [], "networks": [], "volumes": []}
     check_trace(
         traces / f"{run}.mcap",
-        ["paper-fig5", "--duration", duration, "--robots", "4"],
+        ["paper-fig5", "--duration", duration, "--robots", "4", *SENSING],
         tmp_path,
         target=False,
     )
@@ -339,7 +368,7 @@ def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) ->
     collision."""
     traces = tmp_path / "traces"
     traces.mkdir()
-    run, duration = "ci-restart", "300"  # 30,000 lockstep ticks: time for two restarts
+    run, duration = "ci-restart", "150"  # 15,000 lockstep ticks: time for two restarts
     compose = Compose(
         image,
         traces,
@@ -394,48 +423,4 @@ def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) ->
         (rejoined,) = [f for f in faults if f["node"] == node and f["kind"] == "rejoined"]
         assert rejoined["tick"] > lost["tick"], faults
     last_tick = max(p["last_tick"] for p in metrics["parts"])
-    assert last_tick >= 29_999, metrics["parts"]  # to the end of the run
-
-
-@pytest.mark.timeout(900)
-def test_compose_router_killed_mid_run_resumes(image: str, tmp_path: Path) -> None:
-    """deploy/README.md, "When a container dies": SIGKILL to the router mid-run. Docker
-    restarts it (``unless-stopped``), every node reconnects by the service's name, lockstep
-    resumes where it stopped, and the run ends equal to the reference."""
-    traces = tmp_path / "traces"
-    traces.mkdir()
-    run, duration = "ci-router", "300"
-    compose = Compose(
-        image,
-        traces,
-        SWARM_SCENARIO="paper-fig5",
-        SWARM_RUN=run,
-        SWARM_DURATION=duration,
-        SWARM_ROBOTS="4",
-    )
-    trace = traces / f"{run}.mcap"
-    start = time.monotonic()
-    try:
-        compose("up", "--detach", "--scale", "agent=4")
-        world = compose.container("world")
-        wait_for_file(trace, 64 * 1024, world, timeout=300)
-        router = compose.container("router")
-        crash(router)
-        killed = time.monotonic()
-        wait_for_restart(router, timeout=60)
-        router_back = time.monotonic() - killed
-        world_status = compose.exit_code("world", timeout=600)
-        recorder_status = compose.exit_code("recorder", timeout=60)
-        logs = compose("logs", "--no-color", "world", "recorder")
-        assert (world_status, recorder_status) == (0, 0), logs[-4000:]
-        print(
-            f"\nrouter run {time.monotonic() - start:.1f} s; router container running again "
-            f"{router_back:.1f} s after its kill",
-            file=sys.stderr,
-        )
-    finally:
-        compose.down()
-    metrics = check_trace(trace, ["paper-fig5", "--duration", duration, "--robots", "4"], tmp_path)
-    faults = [f for f in metrics["faults"] if f["node"] == "router"]
-    print(json.dumps(metrics["faults"], indent=1), file=sys.stderr)
-    assert [f["kind"] for f in faults] == ["lost", "rejoined"], metrics["faults"]
+    assert last_tick >= 14_999, metrics["parts"]  # to the end of the run
