@@ -37,7 +37,7 @@ from swarm.analysis.stability import (
     rhombus,
     sampled_margin,
 )
-from swarm.config.channel import Bernoulli, LinkSpec, parse_link_key, parse_spec
+from swarm.config.channel import Bernoulli, LinkSpec, parse_spec
 from swarm.config.scenario import LoadedScenario, Network, Scenario
 from swarm.sim.rundata import reference_run
 from swarm.trace.reader import RunData
@@ -234,9 +234,8 @@ def _round_or_none(x: float | None) -> float | None:
 def _one_spec(scenario: Scenario, channel: str) -> LinkSpec | str:
     """The channel's spec, the same on every link; or why the theory cannot take it."""
     links = scenario.network.links
-    if any(
-        parse_link_key(key)[0] == channel and parse_link_key(key)[1] is not None for key in links
-    ):
+    # a per-robot (or per-pair) key is CHANNEL@...; the theory models one spec for every link
+    if any(key.partition("@")[0].strip() == channel and "@" in key for key in links):
         return f"per-robot specs on {channel} are not modelled (one spec for every link is)"
     text = links.get(channel)
     return parse_spec(text) if text is not None else LinkSpec()
