@@ -261,8 +261,9 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     capsys.readouterr()
     assert main(["analyze", str(trace), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py)
-    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency"]
+    # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py),
+    # `judgement` by the judge (swarm/analysis/judge.py)
+    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency", "judgement"]
     # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py)
     assert sorted([*out, "parts", "gaps"]) == sorted(_documented_keys())
     assert out["latency"] is None  # no channel model in realtime: no decisions
