@@ -21,7 +21,9 @@ PY="${PYTHON:-python3}"
 say() { echo "ci-docker: $*" >&2; }
 die() { echo "ci-docker: FAILED: $*" >&2; exit 1; }
 
-# Steps 1-3 change the machine; one caller at a time (other worktrees may run them too).
+# One caller at a time, for every step: steps 1-3 change the machine (other checkouts may run
+# them too), and CI starts this script in the background while the Docker tests' fixture
+# calls it again, which then waits here for the first and finds everything in place.
 lock=/var/lock/swarm-ci-docker.lock
 [ -w /var/lock ] || lock=/tmp/swarm-ci-docker.lock
 exec 9>"$lock"
@@ -60,7 +62,6 @@ if ! docker image inspect "$BASE" >/dev/null 2>&1; then
   rm -rf "$root"
   trap - EXIT
 fi
-flock -u 9
 
 # The dependencies' wheels for the image's Python (bookworm's 3.11, like this host's): the
 # lock's runtime part (deploy/requirements.txt, hash-checked) and the pinned setuptools that

@@ -14,6 +14,18 @@ from hypothesis import HealthCheck, settings
 from swarm.config.scenario import Controller
 from tests.processes import SWARM, Reaper
 
+# Tests that share one machine-wide resource run one at a time, on one pytest-xdist worker
+# (`--dist loadgroup`, pyproject.toml), while the other workers take the rest: the Docker
+# engine (its image build and its Swarm), and the network namespaces of the router mesh.
+SERIAL_GROUPS = ("docker", "netns")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        for group in SERIAL_GROUPS:
+            if item.get_closest_marker(group) is not None:
+                item.add_marker(pytest.mark.xdist_group(group))
+
 
 @pytest.fixture
 def ctrl() -> Controller:
