@@ -25,9 +25,10 @@ from mcap.reader import NonSeekingReader
 from mcap.records import Channel
 from mcap.records import Message as McapMessage
 
+from swarm.config.channel import CHANNELS
 from swarm.config.errors import UserError
 from swarm.wire.keys import topic_kind
-from swarm.wire.messages import NET_CHANNELS, Net, ProtocolError, decode
+from swarm.wire.messages import Net, ProtocolError, decode
 
 CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repulsion",
             "command": "command"}  # fmt: skip
@@ -57,7 +58,7 @@ def _messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
 def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
     """The trace's valid net messages, and the transport latency (s) per channel class."""
     nets: list[Net] = []
-    transport: dict[str, list[float]] = {c: [] for c in NET_CHANNELS}
+    transport: dict[str, list[float]] = {c: [] for c in CHANNELS}
     try:
         with Path(path).open("rb") as f:
             # streamed, not through the summary: a truncated trace (its writer killed) has
@@ -85,7 +86,7 @@ def latency_stats(path: str | Path) -> dict[str, Any] | None:
     if not nets:
         return None
     out: dict[str, Any] = {}
-    for channel in NET_CHANNELS:
+    for channel in CHANNELS:
         decided = lost = 0
         injected: list[float] = []
         measured: list[float] = []

@@ -23,6 +23,8 @@ from typing import Any, ClassVar, cast
 import msgpack
 import numpy as np
 
+from swarm.config.channel import CHANNELS
+
 # 2: vectors as float64 bin; State.sensed, and the messages it lets the lockstep protocol omit
 SCHEMA_VERSION = 2
 FLOAT64 = np.dtype("<f8")
@@ -191,7 +193,7 @@ class Net:
 
     kind: ClassVar[str] = "net"
     header: Header
-    channels: list[str]  # the link's channel: state, rk, repulsion, command
+    channels: list[str]  # the link's channel: one of swarm.config.channel.CHANNELS
     robots: list[int]  # the link's robot
     send_ticks: list[int]  # the message's header tick
     lost: list[int]  # 1 if the model dropped it, else 0
@@ -215,7 +217,6 @@ class Fault:
 
 
 FAULT_EVENTS = ("lost", "restarted", "rejoined", "held", "fallback", "resumed")
-NET_CHANNELS = ("state", "rk", "repulsion", "command")
 MAX_NET_BATCH = 4096
 MAX_REJECTED_KEYS = 256  # distinct keys a node counts rejections for; the rest share OTHER_KEY
 MAX_KEY_CHARS = 200  # a rejected key is counted under its first 200 characters
@@ -523,8 +524,8 @@ def _net(header: Header, data: dict[str, Any]) -> Net:
     if n > MAX_NET_BATCH or any(len(c) != n for c in columns):
         raise ProtocolError(f"expected lists of one length <= {MAX_NET_BATCH}")
     channel, robot, send_tick, lost, injected, measured = columns
-    if not all(c in NET_CHANNELS for c in channel):
-        raise ProtocolError(f"channels: expected one of {', '.join(NET_CHANNELS)}")
+    if not all(c in CHANNELS for c in channel):
+        raise ProtocolError(f"channels: expected one of {', '.join(CHANNELS)}")
     for name, values in (("robots", robot), ("send_ticks", send_tick)):
         if not all(type(x) is int and 0 <= x <= _MAX_ID for x in values):
             raise ProtocolError(f"{name}: expected non-negative integers")
