@@ -13,15 +13,17 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from swarm.channel.model import Inbox, network_model
+from swarm.channel.model import network_model
+from swarm.channel.realtime import RealtimeLinks
+from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
 from swarm.transport.events import Inbound, Presence, Request, RouterLink
-from swarm.transport.loop import Logic, NodeFailure, Rejected
-from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, handlers_of
+from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
+from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, channels_of, handlers_of
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, ROUTER, WORLD, agent_name
 from swarm.wire.messages import (
@@ -45,7 +47,7 @@ from world.model import WorldModel
 WIRING = Wiring(
     member=WORLD,
     inputs=(
-        Input(Key("commands"), Command, "on_command"),
+        Input(Key("commands"), Command, "on_command", channel="command"),
         Input(Key("tally", "member", RECORDER), Tally, "on_tally"),
     ),
     outputs=(
@@ -166,19 +168,8 @@ class World(Logic):
         self.have = np.zeros(self.n, dtype=bool)
         # how many of self.have are set, counted so that a command needs no numpy reduction
         self.commands_held = 0
-        # The channel model (docs/latency.md): lockstep, each robot's command as the world
-        # holds it (u = 0 until the first arrives). None: the fast path, no model at all.
-        network = network_model(scenario)
-        self.command_in: list[Inbox] | None = None
-        if network.active and config.mode == "lockstep":
-            self.command_in = [network.inbox("command", i, np.zeros(2)) for i in range(self.n)]
         self.published = 0  # ticks whose observation went out
         self.last_command = np.zeros(self.n)  # realtime: monotonic time of each robot's last u
-        self.command_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held u
-        self._t0 = 0.0
-        self._step_period = scenario.sim.dt / config.speed
-        agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
-        self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
         self._next_progress = 0.0
         self.failure: str | None = None
         # Node loss (docs/reliability.md): the robots whose agent is lost, braked by the world
@@ -201,6 +192,9 @@ class World(Logic):
         # (tick it left at, tick a recorder joined again at or None): the trace's holes
         self.trace_gaps: list[tuple[int, int | None]] = []
         self.recorder_absent_at_end = False  # nobody to confirm the end: it is not waited for
+        self.mode: WorldMode = (
+            RealtimeWorld(self) if config.mode == "realtime" else LockstepWorld(self)
+        )
 
     # -- membership and the start barrier
     def ready(self) -> bool:
@@ -227,8 +221,10 @@ class World(Logic):
         t = self.model.t - (self.model.tick - at) * self.config.scenario.sim.dt
         header = Header(at, t, WORLD, self.clock())
         if event == "rejoined":
-            print(f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was "
-                  "lost", flush=True)  # fmt: skip
+            print(
+                f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was lost",
+                flush=True,
+            )
         return (self.keys.fault(WORLD), Fault(header, node, event, detected, recovered))
 
     def _agent_presence(self, robot: int, alive: bool) -> list[Out]:
@@ -245,14 +241,10 @@ class World(Logic):
         print(f"{name} left the run at tick {self.model.tick}; the world brakes it", flush=True)
         out = [self._fault(name, "lost", max(now - self.heard[robot], 0.0), 0.0)]
         if len(self.lost) == self.n:  # nobody controls any robot: nothing left to run
-            return out + self.end(False, f"every agent left the run ({name} left the run at "
-                                         f"tick {self.model.tick})")  # fmt: skip
-        if self.config.mode == "realtime":
-            return out
-        if not self.have[robot]:  # the command it will not send: the brake stands in for it
-            self.have[robot] = True
-            self.commands_held += 1
-        return out + self._advance_if_complete()
+            return out + self.end(
+                False, f"every agent left the run ({name} left the run at tick {self.model.tick})"
+            )
+        return out + self.mode.on_agent_lost(robot)
 
     def _coordinator_presence(self, alive: bool) -> list[Out]:
         if alive:
@@ -290,7 +282,7 @@ class World(Logic):
         self.commands_held = len(self.lost)
         return out
 
-    def _braked(self, u: np.ndarray) -> np.ndarray:
+    def braked(self, u: np.ndarray) -> np.ndarray:
         """The commands of this tick with the lost robots' replaced by the brake."""
         if self.lost:
             rows = sorted(self.lost)
@@ -319,8 +311,10 @@ class World(Logic):
             # Nobody recorded the loss when it happened: both events go to the new recorder,
             # which subscribed before its token came, so its part of the trace names the gap.
             away = time.monotonic() - self._recorder_lost_at
-            return [self._fault(RECORDER, "lost", 0.0, 0.0, tick=left),
-                    self._fault(RECORDER, "rejoined", 0.0, away)]  # fmt: skip
+            return [
+                self._fault(RECORDER, "lost", 0.0, 0.0, tick=left),
+                self._fault(RECORDER, "rejoined", 0.0, away),
+            ]
         return []
 
     def trace_gap(self) -> str | None:
@@ -345,7 +339,7 @@ class World(Logic):
 
     def start(self, now: float) -> list[Out]:
         self.started = True
-        self._t0 = now
+        self.mode.start(now)
         self.last_command[:] = now
         return self._observe()
 
@@ -365,7 +359,6 @@ class World(Logic):
             self.keys, self.model.observe(), self.clock(), truth, lost, coordinator
         )
 
-    # -- lockstep: advance k -> k+1 only with every robot's command of tick k
     def on_command(self, message: Command) -> list[Out]:
         if self.ended is not None:
             return []
@@ -373,75 +366,51 @@ class World(Logic):
         if robot >= self.n:
             raise Rejected(f"robot {robot} is not in this run of {self.n}", Reason.SENDER)
         if self.lost and robot in self.lost:
-            raise Rejected(f"a command from {agent_name(robot)}, lost until the next state",
-                           Reason.UNEXPECTED)  # fmt: skip
+            raise Rejected(
+                f"a command from {agent_name(robot)}, lost until the next state", Reason.UNEXPECTED
+            )
         if tick >= self.published:  # no state of that tick has gone out: nobody can answer it
-            raise Rejected(f"command for tick {tick}, before the world published it",
-                           Reason.FUTURE)  # fmt: skip
-        if self.config.mode == "realtime":
-            if message.header.tick < self.command_tick[robot]:
-                return []  # a jittered older command released after a newer one
-            self.command_tick[robot] = message.header.tick
-            self.u[robot] = message.u
-            self.last_command[robot] = self.heard[robot] = time.monotonic()
-            return []
-        if tick != self.model.tick:
-            raise Rejected(f"command for tick {tick} during tick {self.model.tick}", Reason.STALE)
-        if self.have[robot]:
-            raise Rejected(f"a second command from {agent_name(robot)} for tick {tick}",
-                           Reason.DUPLICATE)  # fmt: skip
-        if self.command_in is None:
-            self.u[robot] = message.u
-        else:
-            _, self.u[robot] = self.command_in[robot].receive(self.model.tick, message.u)
-        self.have[robot] = True
-        self.commands_held += 1
-        self.heard[robot] = time.monotonic()
-        return self._advance_if_complete()
+            raise Rejected(f"command for tick {tick}, before the world published it", Reason.FUTURE)
+        return self.mode.on_command(message)
 
-    def _advance_if_complete(self) -> list[Out]:
-        if self.commands_held < self.n:
-            return []
-        self.model.advance(self._braked(self.u.copy()))
-        self.have[:] = False
-        self.commands_held = 0
+    def advance(self, u: np.ndarray) -> list[Out]:
+        """Eq. 1 with these commands (the lost robots' braked), then the next tick's state,
+        or the end after the last tick."""
+        self.model.advance(self.braked(u))
         if self.model.tick >= self.total:
             return self.end(True, "complete")
         return self._observe()
 
-    # -- realtime: integrate on the wall clock, with whatever commands have arrived
     def deadline(self) -> float | None:
-        if self.config.mode != "realtime" or not self.started or self.ended is not None:
-            return None
-        return self._t0 + self.published * self._step_period
+        return self.mode.deadline()
 
     def on_timer(self, now: float) -> list[Out]:
-        stale = self.last_command < now - self.command_timeout
-        if stale.any():
-            mass = self.config.scenario.robots.mass
-            self.u[stale] = braking(self.model.v[stale], mass)
-        self.model.advance(self._braked(self.u.copy()))
-        if self.model.tick >= self.total:
-            return self.end(True, "complete")
-        return self._observe()
+        return self.mode.on_timer(now)
+
+    def release_at(self) -> float | None:
+        return self.mode.release_at()
+
+    def on_release(self, now: float) -> list[Out]:
+        return self.mode.on_release(now)
 
     def on_router(self, link: RouterLink) -> list[Out]:
-        self.router_lost = self.router_lost or self.config.mode == "realtime"
+        self.router_lost = self.router_lost or self.mode.runs_without_router
         now = time.monotonic()
         if not link.up:
             # detected after: the world's silence from its last command to the notice
             silent = now - float(self.heard.max()) if self.heard.any() else 0.0
             self._router_loss = (self.model.tick, now, max(silent, 0.0))
             return []
-        # the silence of the agents is counted from here (they brake until then)
-        self.last_command[:] = np.maximum(self.last_command, now - self.command_timeout)
+        self.mode.on_router_back(now)
         if self._router_loss is None:
             return []
         tick, _, detected = self._router_loss
         self._router_loss = None
         # Sent once every node is back (the runtime's resends went first): into the trace.
-        return [self._fault(ROUTER, "lost", detected, 0.0, tick=tick),
-                self._fault(ROUTER, "rejoined", 0.0, link.away_s)]  # fmt: skip
+        return [
+            self._fault(ROUTER, "lost", detected, 0.0, tick=tick),
+            self._fault(ROUTER, "rejoined", 0.0, link.away_s),
+        ]
 
     def stalled(self, idle: float) -> str | None:
         if self.ended is not None:
@@ -454,21 +423,7 @@ class World(Logic):
             return None
         if not self.started:
             return None
-        timeout = self.config.peer_timeout
-        if self.config.mode == "lockstep" and idle > timeout:
-            missing = ", ".join(agent_name(int(i)) for i in np.flatnonzero(~self.have))
-            return (
-                f"tick {self.model.tick}: no command from {missing} within {timeout:g} s "
-                "(an agent or the coordinator is not responding)"
-            )
-        if self.config.mode == "realtime":
-            silent = self.last_command < time.monotonic() - timeout
-            if self.lost:
-                silent[sorted(self.lost)] = False  # braked by the world: nothing to wait for
-            if self.published * self._step_period > timeout and silent.any():
-                names = ", ".join(agent_name(int(i)) for i in np.flatnonzero(silent))
-                return f"no command from {names} for {timeout:g} s"
-        return None
+        return self.mode.stalled(idle)
 
     # -- the end of the run
     def end(self, ok: bool, reason: str) -> list[Out]:
@@ -477,8 +432,10 @@ class World(Logic):
         header = Header(max(self.published - 1, 0), self.model.t, WORLD, self.clock())
         if not ok:
             self.failure = reason
-        # The tally goes first: the recorder knows how many world messages to expect.
-        tally = Tally(header, dict(self.counts))
+        # The tally goes first (after the channel model's last decisions): the recorder
+        # knows how many world messages to expect.
+        reports = self.mode.closing()
+        tally = tally_after(header, self.counts, reports)
         self.ended = End(header, self.published, reason, ok)
         self._ended_at = time.monotonic()
         self.recorder_absent_at_end = self.config.recorder and RECORDER not in self.slots.alive
@@ -488,7 +445,7 @@ class World(Logic):
             # Nobody will confirm; the world still stays RECORDER_GRACE_S (stalled()), as it
             # would for a tally: leaving at once, its token could reach an agent before the end.
             self._recorder_gone_at = time.monotonic()
-        return [(self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
+        return [*reports, (self.keys.tally(WORLD), tally), (self.keys.end(), self.ended)]
 
     def on_tally(self, tally: Tally) -> list[Out]:
         if self.ended is None:
@@ -505,6 +462,185 @@ class World(Logic):
         if now >= self._next_progress:
             self._next_progress = now + PROGRESS_PERIOD_S
             print(f"{PROGRESS_TAG} {self.model.tick} {self.model.t:.6f}", flush=True)
+
+
+class WorldMode(Protocol):
+    """What the world does with the commands in one mode of running."""
+
+    runs_without_router: bool  # whether it goes on (and its messages are lost) without one
+
+    def start(self, now: float) -> None: ...
+    def on_command(self, message: Command) -> list[Out]: ...
+    def on_agent_lost(self, robot: int) -> list[Out]: ...
+    def on_router_back(self, now: float) -> None: ...
+    def deadline(self) -> float | None: ...
+    def on_timer(self, now: float) -> list[Out]: ...
+    def release_at(self) -> float | None: ...
+    def on_release(self, now: float) -> list[Out]: ...
+    def stalled(self, idle: float) -> str | None: ...
+    def closing(self) -> list[Out]: ...
+
+
+class LockstepWorld:
+    """Lockstep: advance k -> k+1 only with every robot's command of tick k (the brake for
+    a lost robot's); with a channel model, on each command as its ``command`` link holds it
+    at tick k (u = 0 until the first arrives)."""
+
+    runs_without_router = False  # it waits for the router like for any input
+
+    def __init__(self, world: World) -> None:
+        self.w = world
+        network = network_model(world.config.scenario)
+        self.links: Receiver[np.ndarray] = (
+            LockstepReceiver(network, lambda _link: np.zeros(2)) if network.active else Direct()
+        )
+
+    def start(self, now: float) -> None:
+        pass
+
+    def on_command(self, message: Command) -> list[Out]:
+        w, robot, tick = self.w, message.robot, message.header.tick
+        if tick != w.model.tick:
+            raise Rejected(f"command for tick {tick} during tick {w.model.tick}", Reason.STALE)
+        if w.have[robot]:
+            raise Rejected(
+                f"a second command from {agent_name(robot)} for tick {tick}", Reason.DUPLICATE
+            )
+        link = LinkName("command", robot)
+        [held] = self.links.arrive(Arrival(link, tick, message.u, tick))
+        w.u[robot] = held.message
+        w.have[robot] = True
+        w.commands_held += 1
+        w.heard[robot] = time.monotonic()
+        return self._advance_if_complete()
+
+    def _advance_if_complete(self) -> list[Out]:
+        w = self.w
+        if w.commands_held < w.n:
+            return []
+        u = w.u.copy()
+        w.have[:] = False
+        w.commands_held = 0
+        return w.advance(u)
+
+    def on_agent_lost(self, robot: int) -> list[Out]:
+        w = self.w
+        if not w.have[robot]:  # the command it will not send: the brake stands in for it
+            w.have[robot] = True
+            w.commands_held += 1
+        return self._advance_if_complete()
+
+    def on_router_back(self, now: float) -> None:
+        pass
+
+    def deadline(self) -> float | None:
+        return None  # lockstep runs on the commands alone
+
+    def on_timer(self, now: float) -> list[Out]:
+        return []
+
+    def release_at(self) -> float | None:
+        return None
+
+    def on_release(self, now: float) -> list[Out]:
+        return []
+
+    def stalled(self, idle: float) -> str | None:
+        w, timeout = self.w, self.w.config.peer_timeout
+        if idle <= timeout:
+            return None
+        missing = ", ".join(agent_name(int(i)) for i in np.flatnonzero(~w.have))
+        return (
+            f"tick {w.model.tick}: no command from {missing} within {timeout:g} s "
+            "(an agent or the coordinator is not responding)"
+        )
+
+    def closing(self) -> list[Out]:
+        return []
+
+
+class RealtimeWorld:
+    """Realtime: integrate on the wall clock, each tick with the newest command each robot's
+    link has delivered (a robot whose commands stopped brakes)."""
+
+    runs_without_router = True  # what it sends while the router is away is lost
+
+    def __init__(self, world: World) -> None:
+        self.w = world
+        config = world.config
+        self.links = RealtimeLinks.of(
+            network_model(config.scenario),
+            config.speed,
+            world.keys,
+            WORLD,
+            channels_of(WIRING),
+            clock=world.clock,
+        )
+        self.command_tick = np.zeros(world.n, dtype=np.int64)  # the tick of each held u
+        self._t0 = 0.0
+        self._step_period = config.scenario.sim.dt / config.speed
+        agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
+        self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
+
+    def start(self, now: float) -> None:
+        self._t0 = now
+
+    def on_command(self, message: Command) -> list[Out]:
+        return self._deliver(self.links.arrive(message, f"command:{message.robot}"))
+
+    def _deliver(self, deliveries: list[Delivery[Any]]) -> list[Out]:
+        w = self.w
+        for delivery in deliveries:
+            message: Command = delivery.message
+            robot, tick = message.robot, message.header.tick
+            if w.ended is not None or robot in w.lost:
+                continue  # held past the end, or past its robot's loss: braked meanwhile
+            if tick < self.command_tick[robot]:
+                continue  # a jittered older command released after a newer one
+            self.command_tick[robot] = tick
+            w.u[robot] = message.u
+            w.last_command[robot] = w.heard[robot] = time.monotonic()
+        return self.links.reports()
+
+    def on_agent_lost(self, robot: int) -> list[Out]:
+        return []  # braked from the next step on; nothing waits for its command
+
+    def on_router_back(self, now: float) -> None:
+        # the silence of the agents is counted from here (they brake until then)
+        w = self.w
+        w.last_command[:] = np.maximum(w.last_command, now - self.command_timeout)
+
+    def deadline(self) -> float | None:
+        w = self.w
+        if not w.started or w.ended is not None:
+            return None
+        return self._t0 + w.published * self._step_period
+
+    def on_timer(self, now: float) -> list[Out]:
+        w = self.w
+        stale = w.last_command < now - self.command_timeout
+        if stale.any():
+            w.u[stale] = braking(w.model.v[stale], w.config.scenario.robots.mass)
+        return w.advance(w.u.copy())
+
+    def release_at(self) -> float | None:
+        return self.links.release_at()
+
+    def on_release(self, now: float) -> list[Out]:
+        return self._deliver(self.links.release())
+
+    def stalled(self, idle: float) -> str | None:
+        w, timeout = self.w, self.w.config.peer_timeout
+        silent = w.last_command < time.monotonic() - timeout
+        if w.lost:
+            silent[sorted(w.lost)] = False  # braked by the world: nothing to wait for
+        if w.published * self._step_period > timeout and silent.any():
+            names = ", ".join(agent_name(int(i)) for i in np.flatnonzero(silent))
+            return f"no command from {names} for {timeout:g} s"
+        return None
+
+    def closing(self) -> list[Out]:
+        return self.links.close()
 
 
 class StartBarrier(Logic):

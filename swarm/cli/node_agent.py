@@ -8,8 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from agent.node import WIRING, Agent
-from swarm.channel.inject import Injector
-from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
@@ -49,10 +47,6 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
         raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
     rt.member = agent_name(robot)
     subscribe(rt, WIRING, config, robot)
-    network = network_model(config.scenario)
-    if config.mode == "realtime" and network.active:
-        channels = frozenset({"state", "rk"})
-        rt.use_channel_model(Injector(rt.keys, rt.member, network, config.speed, channels, robot))
     rt.announce()
     joins = " (joining the run in progress)" if joining else ""
     log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}{joins}")

@@ -6,8 +6,6 @@ import argparse
 from dataclasses import replace
 
 from coordinator.node import WIRING, Coordinator
-from swarm.channel.inject import Injector
-from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S
@@ -21,10 +19,6 @@ def run_coordinator(rt: Runtime, start_timeout: float) -> int:
     rt.watch_members()
     config, joining = fetch_run(rt, start_timeout)
     subscribe(rt, WIRING, config)
-    network = network_model(config.scenario)
-    if config.mode == "realtime" and network.active:
-        channels = frozenset({"repulsion"})
-        rt.use_channel_model(Injector(rt.keys, COORDINATOR, network, config.speed, channels))
     rt.announce()
     joins = ", joining the run in progress" if joining else ""
     log(COORDINATOR, f"up for {config.scenario.n_robots} robots ({config.mode}{joins})")

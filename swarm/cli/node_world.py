@@ -8,8 +8,6 @@ import time
 from collections import Counter
 from dataclasses import replace
 
-from swarm.channel.inject import Injector
-from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.config.run import RunConfig
@@ -48,11 +46,6 @@ def run_world(
     world = ReportingWorld(rt.keys, config, rt.counters.sent)
     world.reporting = progress_lines
     limit_to(rt, config)
-    network = network_model(config.scenario)
-    if config.mode == "realtime" and network.active:
-        rt.use_channel_model(
-            Injector(rt.keys, WORLD, network, config.speed, frozenset({"command"}))
-        )
     subscribe(rt, WIRING, None)
     subscribe(rt, WIRING, config)
     rt.watch_members()

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gc
 import signal
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -19,7 +20,7 @@ from swarm.config.run import RunConfig, RunConfigError
 from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink, Stop
 from swarm.transport.runtime import POLL_S, RouterLost, Runtime, log
 from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
-from swarm.wire.messages import Out, Reason, max_payload
+from swarm.wire.messages import Header, Out, Reason, Tally, max_payload
 
 
 class Rejected(Exception):
@@ -64,6 +65,15 @@ class Logic:
     def on_timer(self, now: float) -> list[Out]:
         return []
 
+    def release_at(self) -> float | None:
+        """Monotonic time the channel model next delivers a message it holds (realtime), or
+        None when it holds nothing."""
+        return None
+
+    def on_release(self, now: float) -> list[Out]:
+        """Handle what the channel model delivers by ``now``."""
+        return []
+
     def on_stop(self) -> list[Out]:
         return []
 
@@ -103,9 +113,9 @@ def drive(rt: Runtime, logic: Logic) -> None:
             rt.reject(exc.reason, event.key, str(exc))
         except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
             failure.append(exc)
-        due = logic.deadline()
+        due = _wake_at(logic)
         if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
-            rt.wake()  # the end, or a timer (realtime) that this message started or moved up
+            rt.wake()  # the end, or a timer or a held message that this one moved up
 
     def over() -> bool:  # lock held: from here on, messages wait in the inbox again
         if failure or logic.finished:
@@ -121,7 +131,7 @@ def drive(rt: Runtime, logic: Logic) -> None:
             with rt.lock:
                 if over():
                     return
-                due = awaited = logic.deadline()
+                due = awaited = _wake_at(logic)
             now = time.monotonic()
             event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
             with rt.lock:
@@ -133,6 +143,9 @@ def drive(rt: Runtime, logic: Logic) -> None:
                 if logic.finished or failure:
                     continue
                 now = time.monotonic()
+                release = logic.release_at()
+                if release is not None and now >= release:
+                    rt.publish_all(logic.on_release(now))
                 due = logic.deadline()
                 if due is not None and now >= due:
                     rt.publish_all(logic.on_timer(now))
@@ -145,6 +158,20 @@ def drive(rt: Runtime, logic: Logic) -> None:
     finally:
         with rt.lock:
             rt._sink = None
+
+
+def tally_after(header: Header, sent: Counter[str], before: list[Out]) -> Tally:
+    """A node's tally: what it has sent, counting ``before`` (its last messages, published
+    just ahead of the tally: the net reports of its channel model)."""
+    counts = Counter(sent)
+    counts.update(key for key, _ in before)
+    return Tally(header, dict(counts))
+
+
+def _wake_at(logic: Logic) -> float | None:
+    """When the loop must next call the logic without input: its timer, or a held message."""
+    times = [t for t in (logic.deadline(), logic.release_at()) if t is not None]
+    return min(times) if times else None
 
 
 def _handle(

@@ -11,8 +11,8 @@ Receive path: each subscription is a callback that runs on Zenoh's own network t
 :func:`swarm.wire.messages.decode` (the one validation layer), checks that the key's owner sent
 it and runs the node's handler right there, publishing its outputs from the same thread: one
 thread wake-up per message instead of three (docs/performance.md). A bad message is counted per
-reason and dropped, never raised. Liveliness changes, queries, signals, timers and messages
-held by the channel model go through one queue to the main thread. Both threads run node logic
+reason and dropped, never raised. Liveliness changes, queries, signals and timers go through
+one queue to the main thread. Both threads run node logic
 only under the runtime's one lock, so node logic never runs concurrently with itself.
 
 Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message).
@@ -23,7 +23,6 @@ included) selects the low-latency transport, see docs/protocol.md for the measur
 from __future__ import annotations
 
 import ctypes
-import heapq
 import queue
 import signal
 import sys
@@ -36,7 +35,6 @@ from typing import Any, cast
 
 import zenoh
 
-from swarm.channel.inject import Decision, Injector
 from swarm.transport.endpoints import Endpoints
 from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink, Stop
 from swarm.transport.session import open_session
@@ -201,12 +199,6 @@ class Runtime:
         self.max_tick = NO_TICK_LIMIT
         self._routes: dict[str, Route] = {}
         self._previous_handlers: dict[int, Any] = {}
-        # Realtime channel model (swarm/channel/inject.py, set by use_channel_model): messages
-        # held until their due wall time, as (due_ns, order, Inbound, Decision) on one heap
-        # served by next(): no extra thread.
-        self.injector: Injector | None = None
-        self._held: list[tuple[int, int, Inbound, Decision]] = []
-        self._held_order = 0
         self.lock = LogicLock()
         # Set by drive() while the node's loop runs: messages go straight to the node's handler
         # on Zenoh's thread. Unset (before and after the loop), they wait in the inbox.
@@ -262,11 +254,6 @@ class Runtime:
         """Once the run's size is known: drop any payload over ``max_payload`` bytes before
         decoding it, and reject any message whose tick is past ``max_tick`` (the run's last)."""
         self.max_payload, self.max_tick = max_payload, max_tick
-
-    def use_channel_model(self, injector: Injector) -> None:
-        """Apply the realtime channel model to what this node receives (set once, before
-        the node's loop runs: the run's config, fetched through this runtime, says which)."""
-        self.injector = injector
 
     # signals: a handler only enqueues a Stop, so the node stops at a clean point
     def _install_signals(self) -> None:
@@ -350,19 +337,6 @@ class Runtime:
 
     # -- sending
     def publish(self, key: str, message: Message) -> None:
-        injector = self.injector
-        if (
-            injector is not None
-            and isinstance(message, Tally)
-            and key == self.keys.tally(self.member)
-        ):
-            # Every decision goes out before this node's tally, which then counts them.
-            for _, _, _, decision in self._held:
-                injector.record(decision, -1.0)  # held past the end: never released
-            self._held.clear()
-            self._report()
-            injector.closed = True
-            message = Tally(message.header, dict(self.counters.sent))
         if isinstance(message, Tally) and key == self.keys.tally(self.member):
             # A node's tally carries what it rejected, so the trace holds it.
             message = Tally(message.header, message.counts, self.counters.rejected_by_reason())
@@ -388,11 +362,6 @@ class Runtime:
         for key, payload in self._last_sent.items():
             self._publishers[key].put(payload)
         return len(self._last_sent)
-
-    def _report(self) -> None:
-        injector = cast(Injector, self.injector)  # reports come only with a channel model
-        for key, net in injector.report(self.clock()):
-            self.publish(key, net)
 
     def publish_all(self, outputs: list[tuple[str, Message]]) -> None:
         for key, message in outputs:
@@ -450,16 +419,14 @@ class Runtime:
     def next(self, timeout: float) -> Event | None:
         """The next event from the inbox, or None when ``timeout`` seconds pass without one or
         when :meth:`wake` is called (the caller then re-checks its state). Takes the lock while
-        it decodes or releases a held message; never call it with the lock held."""
+        it decodes a message; never call it with the lock held."""
         deadline = time.monotonic() + max(timeout, 0.0)
         while True:
             remaining = deadline - time.monotonic()
+            wait = remaining
             with self.lock:
-                released, wait = self._release_held(remaining)
                 watched = self._watch_router()
                 watching = self._router_lost_at is not None or bool(self._departures)
-            if released is not None:
-                return released
             if watched is not None:
                 return watched
             if watching:
@@ -469,7 +436,7 @@ class Runtime:
             except queue.Empty:
                 if wait >= remaining:
                     return None
-                continue  # a held message is due
+                continue  # time to look at the router again
             with self.lock:
                 event = self._event_of(item)
             if event is not None or item is _WAKE:
@@ -481,26 +448,10 @@ class Runtime:
         """Make the main thread's :meth:`next` return (safe from any thread, and reentrant)."""
         self._inbox.put(_WAKE)
 
-    def _release_held(self, remaining: float) -> tuple[Inbound | None, float]:
-        """A held message that is due, or how long to wait for the next one (lock held)."""
-        if not self._held:
-            return None, remaining
-        now_ns = self.clock()
-        due_ns, _, held, decision = self._held[0]
-        if due_ns > now_ns:
-            return None, min(remaining, (due_ns - now_ns) / 1e9)
-        heapq.heappop(self._held)
-        measured = (now_ns - held.message.header.stamp_ns) / 1e9
-        injector = cast(Injector, self.injector)  # only a channel model holds messages
-        injector.record(decision, measured)
-        if injector.full():
-            self._report()
-        return held, 0.0
-
     def _event_of(self, item: _Item) -> Event | None:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
         if isinstance(item, _Data):
-            return self._admit(item.key, item.payload, item.recv_ns)
+            return self._decode(item.key, item.payload, item.recv_ns)
         if isinstance(item, Presence):
             return self._presence(item)
         if isinstance(item, Stop):
@@ -613,35 +564,9 @@ class Runtime:
         if sink is None:  # the loop ended while this callback waited for the lock
             self._inbox.put(_Data(key, payload, recv_ns))
             return
-        event = self._admit(key, payload, recv_ns)
+        event = self._decode(key, payload, recv_ns)
         if event is not None:
             sink(event)
-        elif self.injector is not None:
-            self.wake()  # a message it held may be due before the main thread's wait ends
-
-    def _admit(self, key: str, payload: bytes, recv_ns: int) -> Inbound | None:
-        """A sample decoded and through the channel model: the event to handle now, or None
-        (rejected, lost, or held for later)."""
-        event = self._decode(key, payload, recv_ns)
-        if event is not None and self.injector is not None:
-            return self._inject(event)
-        return event
-
-    def _inject(self, event: Inbound) -> Inbound | None:
-        """Apply the channel model to a received message: drop it, or hold it."""
-        injector = cast(Injector, self.injector)  # _admit calls this only with a channel model
-        decision = injector.decide(event.message.kind, event.key, event.message.header.tick)
-        if decision is None:
-            return event  # not on a modelled link (end, tally, or a perfect fast path)
-        if decision.lost:
-            injector.record(decision, -1.0)
-            if injector.full():
-                self._report()
-            return None
-        self._held_order += 1
-        entry = (event.recv_ns + decision.delay_ns, self._held_order, event, decision)
-        heapq.heappush(self._held, entry)
-        return None
 
     def _route(self, key: str) -> Route:
         route = self._routes.get(key)

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from swarm.config.channel import CHANNELS
 from swarm.config.run import RunConfig
 from swarm.transport.events import Inbound
 from swarm.wire.keys import Keys
@@ -56,7 +57,10 @@ class Input:
     ``handler`` names a method of the node's logic, called with the typed message; with
     ``whole`` it gets the whole :class:`~swarm.transport.events.Inbound` instead (the recorder
     keeps payloads and receive times). ``when`` says whether a run's configuration needs the
-    subscription at all (it is then made once the node has the configuration).
+    subscription at all (it is then made once the node has the configuration). ``channel``
+    names the channel of the channel model its messages ride (swarm/config/channel.py
+    ``CHANNELS``; docs/latency.md), None for a message the model leaves alone: the node's
+    receiver models exactly the links of these channels (:func:`channels_of`).
     """
 
     key: Key
@@ -65,6 +69,7 @@ class Input:
     whole: bool = False
     when: Callable[[RunConfig], bool] = always
     subscribe: bool = True  # False: the key is covered by another input's subscription
+    channel: str | None = None
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,17 @@ class Wiring:
     inputs: tuple[Input, ...]
     outputs: tuple[Output, ...]
     serves: tuple[Key, ...] = ()  # queryables
+
+
+def channels_of(wiring: Wiring) -> dict[str, str]:
+    """Message kind -> the channel it rides, for the inputs of ``wiring`` that name one."""
+    out: dict[str, str] = {}
+    for item in wiring.inputs:
+        if item.channel is not None:
+            if item.channel not in CHANNELS or item.message is None:
+                raise ValueError(f"{wiring.member}: {item.handler} on channel {item.channel!r}")
+            out[item.message.kind] = item.channel
+    return out
 
 
 def phase_keys(

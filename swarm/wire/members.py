@@ -14,3 +14,11 @@ ROUTER = "router"  # holds no token; named in fault events (docs/reliability.md)
 
 def agent_name(robot: int) -> str:
     return f"agent/{robot}"
+
+
+def robot_of_member(member: str) -> int | None:
+    """The robot of an agent's member name (``agent/<i>``), or None for any other member."""
+    prefix, _, robot = member.partition("/")
+    if prefix != "agent" or not (robot.isascii() and robot.isdigit()):
+        return None
+    return int(robot)
