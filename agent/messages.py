@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.forces import ObstacleForce
+from swarm.equations.forces import ObstacleForce
 from swarm.wire.keys import Keys
 from swarm.wire.members import agent_name
 from swarm.wire.messages import Command, Header, Out, Repulsion

@@ -18,14 +18,14 @@ from typing import Any, Protocol, cast
 
 import numpy as np
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import ObstacleForce
 from agent.messages import command_message, repulsion_message
-from coordinator.adaptation import Adaptation, balance_gain, interaction_range, unsensed
 from swarm.channel.model import FIRST_MESSAGE, network_model, predict_positions, rk_omitted
 from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
+from swarm.equations.adaptation import Adaptation, balance_gain, interaction_range, unsensed
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import ObstacleForce
 from swarm.transport.events import Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
 from swarm.transport.wiring import Input, Key, Output, Wiring, channels_of

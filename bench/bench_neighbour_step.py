@@ -25,11 +25,11 @@ def measure(robots: int, mode: str) -> float:
     """Median µs of one all-rows neighbour_force call."""
     import numpy as np
 
-    from agent.forces import neighbour_force
-    from coordinator.adaptation import unsensed
     from swarm.config.scenario import load_scenario
+    from swarm.equations.adaptation import unsensed
+    from swarm.equations.forces import neighbour_force
+    from swarm.equations.world_model import WorldModel
     from swarm.sim.reference import keep_freed_blocks
-    from world.model import WorldModel
 
     if mode == "keep_freed_blocks":
         keep_freed_blocks()

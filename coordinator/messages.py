@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from coordinator.adaptation import Adaptation
+from swarm.equations.adaptation import Adaptation
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR
 from swarm.wire.messages import Header, Out, Rk

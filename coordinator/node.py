@@ -21,12 +21,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from coordinator.adaptation import Adaptation, adapt
 from coordinator.messages import rk_message
 from swarm.channel.model import network_model, rk_omitted
 from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
+from swarm.equations.adaptation import Adaptation, adapt
 from swarm.transport.events import Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
 from swarm.transport.wiring import Input, Key, Output, Wiring, channels_of

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm.equations.world_model import Observation, sensed_by
 from swarm.wire.keys import Keys
 from swarm.wire.members import WORLD
 from swarm.wire.messages import NO_ROBOTS, Header, Obstacles, Out, Sensing, State
-from world.model import Observation, sensed_by
 
 
 def sensing_robots(obs: Observation) -> np.ndarray:

@@ -21,6 +21,8 @@ from swarm.channel.model import network_model
 from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
+from swarm.equations.dynamics import braking
+from swarm.equations.world_model import WorldModel
 from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, channels_of, handlers_of
@@ -40,9 +42,7 @@ from swarm.wire.messages import (
     State,
     Tally,
 )
-from world.dynamics import braking
 from world.messages import world_messages
-from world.model import WorldModel
 
 WIRING = Wiring(
     member=WORLD,

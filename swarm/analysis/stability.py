@@ -32,9 +32,9 @@ from typing import Literal
 
 import numpy as np
 
-from agent.forces import target_gain
-from coordinator.adaptation import balance_gain, in_formation, interaction_range
 from swarm.config.scenario import Controller
+from swarm.equations.adaptation import balance_gain, in_formation, interaction_range
+from swarm.equations.forces import target_gain
 
 Channel = Literal["state", "command", "rk"]
 TargetZone = Literal["far", "near"]

@@ -19,9 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import ObstacleForce
-from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
     CHANNELS,
     NO_MESSAGE,
@@ -31,7 +28,10 @@ from swarm.channel.model import (
     predict_positions,
 )
 from swarm.config.scenario import Scenario
-from world.model import Observation, WorldModel
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import ObstacleForce
+from swarm.equations.world_model import Observation, WorldModel
 
 PRUNE_EVERY = 256  # ticks between dropping history no link can still deliver
 

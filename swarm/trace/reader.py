@@ -32,9 +32,9 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Metadata
 from mcap.stream_reader import get_chunk_data_stream
 
-from coordinator.adaptation import unsensed
 from swarm.config.errors import UserError
 from swarm.config.scenario import Controller
+from swarm.equations.adaptation import unsensed
 from swarm.trace.writer import METADATA_NAME, PART_METADATA_NAME
 from swarm.wire.keys import Keys, topic_kind
 from swarm.wire.messages import (

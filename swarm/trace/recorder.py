@@ -22,9 +22,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from coordinator.adaptation import Adaptation, unsensed
 from swarm.channel.model import rk_omitted
 from swarm.config.run import RunConfig
+from swarm.equations.adaptation import Adaptation, unsensed
+from swarm.equations.dynamics import braking
 from swarm.trace.plottable import (
     LOG_TOPIC,
     ROBOTS_TOPIC,
@@ -59,7 +60,6 @@ from swarm.wire.messages import (
     Tally,
     end_problem,
 )
-from world.dynamics import braking
 
 WIRING = Wiring(
     member=RECORDER,

@@ -14,10 +14,10 @@ import pytest
 import zenoh
 
 from agent.node import Agent
-from coordinator.adaptation import adapt
 from coordinator.node import Coordinator
 from swarm.config.run import RunConfig
 from swarm.config.scenario import LoadedScenario, load_scenario, with_network_flags
+from swarm.equations.adaptation import adapt
 from swarm.sim.reference import TickRecord, simulate
 from swarm.transport.endpoints import Endpoints as Net
 from swarm.transport.events import Inbound, Presence

@@ -266,8 +266,8 @@ def test_a_lockstep_tick_summary_needs_every_message_in_any_order() -> None:
 
     import numpy as np
 
-    from coordinator.adaptation import unsensed
     from swarm.config.scenario import load_scenario
+    from swarm.equations.adaptation import unsensed
     from swarm.sim.reference import simulate
     from swarm.sim.tracing import tick_messages, tick_view
     from swarm.trace.recorder import TickParts

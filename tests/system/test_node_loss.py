@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from agent.node import RK_HOLD_S
+from swarm.equations.dynamics import BRAKE_RATE_PER_S
 from swarm.trace.reader import RunData, read_run
-from world.dynamics import BRAKE_RATE_PER_S
 
 pytestmark = pytest.mark.timeout(420)
 

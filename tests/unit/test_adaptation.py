@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from coordinator.adaptation import Adaptation, adapt, desired_distance, in_formation
 from swarm.config.scenario import Controller
+from swarm.equations.adaptation import Adaptation, adapt, desired_distance, in_formation
 
 
 def test_no_obstacle_sensed_gives_exactly_r0(ctrl: Controller) -> None:

@@ -12,15 +12,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import ObstacleForce
-from coordinator.adaptation import Adaptation, adapt
 from swarm.config.scenario import Scenario, validate_scenario
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import ObstacleForce
+from swarm.equations.sensing import sense_obstacles
+from swarm.equations.world_model import Observation, sensed_by
 from swarm.sim.reference import TickRecord, close_loop, simulate
 from swarm.wire.messages import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
 from world.messages import sensing_robots
-from world.model import Observation, sensed_by
-from world.sensing import sense_obstacles
 
 SEEDS = (0, 1, 2)
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import event, given
 
-from coordinator.adaptation import unsensed
 from swarm.channel.model import network_model
 from swarm.config.scenario import LoadedScenario, validate_scenario
+from swarm.equations.adaptation import unsensed
 from swarm.sim.composition import Composition
 from swarm.sim.reference import simulate
 from tests.strategies import Case, cases

@@ -14,15 +14,15 @@ import math
 import numpy as np
 import pytest
 
-from agent.forces import (
+from swarm.config.scenario import Controller
+from swarm.equations.adaptation import balance_gain, interaction_range
+from swarm.equations.forces import (
     MIN_DISTANCE,
     neighbour_force,
     obstacle_force,
     target_force,
     target_gain,
 )
-from coordinator.adaptation import balance_gain, interaction_range
-from swarm.config.scenario import Controller
 
 ZERO = np.zeros(2)
 

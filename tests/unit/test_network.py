@@ -19,8 +19,6 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from agent.controller import command_step, repulsion_step
-from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
     FIRST_MESSAGE,
     NO_MESSAGE,
@@ -47,11 +45,13 @@ from swarm.config.scenario import (
     validate_scenario,
     with_network_flags,
 )
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.dynamics import integrate
+from swarm.equations.world_model import WorldModel, sensed_by
 from swarm.sim.reference import TickRecord, close_loop, simulate
 from swarm.wire.messages import Header, Sensing, State, decode, encode
-from world.dynamics import integrate
 from world.messages import sensing_robots
-from world.model import WorldModel, sensed_by
 
 # Six robots near three obstacles (one moving): they sense, shrink and link within 100 ticks.
 BASE = {

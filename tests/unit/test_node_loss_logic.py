@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 
 from agent.node import RK_HOLD_S, Agent
-from coordinator.adaptation import balance_gain, interaction_range
 from coordinator.node import Coordinator
 from swarm.config.run import RunConfig
 from swarm.config.scenario import load_scenario
+from swarm.equations.adaptation import balance_gain, interaction_range
+from swarm.equations.dynamics import BRAKE_RATE_PER_S
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, Rejected
 from swarm.transport.wiring import subscribes
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, agent_name
 from swarm.wire.messages import Command, Fault, Message, Rk, State, decode, encode, to_wire
-from world.dynamics import BRAKE_RATE_PER_S
 from world.node import NO_FREE_SLOT, World
 
 # r_beta = 250 m: robots 0-2 sense an obstacle from tick 0, so r_k flows every tick and a

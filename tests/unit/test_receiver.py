@@ -13,7 +13,6 @@ import pytest
 
 from agent.node import WIRING as AGENT_WIRING
 from agent.node import Agent
-from coordinator.adaptation import balance_gain, interaction_range
 from coordinator.node import WIRING as COORDINATOR_WIRING
 from swarm.channel.model import NO_MESSAGE, NetworkModel
 from swarm.channel.realtime import (
@@ -29,6 +28,7 @@ from swarm.channel.realtime import (
 from swarm.channel.receiver import Arrival, Delivery, Direct, Latest, LinkName, LockstepReceiver
 from swarm.config.run import RunConfig
 from swarm.config.scenario import load_scenario, with_network_flags
+from swarm.equations.adaptation import balance_gain, interaction_range
 from swarm.transport.wiring import Input, Key, Wiring, channels_of
 from swarm.wire.keys import Keys
 from swarm.wire.messages import End, Header, Net, Repulsion, Rk, State, Tally

@@ -12,8 +12,6 @@ import math
 import numpy as np
 import pytest
 
-from agent.forces import neighbour_force, target_force, target_gain
-from coordinator.adaptation import balance_gain, interaction_range
 from swarm.analysis.stability import (
     critical_delay,
     hexagon,
@@ -24,7 +22,9 @@ from swarm.analysis.stability import (
     undelayed_stable,
 )
 from swarm.config.scenario import Controller
-from world.dynamics import integrate
+from swarm.equations.adaptation import balance_gain, interaction_range
+from swarm.equations.dynamics import integrate
+from swarm.equations.forces import neighbour_force, target_force, target_gain
 
 FORMATIONS = {"rhombus": rhombus(20.0), "hexagon": hexagon(20.0)}
 PAIR = np.array([[0.0, 0.0], [20.0, 0.0]])

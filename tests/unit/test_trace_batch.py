@@ -20,12 +20,13 @@ from hypothesis.extra import numpy as hnp
 from mcap.reader import SeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
-from agent.forces import ObstacleForce
 from agent.messages import command_message, repulsion_message
-from coordinator.adaptation import Adaptation
 from coordinator.messages import rk_message
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import load_scenario, with_network_flags
+from swarm.equations.adaptation import Adaptation
+from swarm.equations.forces import ObstacleForce
+from swarm.equations.world_model import Observation
 from swarm.sim.reference import simulate
 from swarm.sim.trace_process import TraceJob, TraceProcess
 from swarm.sim.tracing import BlockWriter, TickBlock, scene_every, write_reference_tick
@@ -47,7 +48,6 @@ from swarm.trace.writer import TraceWriter
 from swarm.wire.keys import Keys
 from swarm.wire.messages import encode
 from world.messages import world_messages
-from world.model import Observation
 
 KEYS = Keys("batch")
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from swarm.config.scenario import Mover, validate_scenario
-from world.dynamics import integrate
-from world.model import WorldModel, sensed_by
-from world.motion import Movers
-from world.sensing import sense_obstacles
+from swarm.equations.dynamics import integrate
+from swarm.equations.motion import Movers
+from swarm.equations.sensing import sense_obstacles
+from swarm.equations.world_model import WorldModel, sensed_by
 
 P0 = np.array([[1.0, 2.0]])
 V0 = np.array([[3.0, -1.0]])

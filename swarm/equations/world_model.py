@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarm.config.scenario import Scenario
-from world.dynamics import integrate
-from world.motion import Movers, target_at
-from world.sensing import sense_obstacles
+from swarm.equations.dynamics import integrate
+from swarm.equations.motion import Movers, target_at
+from swarm.equations.sensing import sense_obstacles
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.forces import (
+from swarm.config.scenario import Controller
+from swarm.equations.adaptation import Adaptation
+from swarm.equations.forces import (
     ObstacleForce,
     control,
     neighbour_force,
@@ -17,8 +19,6 @@ from agent.forces import (
     target_force,
     target_gain,
 )
-from coordinator.adaptation import Adaptation
-from swarm.config.scenario import Controller
 
 
 def repulsion_step(
