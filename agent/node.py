@@ -4,8 +4,9 @@ It knows what the paper's robot knows: the shared state and target, the obstacle
 (from the world, on its own key, sent only in ticks where it senses one: the state's
 ``sensed`` list says which) and the coordinator's r_k^alpha (implied by that list when nobody
 senses anything, see ``swarm.channel.model.rk_omitted``). Its two steps call
-:func:`agent.controller.repulsion_step` and :func:`agent.controller.command_step` on its own
-row, the same functions the reference calls on all rows, so lockstep is bit-identical.
+:func:`swarm.equations.controller.repulsion_step` and
+:func:`swarm.equations.controller.command_step` on its own row, the same functions the
+reference calls on all rows, so lockstep is bit-identical.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``swarm coordinator``: eqs. 19-21 from every robot's repulsion, published as r_k^alpha.
 
 Lockstep: r_k of tick k is computed once the repulsion of every robot that senses something
-in tick k is in (each repulsion says how many do), by :func:`coordinator.adaptation.adapt` on
+in tick k is in (each repulsion says how many do), by :func:`swarm.equations.adaptation.adapt` on
 the sums of all N robots in robot order (zero for a robot that senses nothing), as the
 reference does. When no robot senses anything eq. 19 has an empty sum and r_k is not sent
 (``rk_omitted``). With a channel model every robot sends its repulsion every tick (each works

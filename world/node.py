@@ -1,10 +1,10 @@
 """``swarm world``: the world process. It owns eq. 1, the movers and the obstacle sensing.
 
-It drives :class:`world.model.WorldModel` exactly as the reference loop does (observe, then
-advance with every robot's command) and publishes what each robot may know: the shared state
-and target to all, each robot's sensed obstacles to that robot only, the obstacles' truth to
-the recorder. It also serves the run's configuration and the robot slots, holds the start
-barrier, and ends the run with the end-of-run handshake (docs/protocol.md).
+It drives :class:`swarm.equations.world_model.WorldModel` exactly as the reference loop does
+(observe, then advance with every robot's command) and publishes what each robot may know:
+the shared state and target to all, each robot's sensed obstacles to that robot only, the
+obstacles' truth to the recorder. It also serves the run's configuration and the robot slots,
+holds the start barrier, and ends the run with the end-of-run handshake (docs/protocol.md).
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to
 # Realtime: a robot whose last command is older than this (wall seconds, and at least
 # COMMAND_PERIODS of its agent's periods: a slow --agent-rate is not a fault; its data stopped,
 # say with the router away) brakes instead of holding that command, with the speed decaying
-# as world.dynamics.braking says (docs/reliability.md, "Router lost").
+# as swarm.equations.dynamics.braking says (docs/reliability.md, "Router lost").
 COMMAND_TIMEOUT_S = 1.0
 COMMAND_PERIODS = 3
 NO_FREE_SLOT = "the run has started; no robot slot is free"

@@ -19,8 +19,8 @@ The lockstep runs delay by whole ticks under a zero-order hold, so the sampled l
 analysed the same way on the unit circle (``_sampled_margin``). The derivation, the
 assumptions and the numbers are in docs/latency.md.
 
-This module linearises agent/forces.py, so it sits beside it; like agent/controller.py it
-takes k_d and r^alpha from coordinator/adaptation.py.
+This module linearises swarm/equations/forces.py; like swarm/equations/controller.py it takes
+k_d and r^alpha from swarm/equations/adaptation.py.
 """
 
 from __future__ import annotations

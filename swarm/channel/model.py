@@ -183,7 +183,7 @@ def rk_omitted(mode: str, scenario: Scenario) -> bool:
     """Whether the coordinator leaves out r_k for a tick in which no robot senses anything.
 
     Lockstep without a channel model: r_k is then eq. 19 with an empty sum
-    (:func:`coordinator.adaptation.unsensed`), and the state message already says so. With a
+    (:func:`swarm.equations.adaptation.unsensed`), and the state message already says so. With a
     channel model the coordinator's held repulsion can be older than the tick, so r_k goes
     every tick; in realtime it goes on the coordinator's timer."""
     return mode == "lockstep" and not network_model(scenario).active

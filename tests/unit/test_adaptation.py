@@ -1,4 +1,4 @@
-"""Eqs. 19-21 (coordinator.adaptation) against values worked out by hand."""
+"""Eqs. 19-21 (swarm.equations.adaptation) against values worked out by hand."""
 
 from __future__ import annotations
 

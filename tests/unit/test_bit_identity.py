@@ -1,10 +1,11 @@
 """A robot process computes exactly the bits of its row of the single-process reference.
 
 The per-robot path is what the distributed nodes do: each agent runs
-:func:`agent.controller.repulsion_step` on its own row with only the obstacles it senses
-(as :func:`world.model.sensed_by` gives them to it), the coordinator runs eq. 19-21 on the
-per-robot sums in robot order, and each agent runs :func:`agent.controller.command_step` on
-``np.array([i])``. The reference is :func:`swarm.sim.reference.close_loop` on all rows at once.
+:func:`swarm.equations.controller.repulsion_step` on its own row with only the obstacles it
+senses (as :func:`swarm.equations.world_model.sensed_by` gives them to it), the coordinator
+runs eq. 19-21 on the per-robot sums in robot order, and each agent runs
+:func:`swarm.equations.controller.command_step` on ``np.array([i])``. The reference is
+:func:`swarm.sim.reference.close_loop` on all rows at once.
 """
 
 from __future__ import annotations

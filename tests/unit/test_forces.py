@@ -173,7 +173,7 @@ def _neighbour_sum_pair_by_pair(
         if j == i or not distance <= r_alpha:
             continue
         d = max(distance, MIN_DISTANCE)
-        a = k1 / d  # agent/forces.py's order of operations, so that the sums match exactly
+        a = k1 / d  # the order of operations of swarm/equations/forces.py: the sums match exactly
         scale = ((a + k_d) * a / d - k2 * (d - ctrl.r1_alpha)) / d
         for axis, offset in enumerate((ox, oy)):
             damping = ctrl.k_iv_j * (all_v[i, axis] - all_v[j, axis])
@@ -182,7 +182,7 @@ def _neighbour_sum_pair_by_pair(
 
 
 def test_neighbour_sum_is_the_linked_pairs_sum_exactly(ctrl: Controller) -> None:
-    # Every pair is evaluated and the unlinked ones add 0.0 (agent/forces.py), so the sum
+    # Every pair is evaluated and the unlinked ones add 0.0 (swarm/equations/forces.py), so the sum
     # must equal the plain loop over linked neighbours exactly, for all rows at once and for
     # each row alone (as a robot process passes it): random swarms with a robot exactly at
     # r^alpha from another and two robots at one point.

@@ -52,7 +52,7 @@ def test_link_stiffness_by_hand(ctrl: Controller) -> None:
 
 @pytest.mark.parametrize("r_k", [10.0, 12.5, 16.0, 20.0])
 def test_link_stiffness_is_minus_the_slope_of_the_real_force(ctrl: Controller, r_k: float) -> None:
-    """Central difference of agent.forces.neighbour_force along the link, at d = r_k."""
+    """Central difference of swarm.equations.forces.neighbour_force along the link, at d = r_k."""
     r_alpha, k_d = interaction_range(r_k, ctrl), balance_gain(r_k, ctrl)
     zero = np.zeros((2, 2))
 
