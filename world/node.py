@@ -26,9 +26,12 @@ from swarm.equations.world_model import WorldModel
 from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, channels_of, handlers_of
+from swarm.wire.control import NO_FREE_SLOT, progress_line
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, ROUTER, WORLD, agent_name
 from swarm.wire.messages import (
+    COMPLETE,
+    INTERRUPTED,
     KINDS,
     Command,
     End,
@@ -64,15 +67,16 @@ WIRING = Wiring(
 
 RECORDER_GRACE_S = 2.0  # wall seconds for the recorder's tally to arrive after it left
 PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
-PROGRESS_TAG = "@progress"  # a line the launcher turns into its progress bar
-INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
 # Realtime: a robot whose last command is older than this (wall seconds, and at least
 # COMMAND_PERIODS of its agent's periods: a slow --agent-rate is not a fault; its data stopped,
 # say with the router away) brakes instead of holding that command, with the speed decaying
 # as swarm.equations.dynamics.braking says (docs/reliability.md, "Router lost").
 COMMAND_TIMEOUT_S = 1.0
 COMMAND_PERIODS = 3
-NO_FREE_SLOT = "the run has started; no robot slot is free"
+
+
+def say_on_stdout(text: str) -> None:
+    print(text, flush=True)
 
 
 @dataclass
@@ -153,9 +157,12 @@ class World(Logic):
         config: RunConfig,
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
+        say: Callable[[str], None] = say_on_stdout,
     ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
+        # what the world tells whoever runs it (the launcher shows a node's stdout)
+        self.say = say
         scenario = config.scenario
         self.model = WorldModel(scenario)
         self.n = scenario.n_robots
@@ -221,9 +228,8 @@ class World(Logic):
         t = self.model.t - (self.model.tick - at) * self.config.scenario.sim.dt
         header = Header(at, t, WORLD, self.clock())
         if event == "rejoined":
-            print(
-                f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was lost",
-                flush=True,
+            self.say(
+                f"{node} rejoined at tick {self.model.tick}, {recovered:.2f} s after it was lost"
             )
         return (self.keys.fault(WORLD), Fault(header, node, event, detected, recovered))
 
@@ -238,7 +244,7 @@ class World(Logic):
             return []
         self.lost.add(robot)
         self.lost_at[name] = now
-        print(f"{name} left the run at tick {self.model.tick}; the world brakes it", flush=True)
+        self.say(f"{name} left the run at tick {self.model.tick}; the world brakes it")
         out = [self._fault(name, "lost", max(now - self.heard[robot], 0.0), 0.0)]
         if len(self.lost) == self.n:  # nobody controls any robot: nothing left to run
             return out + self.end(
@@ -256,7 +262,7 @@ class World(Logic):
         self.coordinator_lost = True
         now = time.monotonic()
         self.lost_at[COORDINATOR] = now
-        print(f"{COORDINATOR} left the run at tick {self.model.tick}", flush=True)
+        self.say(f"{COORDINATOR} left the run at tick {self.model.tick}")
         # The world hears nothing from the coordinator: the time since its last state (to
         # which the coordinator's r_k answers) is the world's proxy for the detection time.
         return [self._fault(COORDINATOR, "lost", max(now - self.state_at, 0.0), 0.0)]
@@ -378,7 +384,7 @@ class World(Logic):
         or the end after the last tick."""
         self.model.advance(self.braked(u))
         if self.model.tick >= self.total:
-            return self.end(True, "complete")
+            return self.end(True, COMPLETE)
         return self._observe()
 
     def deadline(self) -> float | None:
@@ -461,7 +467,7 @@ class World(Logic):
     def progress(self, now: float) -> None:
         if now >= self._next_progress:
             self._next_progress = now + PROGRESS_PERIOD_S
-            print(f"{PROGRESS_TAG} {self.model.tick} {self.model.t:.6f}", flush=True)
+            self.say(progress_line(self.model.tick, self.model.t))
 
 
 class WorldMode(Protocol):

@@ -33,6 +33,7 @@ from swarm.transport.runtime import Runtime
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
 from swarm.wire.messages import (
+    COMPLETE,
     Command,
     End,
     Header,
@@ -69,7 +70,7 @@ def targets(keys: Keys, n: int, m: int) -> list[Target]:
             State(h(WORLD), zeros, zeros, zeros[0], zeros[0], np.zeros(0, dtype=np.int64)),
         ),
         Target(keys.obstacles(), Obstacles(h(WORLD), np.zeros((m, 2)), np.zeros((m, 2)))),
-        Target(keys.end(), End(h(WORLD), 1, "complete", True)),
+        Target(keys.end(), End(h(WORLD), 1, COMPLETE, True)),
         Target(keys.tally(WORLD), Tally(h(WORLD), {})),
         Target(keys.rk(), Rk(h(COORDINATOR), 20.0, 30.0, 1.0)),
         Target(keys.tally(COORDINATOR), Tally(h(COORDINATOR), {})),

@@ -52,7 +52,7 @@ from swarm.transport.endpoints import (
     ENV_SECURE_DIR,
 )
 from swarm.transport.security import check_certificates, make_certificates, members
-from world.node import PROGRESS_TAG
+from swarm.wire.control import parse_progress
 
 ROUTER_READY_S = 15.0  # wall seconds for the router to listen
 STOP_GRACE_S = 10.0  # after SIGINT to the world, how long the run may take to end cleanly
@@ -179,10 +179,9 @@ class Launch:
             print(text, file=sys.stderr, flush=True)
 
     def _line(self, node: Node, line: str) -> None:
-        if node.name == "world" and line.startswith(PROGRESS_TAG):
-            parts = line.split()
-            with contextlib.suppress(ValueError, IndexError):
-                self._progress(int(parts[1]), float(parts[2]))
+        progress = parse_progress(line) if node.name == "world" else None
+        if progress is not None:
+            self._progress(*progress)
             return
         if node.name == "router" and line.startswith(ROUTER_READY_LINE):
             self.router_ready = True

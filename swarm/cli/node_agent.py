@@ -14,8 +14,8 @@ from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
 from swarm.transport.loop import NodeFailure, drive, fetch_run, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
 from swarm.transport.security import robot_of_common_name
+from swarm.wire.control import NO_FREE_SLOT
 from swarm.wire.members import agent_name
-from world.node import NO_FREE_SLOT
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 

@@ -20,8 +20,7 @@ from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import drive, fetch_config, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
 from swarm.wire.members import RECORDER
-from swarm.wire.messages import Header, Tally
-from world.node import INTERRUPTED
+from swarm.wire.messages import INTERRUPTED, Header, Tally
 
 
 def read_lines(fd: int) -> queue.SimpleQueue[str | None]:

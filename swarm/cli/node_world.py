@@ -14,10 +14,11 @@ from swarm.config.run import RunConfig
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import Interrupted, drive, limit_to, node_main, subscribe
 from swarm.transport.runtime import Runtime, log
+from swarm.wire.control import progress_line
 from swarm.wire.keys import Keys
 from swarm.wire.members import WORLD
 from swarm.wire.messages import DATA_KINDS, Command, Out
-from world.node import PROGRESS_TAG, WIRING, RecorderConfirmation, StartBarrier, World
+from world.node import WIRING, RecorderConfirmation, StartBarrier, World
 
 
 class ReportingWorld(World):
@@ -69,7 +70,7 @@ def run_world(
     wall = time.monotonic() - started
     ticks = world.model.tick
     if progress_lines:
-        print(f"{PROGRESS_TAG} {ticks} {world.model.t:.6f}", flush=True)
+        print(progress_line(ticks, world.model.t), flush=True)
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
     gap = world.trace_gap()

@@ -13,6 +13,26 @@ import msgpack
 from swarm.wire.messages import ProtocolError
 
 CONTROL_VERSION = 1  # version of the config/slot query payloads (docs/protocol.md)
+# The world's refusal of a slot claim in a started run with no slot free (a restarted agent
+# asks again until the world has seen its old self go).
+NO_FREE_SLOT = "the run has started; no robot slot is free"
+# The world process's progress line on stdout (``--progress-lines``), for the launcher's bar.
+PROGRESS_TAG = "@progress"
+
+
+def progress_line(tick: int, t: float) -> str:
+    return f"{PROGRESS_TAG} {tick} {t:.6f}"
+
+
+def parse_progress(line: str) -> tuple[int, float] | None:
+    """(tick, t) of a progress line, or None for any other line."""
+    parts = line.split()
+    if len(parts) != 3 or parts[0] != PROGRESS_TAG:
+        return None
+    try:
+        return int(parts[1]), float(parts[2])
+    except ValueError:
+        return None
 
 
 def pack(body: dict[str, Any]) -> bytes:

@@ -163,6 +163,10 @@ class Command:
     u: np.ndarray  # (2,)
 
 
+COMPLETE = "complete"  # End.reason of a run that went to its last tick
+INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
+
+
 @dataclass(frozen=True)
 class End:
     """world -> all: the run is over; ``header.tick`` is the last tick the world published."""
@@ -170,7 +174,7 @@ class End:
     kind: ClassVar[str] = "end"
     header: Header
     ticks: int  # ticks published (0 .. ticks-1)
-    reason: str  # "complete", or why the run stopped early
+    reason: str  # COMPLETE, INTERRUPTED, or why the run failed
     ok: bool
 
 
@@ -553,7 +557,7 @@ def end_problem(end: End, total: int, handled: int | None) -> str | None:
     tick, ticks = end.header.tick, end.ticks
     if ticks > total or (ticks != tick + 1 and not (ticks == 0 and tick == 0)):
         return f"an end of {ticks} ticks at tick {tick} in a run of {total}"
-    if end.ok != (ticks == total and end.reason == "complete"):
+    if end.ok != (ticks == total and end.reason == COMPLETE):
         return f"an end {end.reason[:60]!r} (ok {end.ok}) after {ticks} of {total} ticks"
     if handled is not None and tick not in (handled, handled + 1):
         return f"an end at tick {tick}; this node is at tick {handled + 1}"

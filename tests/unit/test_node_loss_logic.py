@@ -20,10 +20,11 @@ from swarm.equations.dynamics import BRAKE_RATE_PER_S
 from swarm.transport.events import Inbound, Presence
 from swarm.transport.loop import Logic, Rejected
 from swarm.transport.wiring import subscribes
+from swarm.wire.control import NO_FREE_SLOT
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, agent_name
 from swarm.wire.messages import Command, Fault, Message, Rk, State, decode, encode, to_wire
-from world.node import NO_FREE_SLOT, World
+from world.node import World
 
 # r_beta = 250 m: robots 0-2 sense an obstacle from tick 0, so r_k flows every tick and a
 # robot lost in the middle of a tick may be one the coordinator waits for.
@@ -38,7 +39,8 @@ class Bus:
         loaded = load_scenario("paper-fig5", OVERRIDES, duration=duration)
         self.config = RunConfig(loaded, "lockstep", 1.0, 100.0, 100.0, 10.0, False)
         self.keys = Keys("loss")
-        self.world = World(self.keys, self.config, Counter())
+        self.said: list[str] = []  # what the world tells the launcher
+        self.world = World(self.keys, self.config, Counter(), say=self.said.append)
         self.coordinator: Coordinator | None = Coordinator(self.keys, self.config, Counter())
         self.n = loaded.scenario.n_robots
         self.agents: dict[int, Agent] = {
@@ -129,6 +131,7 @@ def test_a_slot_is_free_after_the_start_only_once_its_agent_is_lost() -> None:
     taken = "robot id {} is already claimed by another agent"
     assert bus.world.slots.claim(2, True, "late") == taken.format(2)
     bus.kill_agent(2)
+    assert bus.said == ["agent/2 left the run at tick 3; the world brakes it"]
     assert bus.world.slots.claim(1, True, "late") == taken.format(1)
     assert bus.world.slots.claim(None, True, "late") == {"robot": 2}
 

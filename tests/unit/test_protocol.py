@@ -15,6 +15,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from swarm.wire.control import parse_progress, progress_line
 from swarm.wire.keys import Keys, valid_run_id
 from swarm.wire.messages import (
     KINDS,
@@ -98,6 +99,13 @@ def rejects(kind: str, payload: bytes) -> str:
     with pytest.raises(ProtocolError) as info:
         decode(kind, payload)
     return str(info.value)
+
+
+def test_a_progress_line_reads_back_and_other_lines_are_not_progress() -> None:
+    assert parse_progress(progress_line(1234, 12.34)) == (1234, 12.34)
+    others = ["@progress", "@progress 1", "@progress x 1.0", "progress 1 1.0", "@progress 1 2 3"]
+    for line in others:
+        assert parse_progress(line) is None, line
 
 
 def test_every_kind_has_a_sample() -> None:
