@@ -19,8 +19,8 @@ The lockstep runs delay by whole ticks under a zero-order hold, so the sampled l
 analysed the same way on the unit circle (``_sampled_margin``). The derivation, the
 assumptions and the numbers are in docs/latency.md.
 
-This module linearises agent/forces.py, so it sits beside it; like agent/controller.py it
-takes k_d and r^alpha from coordinator/adaptation.py.
+This module linearises swarm/equations/forces.py; like swarm/equations/controller.py it takes
+k_d and r^alpha from swarm/equations/adaptation.py.
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ from typing import Literal
 
 import numpy as np
 
-from agent.forces import target_gain
-from coordinator.adaptation import balance_gain, in_formation, interaction_range
 from swarm.config.scenario import Controller
+from swarm.equations.adaptation import balance_gain, in_formation, interaction_range
+from swarm.equations.forces import target_gain
 
 Channel = Literal["state", "command", "rk"]
 TargetZone = Literal["far", "near"]

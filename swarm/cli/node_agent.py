@@ -8,16 +8,14 @@ from pathlib import Path
 from typing import Any
 
 from agent.node import WIRING, Agent
-from swarm.channel.inject import Injector
-from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
 from swarm.config.errors import EXIT_OK, UserError
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
 from swarm.transport.loop import NodeFailure, drive, fetch_run, node_main, subscribe, wait_for
 from swarm.transport.runtime import Runtime, log
 from swarm.transport.security import robot_of_common_name
+from swarm.wire.control import NO_FREE_SLOT
 from swarm.wire.members import agent_name
-from world.node import NO_FREE_SLOT
 
 CLAIM_QUERY_S = 2.0  # one slot-claim query; repeated until --start-timeout
 
@@ -49,10 +47,6 @@ def run_agent(rt: Runtime, wanted: int | None, start_timeout: float) -> int:
         raise NodeFailure(f"slot {robot} is outside the run's {config.scenario.n_robots} robots")
     rt.member = agent_name(robot)
     subscribe(rt, WIRING, config, robot)
-    network = network_model(config.scenario)
-    if config.mode == "realtime" and network.active:
-        channels = frozenset({"state", "rk"})
-        rt.use_channel_model(Injector(rt.keys, rt.member, network, config.speed, channels, robot))
     rt.announce()
     joins = " (joining the run in progress)" if joining else ""
     log(rt.member, f"claimed robot slot {robot} of {config.scenario.n_robots}{joins}")

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from agent.node import RK_HOLD_S
+from swarm.equations.dynamics import BRAKE_RATE_PER_S
 from swarm.trace.reader import RunData, read_run
 from tests.processes import PROGRESS, SWARM, LiveRun, Reaper, gone
-from world.dynamics import BRAKE_RATE_PER_S
 
 pytestmark = pytest.mark.timeout(420)
 
