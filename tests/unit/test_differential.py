@@ -13,6 +13,7 @@ minimal one; keep it below as an ``@example``.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import event, given
 
 from swarm.channel.model import network_model
@@ -52,11 +53,18 @@ def _record_coverage(case: Case, sensed: bool) -> None:
     event("channel model active" if network_model(scenario).active else "perfect channels")
 
 
+# CI's profile draws 200 cases per test (a minute or two on a quiet machine): the limit leaves
+# room for a machine loaded several times over, and still ends a hang.
+DRAWN_CASES_TIMEOUT_S = 1800
+
+
+@pytest.mark.timeout(DRAWN_CASES_TIMEOUT_S)
 @given(cases(network=True))
 def test_composed_nodes_equal_the_reference_under_a_channel_model(case: Case) -> None:
     _record_coverage(case, assert_composition_equals_reference(case))
 
 
+@pytest.mark.timeout(DRAWN_CASES_TIMEOUT_S)
 @given(cases(network=False))
 def test_composed_nodes_equal_the_reference_without_a_channel_model(case: Case) -> None:
     _record_coverage(case, assert_composition_equals_reference(case))
