@@ -23,6 +23,8 @@ from typing import Any, ClassVar, cast
 import msgpack
 import numpy as np
 
+from swarm.config.channel import CHANNELS
+
 # 2: vectors as float64 bin; State.sensed, and the messages it lets the lockstep protocol omit
 SCHEMA_VERSION = 2
 FLOAT64 = np.dtype("<f8")
@@ -161,6 +163,10 @@ class Command:
     u: np.ndarray  # (2,)
 
 
+COMPLETE = "complete"  # End.reason of a run that went to its last tick
+INTERRUPTED = "interrupted"  # End.reason of a run stopped by a signal: asked to, not failed
+
+
 @dataclass(frozen=True)
 class End:
     """world -> all: the run is over; ``header.tick`` is the last tick the world published."""
@@ -168,7 +174,7 @@ class End:
     kind: ClassVar[str] = "end"
     header: Header
     ticks: int  # ticks published (0 .. ticks-1)
-    reason: str  # "complete", or why the run stopped early
+    reason: str  # COMPLETE, INTERRUPTED, or why the run failed
     ok: bool
 
 
@@ -191,7 +197,7 @@ class Net:
 
     kind: ClassVar[str] = "net"
     header: Header
-    channels: list[str]  # the link's channel: state, rk, repulsion, command
+    channels: list[str]  # the link's channel: one of swarm.config.channel.CHANNELS
     robots: list[int]  # the link's robot
     send_ticks: list[int]  # the message's header tick
     lost: list[int]  # 1 if the model dropped it, else 0
@@ -215,7 +221,6 @@ class Fault:
 
 
 FAULT_EVENTS = ("lost", "restarted", "rejoined", "held", "fallback", "resumed")
-NET_CHANNELS = ("state", "rk", "repulsion", "command")
 MAX_NET_BATCH = 4096
 MAX_REJECTED_KEYS = 256  # distinct keys a node counts rejections for; the rest share OTHER_KEY
 MAX_KEY_CHARS = 200  # a rejected key is counted under its first 200 characters
@@ -523,8 +528,8 @@ def _net(header: Header, data: dict[str, Any]) -> Net:
     if n > MAX_NET_BATCH or any(len(c) != n for c in columns):
         raise ProtocolError(f"expected lists of one length <= {MAX_NET_BATCH}")
     channel, robot, send_tick, lost, injected, measured = columns
-    if not all(c in NET_CHANNELS for c in channel):
-        raise ProtocolError(f"channels: expected one of {', '.join(NET_CHANNELS)}")
+    if not all(c in CHANNELS for c in channel):
+        raise ProtocolError(f"channels: expected one of {', '.join(CHANNELS)}")
     for name, values in (("robots", robot), ("send_ticks", send_tick)):
         if not all(type(x) is int and 0 <= x <= _MAX_ID for x in values):
             raise ProtocolError(f"{name}: expected non-negative integers")
@@ -552,7 +557,7 @@ def end_problem(end: End, total: int, handled: int | None) -> str | None:
     tick, ticks = end.header.tick, end.ticks
     if ticks > total or (ticks != tick + 1 and not (ticks == 0 and tick == 0)):
         return f"an end of {ticks} ticks at tick {tick} in a run of {total}"
-    if end.ok != (ticks == total and end.reason == "complete"):
+    if end.ok != (ticks == total and end.reason == COMPLETE):
         return f"an end {end.reason[:60]!r} (ok {end.ok}) after {ticks} of {total} ticks"
     if handled is not None and tick not in (handled, handled + 1):
         return f"an end at tick {tick}; this node is at tick {handled + 1}"
