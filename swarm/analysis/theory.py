@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.forces import neighbour_force, target_force, target_gain
-from coordinator.adaptation import balance_gain, interaction_range
 from swarm.analysis.age import AgeKernel, excess_age
 from swarm.analysis.judge import DEFAULT_WINDOW_S, Judgement, Shape, judge, shape_of
 from swarm.analysis.metrics import analyze
@@ -39,6 +37,8 @@ from swarm.analysis.stability import (
 )
 from swarm.config.channel import Bernoulli, LinkSpec, parse_spec
 from swarm.config.scenario import LoadedScenario, Network, Scenario
+from swarm.equations.adaptation import balance_gain, interaction_range
+from swarm.equations.forces import neighbour_force, target_force, target_gain
 from swarm.sim.rundata import reference_run
 from swarm.trace.reader import RunData
 
