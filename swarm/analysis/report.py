@@ -155,8 +155,8 @@ def trajectory_figure(point: dict[str, Any], run: RunData) -> Figure:
     centre = p.mean(axis=1, keepdims=True)
     for robot in range(run.n_robots):
         rel = p[:, robot] - centre[:, 0]
-        paths.plot(rel[:, 0], rel[:, 1], lw=0.8)
-        paths.plot(rel[-1, 0], rel[-1, 1], "o", ms=4)
+        (line,) = paths.plot(rel[:, 0], rel[:, 1], lw=0.8)
+        paths.plot(rel[-1, 0], rel[-1, 1], "o", ms=4, color=line.get_color())
     half = float(np.abs(p - centre).max()) * 1.15 + 1.0  # square: a pair on a line is drawn
     paths.set_xlim(-half, half)
     paths.set_ylim(-half, half)
