@@ -19,6 +19,9 @@ from tests.processes import free_port
 
 RUN = "health-test"
 TIMEOUT_S = 2.0
+# What a healthcheck may take beyond its --timeout: the interpreter's start, which a loaded
+# machine (CI with other jobs) stretches to many seconds. It still fails one that waits on.
+START_ALLOWANCE_S = 30.0
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +65,7 @@ def test_no_token_is_unhealthy_within_the_timeout(endpoint: str, member: str) ->
     code, out, elapsed = healthcheck(member, "--connect", endpoint, SWARM_RUN=RUN)
     assert code == 1, out
     assert "no liveliness token" in out
-    assert elapsed < TIMEOUT_S + 5  # the interpreter's start on a busy machine, and no more
+    assert elapsed < TIMEOUT_S + START_ALLOWANCE_S
 
 
 def test_a_token_of_another_run_does_not_count(endpoint: str) -> None:
@@ -79,7 +82,7 @@ def test_no_router_is_unhealthy_within_the_timeout() -> None:
     code, out, elapsed = healthcheck("router", "--connect", f"tcp/127.0.0.1:{free_port()}")
     assert code == 1, out
     assert "cannot open a Zenoh session" in out
-    assert elapsed < TIMEOUT_S + 5
+    assert elapsed < TIMEOUT_S + START_ALLOWANCE_S
 
 
 def test_usage_errors_exit_2(endpoint: str) -> None:

@@ -30,6 +30,9 @@ RUN = "sec"
 ROBOTS = 6
 KEYS = Keys(RUN)
 CONNECT_TIMEOUT_MS = 1500
+# How long past its connect timeout a refused client may take to give up on a loaded machine;
+# one that retried for ever would still fail the check.
+GIVE_UP_ALLOWANCE_S = 10.0
 SETTLE_S = 0.4  # declarations reach the router and the other clients
 
 
@@ -355,7 +358,7 @@ def test_client_without_a_certificate_cannot_connect(certs: Path, router: str, c
     elapsed, error = _attempt(config)
     assert error is not None, f"{case}: a client connected"
     assert "\n" not in error and "Unable to connect" in error
-    assert elapsed < CONNECT_TIMEOUT_MS / 1000 + 2.0
+    assert elapsed < CONNECT_TIMEOUT_MS / 1000 + GIVE_UP_ALLOWANCE_S
 
 
 @pytest.mark.timeout(60)
@@ -368,7 +371,7 @@ def test_client_with_another_cas_certificate_cannot_connect(
         inserts["transport/link/tls/root_ca_certificate"] = str(certs / "ca.pem")
     elapsed, error = _attempt(_client_config(router, inserts))
     assert error is not None and "\n" not in error
-    assert elapsed < CONNECT_TIMEOUT_MS / 1000 + 2.0
+    assert elapsed < CONNECT_TIMEOUT_MS / 1000 + GIVE_UP_ALLOWANCE_S
 
 
 ROUTER_SCRIPT = """

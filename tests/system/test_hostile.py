@@ -138,12 +138,13 @@ def test_large_puts_never_wedge_a_lockstep_run(tmp_path: Path, size: int) -> Non
 
     def put_large(attacker: zenoh.Session, keys: Keys, tick: int) -> None:
         for key in (keys.state(), keys.command(0), keys.state(), keys.command(0)):
-            attacker.put(key, blob)
+            # BLOCK: a put's default, DROP, lets a busy transport drop all four on the way,
+            # and then nothing is tested (seen under load: nothing was rejected)
+            attacker.put(key, blob, congestion_control=zenoh.CongestionControl.BLOCK)
 
     keys, trace = run_under_attack(tmp_path, "large", put_large)
     rejected = read_run(trace).rejected
-    # Every receiver dropped, undecoded, what reached it (Zenoh may drop a put on the way: a
-    # put is CongestionControl.DROP); nothing else was rejected.
+    # Every receiver dropped, undecoded, what reached it; nothing else was rejected.
     assert rejected and all(set(reasons) == {"oversize"} for reasons in rejected.values())
     expected = {"world": {keys.command(0)}, "recorder": {keys.command(0), keys.state()}}
     for node, reasons in rejected.items():
