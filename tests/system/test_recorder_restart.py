@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from tests.processes import (
+    LINE_TIMEOUT_S,
     SWARM,
     Reaper,
     free_port,
@@ -133,7 +134,7 @@ def test_a_recorder_started_by_hand_during_a_run_writes_a_later_part(tmp_path: P
         first.kill()
         second = start(["record", "-o", str(two)], env)  # no --part: it says part 2
         procs.append(second)
-        world_out, _ = world.communicate(timeout=120)
+        world_out, _ = world.communicate(timeout=LINE_TIMEOUT_S)
         recorder_out, _ = second.communicate(timeout=60)
     finally:
         stop_all(procs)
