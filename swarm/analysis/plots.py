@@ -93,7 +93,7 @@ def _shade(ax: Axes, analysis: Analysis) -> None:
         )  # fmt: skip
 
 
-def _robot_colors(n: int) -> np.ndarray:
+def robot_colors(n: int) -> np.ndarray:
     if n <= 10:
         return colormaps["tab10"](np.arange(n) % 10)
     return colormaps["viridis"](np.linspace(0, 1, n))
@@ -136,7 +136,7 @@ def _trajectories(run: RunData, analysis: Analysis) -> Figure:
     fig = Figure(figsize=(10, float(np.clip(10 * aspect, 2.4, 10)) + 1.6), layout="constrained")
     ax = fig.subplots()
     s = _stride(run.n_ticks)
-    colors = _robot_colors(run.n_robots)
+    colors = robot_colors(run.n_robots)
     paths = np.transpose(run.p[::s], (1, 0, 2))  # (N, T', 2)
     # An (N, T', 2) array is a sequence of N lines, but the stub asks for a Sequence.
     ax.add_collection(

@@ -12,11 +12,14 @@ from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
+from swarm.cli.args import check_video_path
+from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
 from swarm.trace.reader import RunData, read_run
 
 
 def run_analyze(args: argparse.Namespace) -> int:
+    check_video_path(args)
     paths = [Path(args.trace), *(Path(p) for p in getattr(args, "more", []))]
     for path in paths:
         if not path.is_file():
@@ -44,6 +47,10 @@ def run_analyze(args: argparse.Namespace) -> int:
         # With --json, stdout is exactly the JSON document, so the file list goes to stderr.
         for file in [] if args.quiet else written:
             print(f"plot: {file}", file=sys.stderr if args.json else sys.stdout)
+    if args.video:
+        video = film(run, args)
+        if not args.quiet:
+            print(video_line(video), file=sys.stderr if args.json else sys.stdout)
     return 0
 
 

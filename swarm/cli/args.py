@@ -138,6 +138,50 @@ def add_figure_style(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def video_size(text: str) -> tuple[int, int]:
+    """``--video-size WxH``: even pixel counts from 64 to 7680 (H.264's chroma is halved)."""
+    width, _, height = text.lower().partition("x")
+    if not (width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 960x540")
+    size = (int(width), int(height))
+    if not all(64 <= side <= 7680 for side in size):
+        raise argparse.ArgumentTypeError(f"{text!r}: each side from 64 to 7680 pixels")
+    return size
+
+
+def add_video_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--video`` and how it is filmed (``swarm.analysis.video``): analyze, simulate, run."""
+    group = parser.add_argument_group("video")
+    group.add_argument(
+        "--video", metavar="FILE.mp4|FILE.gif",
+        help="film the run: robots, alpha-links, trails, obstacles with r^beta, the target, "
+        "t and r_k^alpha (ffmpeg from the imageio-ffmpeg package)",
+    )  # fmt: skip
+    group.add_argument(
+        "--fps", type=positive, default=25.0, metavar="N", help="video frames per second (25)"
+    )
+    group.add_argument(
+        "--video-speed", type=positive, metavar="X",
+        help="sim seconds per video second (the whole run in 20 s of video)",
+    )  # fmt: skip
+    group.add_argument(
+        "--video-size", type=video_size, default=(960, 540), metavar="WxH",
+        help="frame size in pixels (960x540)",
+    )  # fmt: skip
+    group.add_argument(
+        "--video-view", choices=("follow", "whole"), default="follow",
+        help="follow: the camera on the swarm's centroid, the field in an inset; "
+        "whole: the whole field (follow)",
+    )  # fmt: skip
+
+
+def check_video_path(args: argparse.Namespace) -> None:
+    """A bad ``--video`` file name fails before anything runs (one line, status 2)."""
+    video = getattr(args, "video", None)
+    if video is not None and not video.lower().endswith((".mp4", ".gif")):
+        raise UserError(f"--video {video}: the file must end in .mp4 or .gif")
+
+
 def add_verbosity(parser: argparse.ArgumentParser) -> None:
     """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them)."""
     group = parser.add_mutually_exclusive_group()

@@ -40,8 +40,15 @@ import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: import
 from swarm.analysis.metrics import analyze
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
-from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
+from swarm.cli.args import (
+    check_video_path,
+    node_argv,
+    run_id_from_args,
+    scenario_argv,
+    scenario_from_args,
+)
 from swarm.cli.main import main as cli_main
+from swarm.cli.video import film, video_line
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
 from swarm.trace.reader import read_run
 from swarm.transport.endpoints import (
@@ -422,6 +429,7 @@ def secure_directory(given: str | None, n: int, router: bool) -> tuple[str | Non
 def main(args: argparse.Namespace) -> int:
     # Checked here so a bad flag fails before any process starts; the world applies the same
     # flags and serves the result to every node inside world/config.
+    check_video_path(args)
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     run_id = run_id_from_args(args, loaded)
@@ -539,7 +547,7 @@ def main(args: argparse.Namespace) -> int:
     if output.exists():
         traces = [output, *(p for p in parts.written if p.exists())]
         launch.info(f"swarm run: trace {', '.join(map(str, traces))} ({wall:.1f} s wall)")
-        if not stop and (args.plots or not (args.no_analysis or args.quiet)):
+        if not stop and (args.plots or args.video or not (args.no_analysis or args.quiet)):
             _analysis(traces, args, launch)
     if stop:
         return EXIT_INTERRUPTED
@@ -757,6 +765,8 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):
                 launch.info(f"swarm run: plot {path}")
+        if args.video:
+            launch.info(f"swarm run: {video_line(film(run, args))}")
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
 

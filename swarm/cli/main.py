@@ -22,6 +22,7 @@ from swarm.cli.args import (
     add_run_id,
     add_scenario_arguments,
     add_verbosity,
+    add_video_arguments,
     formatter,
     run_with,
 )
@@ -87,6 +88,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_live_argument(parser)
+    add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.simulate:run_simulate")
 
@@ -108,7 +110,8 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
             "  swarm analyze runs/paper-fig5.mcap\n"
             "  swarm analyze runs/paper-fig5.mcap --json\n"
             "  swarm analyze runs/paper-fig5.mcap runs/paper-fig5.part2.mcap\n"
-            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/\n"
+            "  swarm analyze runs/paper-fig5.mcap --video fig5.mp4 --video-speed 20"
         ),
         formatter_class=formatter,
     )
@@ -122,6 +125,7 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_plots(parser, "write trajectories, size and distances (.png, or --format) to DIR")
     add_figure_style(parser)
+    add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.analyze:run_analyze")
 

@@ -25,6 +25,7 @@ from swarm.cli.args import (
     add_secure_argument,
     add_start_timeout,
     add_timing_arguments,
+    add_video_arguments,
     formatter,
     run_with,
 )
@@ -162,7 +163,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
             "log lines, and ends with the analysis summary.\n\n"
             "examples:\n"
             "  swarm run paper-fig5\n"
-            "  swarm run paper-fig5 --plots runs/paper-fig5-plots\n"
+            "  swarm run paper-fig5 --plots runs/paper-fig5-plots --video fig5.mp4\n"
             "  swarm run paper-fig5 --mode realtime --speed 20 -o rt.mcap\n"
             "  swarm run paper-fig5 --robots 16 --duration 60\n"
             "  swarm run paper-fig5 --latency state=5ticks+-2ticks,loss=10% --seed 7\n"
@@ -205,6 +206,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     add_plots(parser, "analyse the trace and write its figures (as swarm analyze --plots) to DIR")
     add_figure_style(parser)
     add_live_argument(parser)
+    add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.launcher:main")
 

@@ -15,10 +15,12 @@ from tqdm import tqdm
 
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
-from swarm.cli.args import live_address, run_id_from_args, scenario_from_args
+from swarm.cli.args import check_video_path, live_address, run_id_from_args, scenario_from_args
+from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
 from swarm.sim.record import reference_trace
 from swarm.trace.live import LiveView
+from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
@@ -56,6 +58,7 @@ def _closing(live: LiveView | None) -> Iterator[None]:
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    check_video_path(args)
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     keys = Keys(run_id_from_args(args, loaded))
@@ -88,6 +91,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         raise KeyboardInterrupt
     wall = time.perf_counter() - started
     if args.quiet:
+        if args.video:
+            film(read_run(output, commands=False), args)
         return 0
     print(
         f"simulated {scenario.meta.name}: {scenario.n_robots} robots, {ticks} ticks "
@@ -95,5 +100,8 @@ def run_simulate(args: argparse.Namespace) -> int:
         f"({ticks / max(wall, 1e-9):,.0f} ticks/s)\ntrace: {output}"
     )
     # Reading the closed file back also proves it is a valid, complete trace.
-    print("\n".join(summary_lines(analyze(output))))
+    run = read_run(output, commands=False)
+    print("\n".join(summary_lines(analyze(run))))
+    if args.video:
+        print(video_line(film(run, args)))
     return 0
