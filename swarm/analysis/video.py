@@ -55,7 +55,8 @@ class VideoOptions:
     def speed_for(self, duration_s: float) -> float:
         if self.speed is not None:
             return self.speed
-        return max(duration_s, 1e-9) / DEFAULT_LENGTH_S
+        # two significant digits: 599.99 s of paper-fig5 is 30x, not 29.9995x
+        return float(f"{max(duration_s, 1e-9) / DEFAULT_LENGTH_S:.2g}")
 
 
 def frame_ticks(t: np.ndarray, fps: float, speed: float) -> np.ndarray:
@@ -147,8 +148,9 @@ class FrameRenderer:
         self.ax.set_ylabel("y (m)", fontsize=8)
         self.ax.tick_params(labelsize=7)
         name = run.metadata.get("scenario", "run")
-        self.figure.suptitle(f"{name}: {run.n_robots} robots, {speed:g}x sim speed",
-                             fontsize=10, y=0.985)  # fmt: skip
+        self.figure.suptitle(
+            f"{name}: {run.n_robots} robots, {speed:g}x sim speed", fontsize=10, y=0.985
+        )
         self.extent = whole_extent(run)
         ctrl = run.controller
         self.half = follow_window(run.p, max(2.0 * ctrl["r0_alpha"], 1.5 * ctrl["r_beta"]))
@@ -176,13 +178,26 @@ class FrameRenderer:
         self.links = LineCollection([], colors="0.35", lw=1.1, zorder=2)
         ax.add_collection(self.trails)
         ax.add_collection(self.links)
-        self.robots = ax.scatter(run.p[0, :, 0], run.p[0, :, 1], s=36, c=colors,
-                                 edgecolors="black", linewidths=0.5, zorder=4)  # fmt: skip
+        self.robots = ax.scatter(
+            run.p[0, :, 0],
+            run.p[0, :, 1],
+            s=36,
+            c=colors,
+            edgecolors="black",
+            linewidths=0.5,
+            zorder=4,
+        )
         self.label = ax.text(
-            0.01, 0.985, "", transform=ax.transAxes, va="top", ha="left", fontsize=9,
+            0.01,
+            0.985,
+            "",
+            transform=ax.transAxes,
+            va="top",
+            ha="left",
+            fontsize=9,
             zorder=5,
             bbox={"boxstyle": "round", "facecolor": "white", "alpha": 0.85, "lw": 0.5},
-        )  # fmt: skip
+        )
         ax.plot([], [], "o", color=colors[0], mec="black", mew=0.5, label="robot, its trail")
         ax.plot([], [], "-", color="0.35", label="$\\alpha$-link ($d \\leq r^\\alpha$)")
         ax.plot([], [], "X--", color="firebrick", label="obstacle, $r^\\beta$")
@@ -259,16 +274,28 @@ def _encoder(path: Path, size: tuple[int, int], fps: float) -> Generator[None, b
     if path.suffix.lower() == ".gif":
         palette = "split[a][b];[a]palettegen=stats_mode=diff[p];[b][p]paletteuse=dither=bayer"
         writer = imageio_ffmpeg.write_frames(
-            str(path), size, fps=fps, codec="gif", pix_fmt_out="pal8", quality=None,
-            macro_block_size=1, ffmpeg_log_level="error",
+            str(path),
+            size,
+            fps=fps,
+            codec="gif",
+            pix_fmt_out="pal8",
+            quality=None,
+            macro_block_size=1,
+            ffmpeg_log_level="error",
             output_params=["-filter_complex", palette],
-        )  # fmt: skip
+        )
     else:
         writer = imageio_ffmpeg.write_frames(
-            str(path), size, fps=fps, codec="libx264", pix_fmt_out="yuv420p", quality=7,
-            macro_block_size=2, ffmpeg_log_level="error",
+            str(path),
+            size,
+            fps=fps,
+            codec="libx264",
+            pix_fmt_out="yuv420p",
+            quality=7,
+            macro_block_size=2,
+            ffmpeg_log_level="error",
             output_params=["-movflags", "+faststart"],
-        )  # fmt: skip
+        )
     return writer
 
 

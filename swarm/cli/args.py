@@ -153,26 +153,34 @@ def add_video_arguments(parser: argparse.ArgumentParser) -> None:
     """``--video`` and how it is filmed (``swarm.analysis.video``): analyze, simulate, run."""
     group = parser.add_argument_group("video")
     group.add_argument(
-        "--video", metavar="FILE.mp4|FILE.gif",
+        "--video",
+        metavar="FILE.mp4|FILE.gif",
         help="film the run: robots, alpha-links, trails, obstacles with r^beta, the target, "
         "t and r_k^alpha (ffmpeg from the imageio-ffmpeg package)",
-    )  # fmt: skip
+    )
     group.add_argument(
         "--fps", type=positive, default=25.0, metavar="N", help="video frames per second (25)"
     )
     group.add_argument(
-        "--video-speed", type=positive, metavar="X",
+        "--video-speed",
+        type=positive,
+        metavar="X",
         help="sim seconds per video second (the whole run in 20 s of video)",
-    )  # fmt: skip
+    )
     group.add_argument(
-        "--video-size", type=video_size, default=(960, 540), metavar="WxH",
+        "--video-size",
+        type=video_size,
+        default=(960, 540),
+        metavar="WxH",
         help="frame size in pixels (960x540)",
-    )  # fmt: skip
+    )
     group.add_argument(
-        "--video-view", choices=("follow", "whole"), default="follow",
+        "--video-view",
+        choices=("follow", "whole"),
+        default="follow",
         help="follow: the camera on the swarm's centroid, the field in an inset; "
         "whole: the whole field (follow)",
-    )  # fmt: skip
+    )
 
 
 def check_video_path(args: argparse.Namespace) -> None:

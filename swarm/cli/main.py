@@ -130,6 +130,27 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
     run_with(parser, "swarm.cli.analyze:run_analyze")
 
 
+def _add_convert(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "convert",
+        help="a copy of a trace with every wire channel as JSON, for Foxglove's plots",
+        description=(
+            "Copy a trace with every msgpack wire channel (/world/state, /agent/3/command,\n"
+            "...) re-encoded as JSON with a JSON Schema, so Foxglove's Plot and Raw Messages\n"
+            "panels decode each one (/world/state.p[2].x); the typed channels, metadata and\n"
+            "attachments are copied as they are (docs/trace-format.md, 'JSON copy').\n\n"
+            "examples:\n"
+            "  swarm convert runs/paper-fig5.mcap              # -> runs/paper-fig5.json.mcap\n"
+            "  swarm convert runs/paper-fig5.mcap -o fig5-json.mcap"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument("trace", metavar="TRACE.mcap", help="the trace to convert")
+    add_output(parser, "OUT.mcap", "the JSON copy (TRACE.json.mcap beside the trace)")
+
+    run_with(parser, "swarm.cli.convert:run_convert")
+
+
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "sweep",
@@ -223,6 +244,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_scenarios,
     _add_simulate,
     _add_analyze,
+    _add_convert,
     _add_sweep,
     _add_distributed,
     _add_completion,

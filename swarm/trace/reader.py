@@ -317,6 +317,11 @@ def _scan(path: Path, wanted: set[str]) -> _Columns:
             raise UserError(f"{path}: corrupt MCAP chunk ({_reason(exc)})") from None
     if columns.metadata is None:
         raise UserError(f"{path}: not a swarm trace (no {METADATA_NAME!r} metadata record)")
+    if columns.metadata.get("converted"):  # swarm.trace.convert.CONVERTED_KEY
+        raise UserError(
+            f"{path}: a JSON copy made by swarm convert, for Foxglove; read the trace it was "
+            "made from"
+        )
     return columns
 
 

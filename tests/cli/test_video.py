@@ -22,15 +22,17 @@ def _swarm(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     # PATH empty: no system ffmpeg can be found, only the one inside the wheel
     env = {k: v for k, v in os.environ.items() if k != "IMAGEIO_FFMPEG_EXE"}
     env["PATH"] = ""
-    return subprocess.run([*SWARM, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=180, check=False)  # fmt: skip
+    return subprocess.run(
+        [*SWARM, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=180, check=False
+    )
 
 
 @pytest.fixture(scope="module")
 def trace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("video") / "fig5.mcap"
-    done = _swarm("simulate", "paper-fig5", "--duration", "6", "-o", str(path), "-q",
-                  cwd=path.parent)  # fmt: skip
+    done = _swarm(
+        "simulate", "paper-fig5", "--duration", "6", "-o", str(path), "-q", cwd=path.parent
+    )
     assert done.returncode == 0, done.stderr
     return path
 
@@ -59,8 +61,20 @@ def test_analyze_writes_an_mp4_of_every_frame(trace: Path, tmp_path: Path) -> No
 
 
 def test_simulate_writes_a_gif(tmp_path: Path) -> None:
-    done = _swarm("simulate", "paper-fig5", "--duration", "3", "-o", "t.mcap", "--video",
-                  "t.gif", *SMALL, "--video-view", "whole", cwd=tmp_path)  # fmt: skip
+    done = _swarm(
+        "simulate",
+        "paper-fig5",
+        "--duration",
+        "3",
+        "-o",
+        "t.mcap",
+        "--video",
+        "t.gif",
+        *SMALL,
+        "--video-view",
+        "whole",
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stderr
     assert "video: t.gif (15 frames" in done.stdout
     with Image.open(tmp_path / "t.gif") as gif:

@@ -18,8 +18,17 @@ def test_run_with_plots_prints_the_summary_once_and_writes_the_figures_and_video
     swarm_cli: Cli, tmp_path: Path
 ) -> None:
     video = ["--video", "run.gif", "--fps", "5", "--video-speed", "1", "--video-size", "160x96"]
-    done = swarm_cli("run", "paper-fig5", "--duration", "2", "--plots", "plots", "--no-progress",
-                     *video, timeout=140)  # fmt: skip
+    done = swarm_cli(
+        "run",
+        "paper-fig5",
+        "--duration",
+        "2",
+        "--plots",
+        "plots",
+        "--no-progress",
+        *video,
+        timeout=140,
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("formation rmse") == 1  # the summary, once
     assert done.stdout.startswith("run paper-fig5")
