@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -172,12 +173,21 @@ def report(comparison: Comparison, tolerance: float) -> str:
 def main(args: argparse.Namespace) -> int:
     if not args.tolerance >= 0:
         raise UserError("--tolerance must be >= 0")
-    comparison = compare_runs(read_run(args.a), read_run(args.b), args.tolerance)
+    a, b = read_run(args.a), read_run(args.b)
+    comparison = compare_runs(a, b, args.tolerance)
     if args.json:
         body = asdict(comparison)
         body["same"] = comparison.same(args.tolerance)
         body["tolerance"] = args.tolerance
         print(json.dumps(_json_safe(body), indent=2, allow_nan=False))
-    else:
+    elif not args.quiet:  # -q: the exit status says it, as cmp -s
         print(report(comparison, args.tolerance))
+    if args.verbose:  # where each trace comes from; stderr when stdout is the document
+        for name, run in ((args.a, a), (args.b, b)):
+            m = run.metadata
+            print(
+                f"{name}: scenario {m.get('scenario')}, run {m.get('run_id')}, "
+                f"{m.get('producer')}, {m.get('mode', 'lockstep')}",
+                file=sys.stderr if args.json else sys.stdout,
+            )
     return EXIT_SAME if comparison.same(args.tolerance) else EXIT_DIFFERENT

@@ -13,6 +13,7 @@ from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.cli.args import check_video_path
+from swarm.cli.verbosity import channel_lines
 from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
 from swarm.trace.reader import RunData, read_run
@@ -26,7 +27,7 @@ def run_analyze(args: argparse.Namespace) -> int:
             raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     run = read_run(*paths, commands=False)
     result = analyze(run)
-    for line in _part_lines(run):  # stderr keeps stdout the document
+    for line in [] if args.quiet else _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
         document = {**result.to_json(), **_parts_json(run, paths)}
@@ -38,6 +39,11 @@ def run_analyze(args: argparse.Namespace) -> int:
             print(gaps)
         if len(run.parts) > 1:
             print(_joined_line(run))
+    if args.verbose:  # with --json on stderr: stdout stays the document
+        print(
+            "\n".join(channel_lines(run.channel_counts)),
+            file=sys.stderr if args.json else sys.stdout,
+        )
     if args.plots:
         try:
             style = PlotStyle(args.format, not args.no_title)

@@ -190,17 +190,58 @@ def check_video_path(args: argparse.Namespace) -> None:
         raise UserError(f"--video {video}: the file must end in .mp4 or .gif")
 
 
-def add_verbosity(parser: argparse.ArgumentParser) -> None:
-    """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them)."""
+_NODE_QUIET = "only errors (one line each); the exit status says the rest"
+_NODE_VERBOSE = (
+    "also the session (endpoints, run, profile) at the start and the messages sent and "
+    "received per key at the end"
+)
+# The one -q/-v contract (docs/cli.md, "Output"): what each command leaves out with -q and
+# adds with -v, as its --help says it. Errors are always one line on stderr, status 2.
+VERBOSITY: dict[str, tuple[str, str]] = {
+    "scenarios": ("only the names, one a line", "also each scenario's file"),
+    "simulate": (
+        "nothing but errors: no progress bar, no summary",
+        "also the run's settings before it starts, and the trace's messages per channel",
+    ),
+    "analyze": (
+        "nothing but errors and the --json document: no summary, no notes",
+        "also the trace's messages per channel",
+    ),
+    "convert": ("nothing but errors", "also each channel with its schema and messages"),
+    "sweep": (
+        "nothing but errors and the --json document: no progress bar, no table",
+        "also the command that reruns each point alone",
+    ),
+    "run": (
+        "nothing but errors, with a failing node's last lines",
+        "also each node's command line and its -v lines; the progress as lines",
+    ),
+    "router": (_NODE_QUIET, "also the endpoints it connects to and the ACL's rules"),
+    "world": (_NODE_QUIET, _NODE_VERBOSE),
+    "agent": (_NODE_QUIET, _NODE_VERBOSE),
+    "coordinator": (_NODE_QUIET, _NODE_VERBOSE),
+    "record": (_NODE_QUIET, _NODE_VERBOSE),
+    "compare": (
+        "nothing but errors and the --json document: the exit status says (0 equal, 1 different)",
+        "also each trace's scenario, run id and producer",
+    ),
+    "healthcheck": (
+        "nothing: the exit status says (0 up, 1 not)",
+        "also where it looked and how long the check took",
+    ),
+    "certs": ("nothing but errors", "also each file written"),
+    "fuzz": ("nothing but errors: no report", "also the messages sent per key, a line each"),
+    "completion": ("the shell code only (as without it)", "the shell code only (as without it)"),
+}
+
+
+def add_verbosity(parser: argparse.ArgumentParser, command: str) -> None:
+    """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them), with the
+    command's row of :data:`VERBOSITY` as their help."""
+    quiet, verbose = VERBOSITY[command]
     group = parser.add_mutually_exclusive_group()
-    group.add_argument(
-        "-q", "--quiet", action="store_true",
-        help="no progress bar and no summary: only errors (and what --json asks for)",
-    )  # fmt: skip
-    group.add_argument(
-        "-v", "--verbose", action="store_true",
-        help="more detail (swarm run: each node's command line, the progress as lines)",
-    )  # fmt: skip
+    group.add_argument("-q", "--quiet", action="store_true", help=quiet)
+    group.add_argument("-v", "--verbose", action="store_true", help=verbose)
 
 
 def add_lowlatency(parser: argparse.ArgumentParser) -> None:

@@ -27,10 +27,17 @@ def main(args: argparse.Namespace) -> int:
         )
     except (CertificateError, ValueError) as exc:
         raise UserError(str(exc)) from None
+    if args.quiet:
+        return EXIT_OK
     print(
         f"{made.directory}: CA {made.ca.name}, {len(made.common_names)} node certificates "
         f"({made.common_names[0]} ... {made.common_names[-1]}), valid until "
         f"{made.not_after:%Y-%m-%d %H:%M}Z; keys mode 0600",
         file=sys.stderr,
     )
+    if args.verbose:  # each file, as a node's --secure DIR expects it
+        print(f"  {made.ca}", file=sys.stderr)
+        for name in made.common_names:
+            base = made.directory / name
+            print(f"  {base}.pem  {base}-key.pem", file=sys.stderr)
     return EXIT_OK

@@ -204,6 +204,11 @@ def main(args: argparse.Namespace) -> int:
     keys = run_from_args(args, env)
     with Runtime(net, keys, "fuzz") as rt:
         report = run_fuzz(rt, args.count, args.seed)
+    if args.quiet:
+        return EXIT_OK
     print(json.dumps(report), flush=True)
     print(f"swarm fuzz: sent {args.count} messages to run {keys.run}", file=sys.stderr)
+    if args.verbose:
+        for key, n in report["sent"].items():
+            print(f"swarm fuzz: {n:>8} on {key}", file=sys.stderr)
     return EXIT_OK

@@ -78,9 +78,16 @@ def main(args: argparse.Namespace) -> int:
     net = endpoints_from_args(args, env)
     # Only an explicit --listen: the environment's SWARM_LISTEN is a node's, not the check's.
     net = dataclasses.replace(net, listen=tuple(args.listen or ()))
+    started = time.monotonic()
     healthy, what = check(member, net, keys, args.timeout)
-    if not healthy:
-        print(f"healthcheck {member}: {what}", file=sys.stderr, flush=True)
-    elif not args.quiet:
-        print(f"healthcheck {member}: {what}", flush=True)
+    if args.quiet:  # the exit status says it
+        return 0 if healthy else 1
+    print(f"healthcheck {member}: {what}", file=sys.stdout if healthy else sys.stderr, flush=True)
+    if args.verbose:
+        where = ", ".join(net.connect) or "-"
+        token = "" if keys is None else f", token {token_key(member, keys)}"
+        print(
+            f"healthcheck {member}: looked at {where}{token}; "
+            f"{time.monotonic() - started:.2f} s of at most {args.timeout:g} s"
+        )
     return 0 if healthy else 1

@@ -469,8 +469,11 @@ def main(args: argparse.Namespace) -> int:
         world_args.append(f"--agent-rate={args.agent_rate!r}")
     if args.coordinator_rate:
         world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
-    timeout = [f"--start-timeout={args.start_timeout!r}"]
-    router_args = ["router", f"--listen={endpoint}"]
+    # every node but the world and the router: the start timeout, and -v for -v (docs/cli.md)
+    timeout = [f"--start-timeout={args.start_timeout!r}", *(["-v"] if args.verbose else [])]
+    if args.verbose:
+        world_args.append("-v")
+    router_args = ["router", f"--listen={endpoint}", *(["-v"] if args.verbose else [])]
     agent_args = timeout
     if secure is not None:
         router_args += [f"--robots={n}"] + (["--log-denials"] if args.log_denials else [])
@@ -701,7 +704,7 @@ def _supervise(
             _restart_recorder(launch, parts)
         if stop and stopping_since is None:
             stopping_since = now
-            launch.say("swarm run: stopping the run")
+            launch.info("swarm run: stopping the run")  # -q: the status (130) says it
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
         if len(stop) > 1:  # a second Ctrl-C: everything ends now
             launch.say("swarm run: second signal: killing every node")

@@ -28,7 +28,13 @@ from swarm.cli.args import (
 )
 from swarm.cli.nodes import NODE_COMMANDS
 from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
-from swarm.config.scenario import ScenarioError, builtin_names, builtin_text, load_scenario
+from swarm.config.scenario import (
+    ScenarioError,
+    builtin_names,
+    builtin_path,
+    builtin_text,
+    load_scenario,
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,11 +63,16 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
             return 0
 
         for name in builtin_names():
+            if args.quiet:  # names only: for scripts (for name in $(swarm scenarios -q))
+                print(name)
+                continue
             scenario = load_scenario(name).scenario
             print(
                 f"{name:<22} {scenario.n_robots:>3} robots  {len(scenario.obstacles):>3} obstacles"
                 f"  {scenario.sim.duration:>6.0f} s  {scenario.meta.description}"
             )
+            if args.verbose:
+                print(f"{'':<22} {builtin_path(name)}")
         return 0
 
     parser.set_defaults(handler=handler)
@@ -279,8 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:
         add(sub)
-    for command in sub.choices.values():  # the flags every command shares
-        add_verbosity(command)
+    for name, command in sub.choices.items():  # the flags every command shares
+        add_verbosity(command, name)
     return parser
 
 
@@ -302,7 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("swarm: interrupted", file=sys.stderr)
+        if not args.quiet:  # -q: the exit status (130) says it
+            print("swarm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         # `swarm analyze --json | head`: the reader left; say nothing more and exit quietly.

@@ -11,6 +11,8 @@ from agent.node import WIRING, Agent
 from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
+from swarm.cli.node_output import node_session
+from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_OK, UserError
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S, ENV_SECURE_DIR
 from swarm.transport.loop import NodeFailure, drive, fetch_run, node_main, subscribe, wait_for
@@ -107,5 +109,10 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--cert {args.cert}: only with --secure DIR (or {ENV_SECURE_DIR})")
     keys = run_from_args(args, env)
     member = "agent" if wanted is None else agent_name(wanted)
-    with Runtime(replace(net, identity=member), keys, member) as rt:
+    net = replace(net, identity=member)
+    with (
+        errors_only(args.quiet),
+        Runtime(net, keys, member) as rt,
+        node_session(args.verbose, rt, net),
+    ):
         return node_main(member, lambda: run_agent(rt, wanted, args.start_timeout))

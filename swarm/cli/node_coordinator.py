@@ -9,6 +9,8 @@ from coordinator.node import WIRING, Coordinator
 from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args
+from swarm.cli.node_output import node_session
+from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_OK
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S
 from swarm.transport.loop import drive, fetch_run, node_main, subscribe
@@ -41,5 +43,9 @@ def main(args: argparse.Namespace) -> int:
         identity=COORDINATOR,
     )
     keys = run_from_args(args, env)
-    with Runtime(net, keys, COORDINATOR) as rt:
+    with (
+        errors_only(args.quiet),
+        Runtime(net, keys, COORDINATOR) as rt,
+        node_session(args.verbose, rt, net),
+    ):
         return node_main(COORDINATOR, lambda: run_coordinator(rt, args.start_timeout))

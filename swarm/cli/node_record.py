@@ -12,6 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from swarm.cli.args import endpoints_from_args, environment, live_address, run_from_args
+from swarm.cli.node_output import node_session
+from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.trace.live import LiveView
 from swarm.trace.recorder import WIRING, Recorder, summary
@@ -125,15 +127,16 @@ def main(args: argparse.Namespace) -> int:
     # The viewer's server is up before the recorder joins, so before the run's first tick.
     live = LiveView(*live_address(args.live), name=f"swarm {keys.run}") if args.live else None
     try:
-        if live is not None:
-            log(RECORDER, f"live view: {live.url} (Foxglove: Open connection)")
-        with Runtime(net, keys, RECORDER) as rt:
-            return node_main(
-                RECORDER,
-                lambda: run_recorder(
-                    rt, output, args.start_timeout, args.log_stdin, live, args.part
-                ),
-            )
+        with errors_only(args.quiet), Runtime(net, keys, RECORDER) as rt:
+            if live is not None:
+                log(RECORDER, f"live view: {live.url} (Foxglove: Open connection)")
+            with node_session(args.verbose, rt, net):
+                return node_main(
+                    RECORDER,
+                    lambda: run_recorder(
+                        rt, output, args.start_timeout, args.log_stdin, live, args.part
+                    ),
+                )
     finally:
         if live is not None:
             live.close()

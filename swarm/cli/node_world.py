@@ -11,6 +11,8 @@ from dataclasses import replace
 from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
 from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
+from swarm.cli.node_output import node_session
+from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
 from swarm.config.run import RunConfig
 from swarm.transport.endpoints import CONNECT_TIMEOUT_S
@@ -132,7 +134,11 @@ def main(args: argparse.Namespace) -> int:
         identity=WORLD,
     )
     keys = run_from_args(args, env)
-    with Runtime(net, keys, WORLD) as rt:
+    with (
+        errors_only(args.quiet),
+        Runtime(net, keys, WORLD) as rt,
+        node_session(args.verbose, rt, net),
+    ):
         return node_main(
             WORLD, lambda: run_world(rt, config, args.start_timeout, args.progress_lines)
         )

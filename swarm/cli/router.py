@@ -16,8 +16,9 @@ from typing import Any
 import zenoh
 
 from swarm.cli.args import endpoints_from_args, environment
+from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_INTERRUPTED, UserError
-from swarm.transport.endpoints import ENV_RUN
+from swarm.transport.endpoints import ENV_RUN, Endpoints
 from swarm.transport.security import ACL_LOG_FILTER, router_acl, tls_endpoint
 from swarm.transport.session import open_session
 from swarm.wire.keys import valid_run_id
@@ -73,10 +74,28 @@ def main(args: argparse.Namespace) -> int:
             listening = [tls_endpoint(e) for e in net.listen]
         except ValueError as exc:
             raise UserError(str(exc)) from None
-    session = open_session(net, acl)
-    try:
-        print(f"router listening on {', '.join(listening)}{profile}", file=sys.stderr, flush=True)
-        received = signal.sigwait(stops)
-    finally:
-        session.close()
+    with errors_only(args.quiet):
+        session = open_session(net, acl)
+        try:
+            print(
+                f"router listening on {', '.join(listening)}{profile}", file=sys.stderr, flush=True
+            )
+            if args.verbose:
+                for line in _details(net, acl):
+                    print(line, file=sys.stderr, flush=True)
+            received = signal.sigwait(stops)
+        finally:
+            session.close()
     return EXIT_INTERRUPTED if received == signal.SIGINT else 0
+
+
+def _details(net: Endpoints, acl: dict[str, Any] | None) -> list[str]:
+    """``-v``: the routers it meshes with, and the ACL it enforces."""
+    lines = [f"router connects to {', '.join(net.connect) or 'no other router'}"]
+    if acl is not None:
+        lines.append(
+            f"router ACL: default {acl['default_permission']}, {len(acl['rules'])} rules, "
+            f"{len(acl['subjects'])} subjects (one per certificate), "
+            f"{len(acl['policies'])} policies"
+        )
+    return lines

@@ -16,8 +16,10 @@ from tqdm import tqdm
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
 from swarm.cli.args import check_video_path, live_address, run_id_from_args, scenario_from_args
+from swarm.cli.verbosity import channel_lines
 from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
+from swarm.config.scenario import LoadedScenario
 from swarm.sim.record import reference_trace
 from swarm.trace.live import LiveView
 from swarm.trace.reader import read_run
@@ -57,6 +59,18 @@ def _closing(live: LiveView | None) -> Iterator[None]:
             live.close()
 
 
+def settings_line(loaded: LoadedScenario, keys: Keys, output: Path) -> str:
+    """What ``-v`` says before the run: the scenario as resolved, the run id, the trace."""
+    scenario = loaded.scenario
+    network = scenario.network.model_dump(exclude_defaults=True)
+    return (
+        f"swarm simulate: {scenario.meta.name} ({loaded.source}): {scenario.n_robots} robots, "
+        f"{len(scenario.obstacles)} obstacles, {scenario.n_ticks} ticks of dt = "
+        f"{scenario.sim.dt:g} s ({scenario.sim.integrator}); channel model "
+        f"{network or 'none'}; run {keys.run}; trace {output}"
+    )
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     check_video_path(args)
     loaded = scenario_from_args(args)
@@ -67,8 +81,10 @@ def run_simulate(args: argparse.Namespace) -> int:
     show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     started = time.perf_counter()
     live = LiveView(*live_address(args.live)) if args.live else None
-    if live is not None:
+    if live is not None and not args.quiet:
         print(f"live view: {live.url} (Foxglove: Open connection)", file=sys.stderr)
+    if args.verbose:
+        print(settings_line(loaded, keys, output), file=sys.stderr)
     with (
         _closing(live),
         _stop_between_ticks() as stop,
@@ -87,7 +103,8 @@ def run_simulate(args: argparse.Namespace) -> int:
             raise UserError(f"{output}: {exc.strerror or exc}") from None
         bar.update(ticks % PROGRESS_EVERY)
     if stop.is_set():
-        print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
+        if not args.quiet:
+            print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)
         raise KeyboardInterrupt
     wall = time.perf_counter() - started
     if args.quiet:
@@ -102,6 +119,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     # Reading the closed file back also proves it is a valid, complete trace.
     run = read_run(output, commands=False)
     print("\n".join(summary_lines(analyze(run))))
+    if args.verbose:
+        print("\n".join(channel_lines(run.channel_counts)))
     if args.video:
         print(video_line(film(run, args)))
     return 0

@@ -10,6 +10,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import shlex
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -35,6 +36,7 @@ from swarm.analysis.sweep import (
     predicted_critical_delay,
 )
 from swarm.analysis.sweep_plots import write_sweep_plots
+from swarm.cli.args import scenario_argv
 from swarm.cli.sweep_points import run_point
 from swarm.config.errors import UserError
 from swarm.config.scenario import load_scenario, with_network_flags
@@ -225,4 +227,23 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
     elif not args.quiet:
         print("\n".join(table_lines(result)))
+    if args.verbose:  # with --json on stderr: stdout stays the document
+        print("\n".join(rerun_lines(result, args)), file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def rerun_lines(result: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """The command that reruns each point alone (``-v``): the reference for a lockstep
+    sweep (it equals a lockstep run bit for bit), ``swarm run`` for a realtime one."""
+    lines = ["rerun a point alone:"]
+    for point in result["points"]:
+        flags = scenario_argv(
+            args.scenario, args.set, args.robots, args.duration, point["latency"], point["seed"]
+        )
+        if args.mode == "realtime":
+            command = ["swarm", "run", *flags, "--mode=realtime"]
+            command += [f"--speed={args.speed!r}"] if args.speed is not None else []
+        else:
+            command = ["swarm", "simulate", *flags]
+        lines.append(f"  {point['index']:>3}: {shlex.join(command)}")
+    return lines

@@ -282,6 +282,11 @@ def builtin_names() -> list[str]:
     return sorted(f.name.removesuffix(".toml") for f in files if f.name.endswith(".toml"))
 
 
+def builtin_path(name: str) -> str:
+    """Where the built-in scenario ``name``'s file is (to copy or read it)."""
+    return str(resources.files(BUILTIN_PACKAGE) / f"{name}.toml")
+
+
 def builtin_text(name: str) -> str:
     """A built-in scenario's TOML, as shipped; ScenarioError if there is no such built-in."""
     if name not in builtin_names():

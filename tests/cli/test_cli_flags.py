@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from swarm.cli.args import VERBOSITY
 from swarm.cli.main import build_parser, version
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
@@ -65,8 +66,10 @@ def test_shared_flags_have_one_spelling_on_every_command() -> None:
         assert all(a.option_strings == ["-o", "--output"] for a in output), name
     for dest, expected in SHARED.items():
         assert spellings[dest] == {expected}, (dest, spellings[dest])
-    # -q and -v mean one thing: the same help wherever they appear
-    assert len(by_option["--quiet"]) == 1 and len(by_option["--verbose"]) == 1
+    # -q and -v mean one thing, the written contract (docs/cli.md), whose row for each
+    # command is its help: no help names what its command lacks
+    assert by_option["--quiet"] == {quiet for quiet, _ in VERBOSITY.values()}
+    assert by_option["--verbose"] == {verbose for _, verbose in VERBOSITY.values()}
 
 
 def test_every_command_runs_with_run_id_and_output_spellings() -> None:
