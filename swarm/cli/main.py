@@ -9,7 +9,9 @@ line on stderr and exit status 2; Ctrl-C is exit status 130.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 
@@ -36,12 +38,40 @@ from swarm.config.scenario import (
     load_scenario,
 )
 
+_INVALID_CHOICE = re.compile(r"invalid choice: '(?P<given>[^']*)' \(choose from (?P<valid>.*)\)")
+
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is a single line."""
+    """argparse, but a usage error is a single line, with the nearest valid spelling of a
+    mistyped flag, command or choice."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}{self._hint(message)} (see --help)\n")
+
+    def _hint(self, message: str) -> str:
+        match = _INVALID_CHOICE.search(message)
+        if match is not None:
+            valid = [v.strip(" '") for v in match["valid"].split(",")]
+            return _nearest(match["given"], valid)
+        return ""
+
+
+def parse(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """``parser.parse_args``, but flags no command knows are reported by the command (its
+    ``prog`` and usage), with the nearest flag it does know."""
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        command = sub.choices.get(getattr(args, "command", ""), parser)
+        flags = [o for a in command._actions for o in a.option_strings if o.startswith("--")]
+        first = next((e.split("=", 1)[0] for e in extras if e.startswith("-")), "")
+        command.error(f"unrecognized arguments: {' '.join(extras)}{_nearest(first, flags)}")
+    return args
+
+
+def _nearest(given: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(given, valid, n=1, cutoff=0.6) if given else []
+    return f"; did you mean {close[0]}?" if close else ""
 
 
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:
@@ -131,6 +161,7 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
         "more",
         metavar="PART.mcap",
         nargs="*",
+        default=[],  # without it, argparse 3.11 lists PART.mcap as required when FILE is missing
         help="later parts of the same run (a restarted recorder's files), joined with it",
     )
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
@@ -292,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
         add(sub)
     for name, command in sub.choices.items():  # the flags every command shares
         add_verbosity(command, name)
+        command.set_defaults(command=name)
     return parser
 
 
@@ -301,7 +333,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         import argcomplete
 
         argcomplete.autocomplete(parser)
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     if not hasattr(args, "handler"):
         parser.print_help()
         return EXIT_USAGE

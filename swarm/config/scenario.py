@@ -8,13 +8,14 @@ is one line naming the file, the field and the reason.
 
 from __future__ import annotations
 
+import difflib
 import itertools
 import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal, cast
+from typing import Annotated, Any, Literal, cast, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 
@@ -421,11 +422,14 @@ def load_scenario(
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "toml", str(exc)) from None
+    flags: dict[str, str] = {}  # dotted key -> the flag that set it, to blame on a bad value
     for override in overrides:
         path, value = parse_override(override)
         _apply_override(data, path, value)
+        flags[".".join(path)] = f"--set {override}"
     if duration is not None:
         _apply_override(data, ["sim", "duration"], duration)
+        flags["sim.duration"] = f"--duration {duration:g}"
     if robots is not None:
         try:
             _scale_robots(data, robots)
@@ -434,7 +438,21 @@ def load_scenario(
             # malformed, validation names the field (and if it does not, this is a bug).
             validate_scenario(data, source)
             raise
-    return LoadedScenario(validate_scenario(data, source), source, text)
+    try:
+        return LoadedScenario(validate_scenario(data, source), source, text)
+    except ScenarioError as exc:
+        raise _blamed_on_flag(exc, flags) from None
+
+
+def _blamed_on_flag(error: ScenarioError, flags: dict[str, str]) -> ScenarioError:
+    """The error of a key a flag set (or of a part of its value) names that flag, not the
+    file: ``--set controller.rzero=5`` is the flag's mistake."""
+    for dotted, flag in flags.items():
+        if error.field == dotted or error.field.startswith(dotted + "."):
+            name, _, value = flag.partition(" ")
+            inside = "" if error.field == dotted else f"{error.field}: "
+            return ScenarioError(name, value, inside + error.reason)
+    return error
 
 
 def with_network_flags(
@@ -468,9 +486,50 @@ def validate_scenario(data: dict[str, Any], source: str = "scenario") -> Scenari
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        error = exc.errors()[0]
-        field = _format_location(error["loc"])
+        errors = exc.errors()
+        # an unknown key first: with a misspelt section, the "missing" error of the one
+        # meant is only its echo ([robot] for [robots])
+        error = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
+        loc = tuple(error["loc"])
+        field = _format_location(loc)
         reason = error["msg"].removeprefix("Value error, ")
         if error["type"] == "extra_forbidden":
-            reason = "unknown key"
+            reason = unknown_key_reason(str(loc[-1]), _model_at(loc[:-1]))
+        elif error["type"] in ("model_type", "dict_type") and isinstance(error["input"], list):
+            reason = f"a table, not an array of tables: write [{field}] once, not [[{field}]]"
+        elif error["type"] == "list_type" and isinstance(error["input"], dict):
+            reason = f"an array of tables: write [[{field}]] once per entry, not [{field}]"
         raise ScenarioError(source, field, reason) from None
+
+
+def _model_at(loc: tuple[Any, ...]) -> type[BaseModel] | None:
+    """The model whose table is at ``loc`` of a scenario (list indices skipped), if any."""
+    model: type[BaseModel] | None = Scenario
+    for part in loc:
+        if isinstance(part, int):
+            continue  # an entry of an array of tables: its model is the list's
+        if model is None or part not in model.model_fields:
+            return None
+        model = _inner_model(model.model_fields[part].annotation)
+    return model
+
+
+def _inner_model(annotation: Any) -> type[BaseModel] | None:
+    """The model in ``X``, ``list[X]``, ``X | None`` or ``Annotated[X, ...]``."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for argument in get_args(annotation):
+        found = _inner_model(argument)
+        if found is not None:
+            return found
+    return None
+
+
+def unknown_key_reason(key: str, model: type[BaseModel] | None) -> str:
+    """ "unknown key", with the nearest valid key and all of them when they are known."""
+    if model is None:
+        return "unknown key"
+    valid = list(model.model_fields)
+    close = difflib.get_close_matches(key, valid, n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]}?" if close else ""
+    return f"unknown key{hint} (valid keys: {', '.join(valid)})"

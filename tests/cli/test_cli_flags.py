@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from swarm.cli.args import VERBOSITY
-from swarm.cli.main import build_parser, version
+from swarm.cli.main import build_parser, main, version
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
 
@@ -101,3 +101,42 @@ def test_quiet_run_with_lowlatency_prints_nothing(swarm_cli: Cli, tmp_path: obje
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert result.stdout == "" and result.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["analyze", "t.mcap", "--fsp", "3"],
+            "swarm analyze: error: unrecognized arguments: --fsp 3; did you mean --fps?",
+        ),
+        (
+            ["simulate", "paper-fig5", "--sett=controller.c=1"],
+            "swarm simulate: error: unrecognized arguments: --sett=controller.c=1; did you mean "
+            "--set?",
+        ),
+        (["analyse", "t.mcap"], "(choose from 'scenarios', 'simulate', 'analyze',"),
+        (["analyse", "t.mcap"], "; did you mean analyze?"),
+        (
+            ["analyze", "t.mcap", "--video-view", "folow"],
+            "invalid choice: 'folow' (choose from 'follow', 'whole'); did you mean follow?",
+        ),
+        (
+            ["compare", "a.mcap", "b.mcap", "--zzz"],
+            "swarm compare: error: unrecognized arguments: --zzz (see --help)",
+        ),
+        # PART.mcap is optional: only the file is missing
+        (
+            ["analyze"],
+            "swarm analyze: error: the following arguments are required: FILE.mcap (see --help)",
+        ),
+    ],
+)
+def test_a_mistyped_flag_or_command_names_the_nearest_valid_one(
+    argv: list[str], line: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert line in err and len(err.splitlines()) == 1

@@ -42,11 +42,18 @@ def _with(extra: str, before: str = "") -> str:
 F = "{file}"  # replaced by the scenario's path
 CASES = [
     Case("unknown-top-level", _with("", before="bogus = 1\n"), (), (F, "bogus", "unknown key")),
+    Case("misspelt-section", _with("[controler]\nc = 1.0\n"), (),
+         (F, "controler: unknown key; did you mean controller? (valid keys: meta, sim,",)),
+    Case("robots-as-array-of-tables", MINIMAL_SCENARIO.replace("[robots]", "[[robots]]"), (),
+         (F, "robots: a table, not an array of tables: write [robots] once, not [[robots]]",)),
+    Case("obstacles-as-one-table", _with("[obstacles]\nposition = [50.0, 50.0]\n"), (),
+         (F, "obstacles: an array of tables: write [[obstacles]] once per entry, not "
+          "[obstacles]",)),
     Case("unknown-section", _with("[extra]\nx = 1\n"), (), (F, "extra", "unknown key")),
     Case("unknown-nested", _with("[controller]\nbogus = 1\n"), (),
          (F, "controller.bogus", "unknown key")),
     Case("unknown-in-list", _with("[[obstacles]]\nposition = [50.0, 50.0]\nradius = 2\n"), (),
-         (F, "obstacles.0.radius", "unknown key")),
+         (F, "obstacles.0.radius: unknown key (valid keys: position, velocity, waypoints)",)),
     Case("string-for-number", _with('[controller]\nr1_alpha = "ten"\n'), (),
          (F, "controller.r1_alpha", "valid number")),
     Case("numeric-string", _with('[controller]\nr1_alpha = "12"\n'), (),
@@ -103,14 +110,18 @@ CASES = [
     Case("unknown-builtin", None, (), ("paper-fig99", "no such file or built-in", "paper-fig5"),
          scenario="paper-fig99"),
     Case("set-unknown-key", MINIMAL_SCENARIO, ("--set", "controller.bogus=1"),
-         (F, "controller.bogus", "unknown key")),
+         ("--set: controller.bogus=1: unknown key (valid keys: r1_alpha, r0_alpha,",)),
+    Case("set-misspelt-key", MINIMAL_SCENARIO, ("--set", "controller.r_bta=40"),
+         ("--set: controller.r_bta=40: unknown key; did you mean r_beta?",)),
+    Case("set-inside-a-value", MINIMAL_SCENARIO, ("--set", "target.position=[1.0, nan]"),
+         ("--set: target.position=[1.0, nan]: target.position.1: ", "finite")),
     Case("set-no-equals", MINIMAL_SCENARIO, ("--set", "controller.c"),
          ("--set", "controller.c", "expected SECTION.KEY=VALUE")),
     Case("set-no-section", MINIMAL_SCENARIO, ("--set", "c=1"), ("--set", "c", "SECTION.KEY")),
     Case("set-empty-part", MINIMAL_SCENARIO, ("--set", "controller..c=1"),
          ("--set", "controller..c", "SECTION.KEY")),
     Case("set-bare-word-for-number", MINIMAL_SCENARIO, ("--set", "controller.c=lots"),
-         (F, "controller.c", "valid number")),
+         ("--set: controller.c=lots: ", "valid number")),
     Case("set-no-such-entry", MINIMAL_SCENARIO, ("--set", "robots.positions.5.0=1"),
          ("--set", "robots.positions.5", "no such entry")),
     Case("set-into-a-list", MINIMAL_SCENARIO, ("--set", "target.position.x=1"),
@@ -124,14 +135,14 @@ CASES = [
     Case("robots-on-malformed-controller", _with("", before="controller = 5\n"),
          ("--robots", "5"), (F, "controller", "valid dictionary")),
     Case("zero-duration-flag", MINIMAL_SCENARIO, ("--duration", "0"),
-         (F, "sim.duration", "greater than 0")),
+         ("--duration: 0: ", "greater than 0")),
 ]  # fmt: skip
 
 
 # One of each kind of failure, run as real processes.
 SUBPROCESS = (
     "unknown-nested", "bool-for-number", "robot-on-obstacle", "toml-syntax", "missing-file",
-    "set-no-equals", "robots-1",
+    "set-no-equals", "robots-1", "robots-as-array-of-tables", "set-misspelt-key",
 )  # fmt: skip
 BY_ID = {case.id: case for case in CASES}
 
@@ -171,11 +182,24 @@ def test_bad_scenario_is_one_line_and_exit_2(
     _check(case, scenario, status, captured.out, captured.err, tmp_path)
 
 
+def test_an_error_in_a_flag_names_the_flag_not_the_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scenario, argv = _argv(BY_ID["set-misspelt-key"], tmp_path)
+    assert main(argv) == 2
+    line = capsys.readouterr().err
+    assert scenario not in line and line.startswith("swarm: error: --set: controller.r_bta=40")
+
+
 def test_error_names_the_file_first(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # "swarm: error: FILE: FIELD: REASON" for everything found inside a file.
     scenario, argv = _argv(BY_ID["unknown-nested"], tmp_path)
     assert main(argv) == 2
-    assert capsys.readouterr().err == f"swarm: error: {scenario}: controller.bogus: unknown key\n"
+    assert capsys.readouterr().err == (
+        f"swarm: error: {scenario}: controller.bogus: unknown key (valid keys: r1_alpha, "
+        "r0_alpha, k_iv_j, k_ip_1j, k_ip_2j, r_beta, k_ip_o, k_ip_delta, r_tau, k_ip_t, k_iv_t, "
+        "k_iv_o, c, target_gain)\n"
+    )
 
 
 def test_through_the_real_cli(tmp_path: Path) -> None:

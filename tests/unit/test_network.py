@@ -186,7 +186,7 @@ def test_a_bad_latency_flag_through_the_real_cli_is_one_line_and_exit_2(tmp_path
         (["--seed", "x"], "argument --seed: invalid int value"),
         (["--set", "network.state=5tix"], "paper-fig5: network: state = '5tix': bad delay"),
         (["--set", "network.wifi=5ms"], "paper-fig5: network: wifi: unknown key"),
-        (["--set", "network.seed=1.5"], "paper-fig5: network.seed: Input should be"),
+        (["--set", "network.seed=1.5"], "--set: network.seed=1.5: Input should be"),
         (["--set", "network.state=5"], "network: state: expected a spec string, got int"),
     ],
 )
