@@ -27,6 +27,7 @@ from swarm.trace.plottable import (
     TickView,
     block_poses_json,
     block_summaries,
+    frame_transforms,
     robot_poses,
     tick_summary,
 )
@@ -102,7 +103,7 @@ def write_reference_tick(
             obs.t, obs.p, record.adaptation.r_alpha, obs.obstacle_p, ctrl.r_beta,
             obs.target_p, ctrl.r_tau,
         )  # fmt: skip
-        writer.write_scene(scene, stamp, log_ns)
+        writer.write_scene(scene, stamp, log_ns, frame_transforms(obs.t, obs.p, obs.v))
 
 
 def _stacked(arrays: list[np.ndarray]) -> np.ndarray:
@@ -233,7 +234,8 @@ class BlockWriter:
                     t, block.p[k], float(block.r_alpha[k]), block.obstacle_p[k], ctrl.r_beta,
                     block.target_p[k], ctrl.r_tau,
                 )  # fmt: skip
-                writer.write_scene(scene, stamp, log_ns)
+                frames = frame_transforms(t, block.p[k], block.v[k])
+                writer.write_scene(scene, stamp, log_ns, frames)
 
     def _command_records(
         self, pieces: list[TickPieces], u: np.ndarray, logs: list[int], stamps: np.ndarray

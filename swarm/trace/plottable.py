@@ -41,7 +41,14 @@ SUMMARY_TOPIC, ROBOTS_TOPIC, LOG_TOPIC = "/swarm/summary", "/viz/robots", "/log"
 SUMMARY_SCHEMA, POSES_SCHEMA, LOG_SCHEMA = (
     "swarm.TickSummary", "foxglove.PosesInFrame", "foxglove.Log"
 )  # fmt: skip
-SCHEMA_OF_TOPIC = {SUMMARY_TOPIC: SUMMARY_SCHEMA, ROBOTS_TOPIC: POSES_SCHEMA, LOG_TOPIC: LOG_SCHEMA}
+FRAMES_TOPIC, FRAMES_SCHEMA = "/tf", "foxglove.FrameTransforms"
+SCHEMA_OF_TOPIC = {
+    SUMMARY_TOPIC: SUMMARY_SCHEMA,
+    ROBOTS_TOPIC: POSES_SCHEMA,
+    LOG_TOPIC: LOG_SCHEMA,
+    FRAMES_TOPIC: FRAMES_SCHEMA,
+}
+SWARM_FRAME = "swarm"  # at the robots' centroid, axes as world's: the 3D view follows it
 
 # foxglove.LogLevel
 LOG_INFO, LOG_WARNING, LOG_ERROR = 2, 3, 4
@@ -311,6 +318,40 @@ def _summaries(view: TicksView, constants: Constants) -> list[dict[str, Any]]:
             },
         })  # fmt: skip
     return out
+
+
+def robot_frame(i: int) -> str:
+    """The frame that rides on robot i (``robot_3``), heading along its velocity."""
+    return f"robot_{i}"
+
+
+def frame_transforms(t: float, p: np.ndarray, v: np.ndarray) -> dict[str, Any]:
+    """The ``foxglove.FrameTransforms`` of one instant: ``world`` -> ``swarm`` at the
+    centroid (no rotation: the view turns with nothing), and ``world`` -> ``robot_i`` at each
+    robot, yawed along its velocity (a robot at rest faces +x). A 3D panel whose display
+    frame is one of them follows it."""
+    when = stamp(round(t * 1e9))
+    cx, cy = (p.sum(axis=0) / p.shape[0]).tolist()
+    half_yaw = np.arctan2(v[:, 1], v[:, 0]) / 2.0
+    identity = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    transforms = [_transform(when, SWARM_FRAME, cx, cy, identity)]
+    columns = (p[:, 0].tolist(), p[:, 1].tolist(), np.sin(half_yaw), np.cos(half_yaw))
+    for i, (x, y, qz, qw) in enumerate(zip(*columns, strict=True)):
+        rotation = {"x": 0.0, "y": 0.0, "z": float(qz), "w": float(qw)}
+        transforms.append(_transform(when, robot_frame(i), x, y, rotation))
+    return {"transforms": transforms}
+
+
+def _transform(
+    when: dict[str, int], child: str, x: float, y: float, rotation: dict[str, float]
+) -> dict[str, Any]:
+    return {
+        "timestamp": when,
+        "parent_frame_id": FRAME_ID,
+        "child_frame_id": child,
+        "translation": {"x": x, "y": y, "z": 0.0},
+        "rotation": rotation,
+    }
 
 
 def log_entry(t_ns: int, level: int, name: str, message: str) -> dict[str, Any]:

@@ -31,6 +31,7 @@ from swarm.trace.plottable import (
     SUMMARY_TOPIC,
     Constants,
     TickView,
+    frame_transforms,
     log_entry,
     log_level,
     parse_log_line,
@@ -352,7 +353,8 @@ class Recorder(Logic):
             state.header.t, state.p, r_alpha, obstacles.p, ctrl.r_beta, state.target_p, ctrl.r_tau
         )
         log_ns = sim_ns(state.header.t) if self.lockstep else None
-        self.writer.write_scene(scene, state.header.stamp_ns, log_ns)
+        frames = frame_transforms(state.header.t, state.p, state.v)
+        self.writer.write_scene(scene, state.header.stamp_ns, log_ns, frames)
         self.scenes += 1
         self.next_scene_t = state.header.t + self.config.scenario.trace.scene_period - 1e-9
         return True

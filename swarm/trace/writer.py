@@ -34,7 +34,7 @@ from swarm import __version__
 from swarm.channel.model import rk_omitted
 from swarm.config.scenario import LoadedScenario
 from swarm.trace.mcap_writer import McapWriter
-from swarm.trace.plottable import SCHEMA_OF_TOPIC, json_schema
+from swarm.trace.plottable import FRAMES_TOPIC, SCHEMA_OF_TOPIC, json_schema
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.wire.keys import Keys
 from swarm.wire.messages import SCHEMA_VERSION, Message, encode
@@ -201,13 +201,21 @@ class TraceWriter:
         self.write_raw(key, encode(message), message.header.stamp_ns, log_ns)
 
     def write_scene(
-        self, scene: dict[str, Any], publish_ns: int, log_ns: int | None = None
+        self,
+        scene: dict[str, Any],
+        publish_ns: int,
+        log_ns: int | None = None,
+        frames: dict[str, Any] | None = None,
     ) -> None:
+        """One scene, and with it the frames the 3D view can follow (``/tf``,
+        ``swarm.trace.plottable.frame_transforms``), at the same times."""
         payload = orjson.dumps(scene, option=orjson.OPT_SERIALIZE_NUMPY)
         log_ns = time.time_ns() if log_ns is None else log_ns
         self.write_raw(self.keys.scene(), payload, publish_ns, log_ns)
         if self.live is not None:
             self.live.publish(self.keys.topic(self.keys.scene()), payload, log_ns)
+        if frames is not None:
+            self.write_json(FRAMES_TOPIC, frames, publish_ns, log_ns)
 
     def write_json(
         self, topic: str, message: dict[str, Any], publish_ns: int, log_ns: int | None = None

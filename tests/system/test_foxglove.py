@@ -179,12 +179,13 @@ def test_every_typed_channel_validates_against_its_schema(
 
     path: Path = request.getfixturevalue(which)
     typed = _typed(path)
-    assert {"/viz/scene", "/swarm/summary", "/viz/robots"} <= set(typed)
+    assert {"/viz/scene", "/swarm/summary", "/viz/robots", "/tf"} <= set(typed)
     for topic, messages in typed.items():
         schema = messages[0][0]
         validator = jsonschema.Draft202012Validator(schema)
         assert schema["title"] in ("foxglove.SceneUpdate", "foxglove.PosesInFrame",
-                                   "foxglove.Log", "swarm.TickSummary"), topic  # fmt: skip
+                                   "foxglove.Log", "swarm.TickSummary",
+                                   "foxglove.FrameTransforms"), topic  # fmt: skip
         for _schema, message, _log_time in messages:
             validator.validate(message)
     ticks = round(float(DURATION) / 0.01)
@@ -239,6 +240,33 @@ def test_the_log_channel_holds_every_nodes_start_and_stop_lines(lockstep: Path) 
     assert {entry["level"] for entry in logs} == {2}  # INFO: nothing failed
 
 
+@pytest.mark.timeout(RUN_TIMEOUT_S * 2)
+def test_the_frames_the_view_follows_ride_on_the_swarm_and_on_each_robot(
+    simulated: Path, lockstep: Path
+) -> None:
+    """/tf, with each scene: world -> swarm at the centroid, world -> robot_i at robot i."""
+    import numpy as np
+
+    from swarm.trace.reader import read_run
+
+    typed = _typed(simulated)
+    frames = typed["/tf"]
+    assert [t for *_, t in frames] == [t for *_, t in typed["/viz/scene"]]  # the same instants
+    run = read_run(simulated)
+    for _schema, message, log_time in frames:
+        k = int(np.searchsorted(run.t, log_time / 1e9 - 1e-9))
+        transforms = {f["child_frame_id"]: f for f in message["transforms"]}
+        assert set(transforms) == {"swarm", "robot_0", "robot_1", "robot_2", "robot_3"}
+        assert all(f["parent_frame_id"] == "world" for f in transforms.values())
+        centre = transforms["swarm"]["translation"]
+        assert [centre["x"], centre["y"]] == pytest.approx(run.p[k].mean(axis=0).tolist())
+        robot = transforms["robot_2"]["translation"]
+        assert [robot["x"], robot["y"]] == run.p[k, 2].tolist()
+        assert transforms["swarm"]["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    # the recorder draws the same frames from the wire as the reference does
+    assert [m for _, m, _ in _typed(lockstep)["/tf"]] == [m for _, m, _ in frames]
+
+
 def test_the_layout_names_only_topics_and_fields_a_trace_has(
     simulated: Path, lockstep: Path
 ) -> None:
@@ -247,6 +275,10 @@ def test_the_layout_names_only_topics_and_fields_a_trace_has(
     configs = layout["configById"]
     assert {key.split("!")[0] for key in configs} == {"3D", "Plot", "RosOut"}
     summary = _typed(lockstep)["/swarm/summary"][0][1]
+    plotted = {s["value"] for c in configs.values() for s in c.get("paths", [])}
+    # what a researcher opens first: r_k^alpha, the closest pair, the components
+    first_plots = {"r_k", "min_robot_distance", "components"}
+    assert {f"/swarm/summary.{field}" for field in first_plots} <= plotted
     topics = set(_topics(lockstep))
     for key, config in configs.items():
         if key.startswith("Plot!"):
@@ -255,6 +287,10 @@ def test_the_layout_names_only_topics_and_fields_a_trace_has(
                 assert topic in topics and field in summary, series["value"]
         elif key.startswith("3D!"):
             assert set(config["topics"]) <= topics
+            # the view follows a frame the trace has: the swarm's centroid
+            assert config["followMode"] == "follow-position" and config["followTf"] == "swarm"
+            first = _typed(lockstep)["/tf"][0][1]
+            assert config["followTf"] in {f["child_frame_id"] for f in first["transforms"]}
         else:
             assert config["topicToRender"] in topics
 
