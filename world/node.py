@@ -151,9 +151,11 @@ class World(Logic):
         config: RunConfig,
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
+        monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
+        self.monotonic = monotonic  # the pacing's clock (paced lockstep)
         scenario = config.scenario
         self.model = WorldModel(scenario)
         self.n = scenario.n_robots
@@ -177,6 +179,9 @@ class World(Logic):
         self.command_tick = np.zeros(self.n, dtype=np.int64)  # realtime: tick of each held u
         self._t0 = 0.0
         self._step_period = scenario.sim.dt / config.speed
+        # paced lockstep (--speed with lockstep): tick k's state, complete, waits for its time
+        self.paced = config.paced and config.mode == "lockstep"
+        self._held = False
         agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
         self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
         self._next_progress = 0.0
@@ -407,15 +412,23 @@ class World(Logic):
         self.commands_held = 0
         if self.model.tick >= self.total:
             return self.end(True, "complete")
+        if self.paced and self.monotonic() < self._t0 + self.published * self._step_period:
+            self._held = True  # sent by on_timer at its time (deadline)
+            return []
         return self._observe()
 
     # -- realtime: integrate on the wall clock, with whatever commands have arrived
     def deadline(self) -> float | None:
+        if self._held:  # paced lockstep: the next state's time
+            return self._t0 + self.published * self._step_period
         if self.config.mode != "realtime" or not self.started or self.ended is not None:
             return None
         return self._t0 + self.published * self._step_period
 
     def on_timer(self, now: float) -> list[Out]:
+        if self._held:
+            self._held = False
+            return self._observe() if self.ended is None else []
         stale = self.last_command < now - self.command_timeout
         if stale.any():
             mass = self.config.scenario.robots.mass

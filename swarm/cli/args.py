@@ -389,7 +389,11 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         help="lockstep: every tick waits for every node; realtime: the wall clock (lockstep)",
     )  # fmt: skip
     parser.add_argument(
-        "--speed", type=positive, default=1.0, help="realtime: sim seconds per wall second (1)"
+        "--speed",
+        type=positive,
+        metavar="X",
+        help="realtime: sim seconds per wall second (1); lockstep: at most that, e.g. 1 to "
+        "watch a --live view at the wall clock's pace (default: as fast as it can)",
     )
     parser.add_argument(
         "--agent-rate",
@@ -409,6 +413,16 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a running node waits for a silent peer before it stops the run "
         f"({PEER_TIMEOUT_S:g})",
     )  # fmt: skip
+
+
+def paced_speed(speed: float | None, dt: float, peer_timeout: float) -> None:
+    """A lockstep ``--speed`` must leave a tick's wait well inside the peers' patience:
+    a node gives up on a peer silent for ``--peer-timeout``."""
+    if speed is not None and dt / speed > peer_timeout / 2:
+        raise UserError(
+            f"--speed {speed:g}: one tick of {dt:g} s would take {dt / speed:g} s of wall "
+            f"time, more than half of --peer-timeout ({peer_timeout:g} s)"
+        )
 
 
 def node_argv(*args: str) -> list[str]:

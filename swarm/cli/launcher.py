@@ -43,6 +43,7 @@ from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.cli.args import (
     check_video_path,
     node_argv,
+    paced_speed,
     run_id_from_args,
     scenario_argv,
     scenario_from_args,
@@ -433,8 +434,8 @@ def main(args: argparse.Namespace) -> int:
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     run_id = run_id_from_args(args, loaded)
-    if args.speed <= 0:
-        raise UserError("--speed must be positive")
+    if args.mode == "lockstep":
+        paced_speed(args.speed, scenario.sim.dt, args.peer_timeout)
     if args.max_restarts < 0:
         raise UserError(f"--max-restarts {args.max_restarts}: expected 0 or more")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
@@ -461,7 +462,8 @@ def main(args: argparse.Namespace) -> int:
         args.scenario, args.set, args.robots, args.duration, args.latency, args.seed
     )
     world_args = [
-        "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
+        "world", *scenario_args, f"--mode={args.mode}",
+        *([] if args.speed is None else [f"--speed={args.speed!r}"]),
         f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
         "--progress-lines",
     ]  # fmt: skip

@@ -26,6 +26,7 @@ from swarm.cli.args import (
     add_verbosity,
     add_video_arguments,
     formatter,
+    positive,
     run_with,
 )
 from swarm.cli.nodes import NODE_COMMANDS
@@ -119,7 +120,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
             "  swarm simulate paper-fig5\n"
             "  swarm simulate paper-fig7 -o fig7.mcap --duration 300\n"
             "  swarm simulate my.toml --robots 16 --set controller.c=0.5\n"
-            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3"
+            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3\n"
+            "  swarm simulate paper-fig5 --live --speed 10      # watch it in Foxglove"
         ),
         formatter_class=formatter,
     )
@@ -129,6 +131,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_live_argument(parser)
+    parser.add_argument(
+        "--speed",
+        type=positive,
+        metavar="X",
+        help="at most X sim seconds per wall second, e.g. 1 to watch a --live view at the "
+        "wall clock's pace (default: as fast as it can)",
+    )
     add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.simulate:run_simulate")

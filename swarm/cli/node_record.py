@@ -15,6 +15,7 @@ from swarm.cli.args import endpoints_from_args, environment, live_address, run_f
 from swarm.cli.node_output import node_session
 from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
+from swarm.trace.layout import live_line
 from swarm.trace.live import LiveView
 from swarm.trace.recorder import WIRING, Recorder, summary
 from swarm.trace.writer import TraceWriter, network_metadata
@@ -60,6 +61,9 @@ def run_recorder(
 ) -> int:
     rt.watch_members()
     config = fetch_config(rt, start_timeout)
+    if live is not None:  # what to open, and how fast the run goes, once the world has said
+        pace = config.speed if config.paced else None
+        log(RECORDER, live_line(live.url, config.mode == "lockstep", pace))
     path = output or Path(f"runs/{config.scenario.meta.name}.mcap")
     extra = {"mode": config.mode, "speed": repr(config.speed), **network_metadata(config.loaded)}
     try:
@@ -127,16 +131,17 @@ def main(args: argparse.Namespace) -> int:
     # The viewer's server is up before the recorder joins, so before the run's first tick.
     live = LiveView(*live_address(args.live), name=f"swarm {keys.run}") if args.live else None
     try:
-        with errors_only(args.quiet), Runtime(net, keys, RECORDER) as rt:
-            if live is not None:
-                log(RECORDER, f"live view: {live.url} (Foxglove: Open connection)")
-            with node_session(args.verbose, rt, net):
-                return node_main(
-                    RECORDER,
-                    lambda: run_recorder(
-                        rt, output, args.start_timeout, args.log_stdin, live, args.part
-                    ),
-                )
+        with (
+            errors_only(args.quiet),
+            Runtime(net, keys, RECORDER) as rt,
+            node_session(args.verbose, rt, net),
+        ):
+            return node_main(
+                RECORDER,
+                lambda: run_recorder(
+                    rt, output, args.start_timeout, args.log_stdin, live, args.part
+                ),
+            )
     finally:
         if live is not None:
             live.close()

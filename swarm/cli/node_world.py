@@ -10,7 +10,13 @@ from dataclasses import replace
 
 from swarm.channel.inject import Injector
 from swarm.channel.model import network_model
-from swarm.cli.args import endpoints_from_args, environment, run_from_args, scenario_from_args
+from swarm.cli.args import (
+    endpoints_from_args,
+    environment,
+    paced_speed,
+    run_from_args,
+    scenario_from_args,
+)
 from swarm.cli.node_output import node_session
 from swarm.cli.verbosity import errors_only
 from swarm.config.errors import EXIT_FAILED, EXIT_OK, UserError
@@ -112,8 +118,11 @@ def _unrecorded(keys: Keys, sent: Counter[str], recorded: dict[str, int]) -> str
 def main(args: argparse.Namespace) -> int:
     env = environment()
     loaded = scenario_from_args(args)
-    if args.speed <= 0 or args.peer_timeout <= 0 or args.start_timeout <= 0:
-        raise UserError("--speed, --peer-timeout and --start-timeout must be positive")
+    if args.peer_timeout <= 0 or args.start_timeout <= 0:
+        raise UserError("--peer-timeout and --start-timeout must be positive")
+    lockstep = args.mode == "lockstep"
+    if lockstep:
+        paced_speed(args.speed, loaded.scenario.sim.dt, args.peer_timeout)
     rate = 1.0 / loaded.scenario.sim.dt
     for name in ("agent_rate", "coordinator_rate"):
         value = getattr(args, name)
@@ -122,11 +131,12 @@ def main(args: argparse.Namespace) -> int:
     config = RunConfig(
         loaded,
         args.mode,
-        args.speed,
+        1.0 if args.speed is None else args.speed,
         args.agent_rate or rate,
         args.coordinator_rate or rate,
         args.peer_timeout,
         not args.no_recorder,
+        paced=lockstep and args.speed is not None,
     )
     net = replace(
         endpoints_from_args(args, env),

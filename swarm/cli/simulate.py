@@ -21,6 +21,7 @@ from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
 from swarm.config.scenario import LoadedScenario
 from swarm.sim.record import reference_trace
+from swarm.trace.layout import live_line
 from swarm.trace.live import LiveView
 from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
@@ -59,6 +60,37 @@ def _closing(live: LiveView | None) -> Iterator[None]:
             live.close()
 
 
+def _run(
+    args: argparse.Namespace,
+    loaded: LoadedScenario,
+    keys: Keys,
+    output: Path,
+    live: LiveView | None,
+    stop: threading.Event,
+) -> int:
+    """The reference loop with its progress bar, paced to ``--speed`` if given; the ticks."""
+    total = loaded.scenario.n_ticks
+    show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
+    period = None if args.speed is None else loaded.scenario.sim.dt / args.speed
+    start = time.monotonic()
+    with tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar:
+
+        def on_tick(ticks: int) -> None:
+            if ticks % PROGRESS_EVERY == 0:
+                bar.update(PROGRESS_EVERY)
+            if period is not None:  # an event's wait: Ctrl-C ends it at once
+                stop.wait(pace_wait(ticks, period, start, time.monotonic()))
+
+        try:
+            ticks = reference_trace(
+                loaded, output, keys.run, on_tick=on_tick, should_stop=stop.is_set, live=live
+            )
+        except OSError as exc:
+            raise UserError(f"{output}: {exc.strerror or exc}") from None
+        bar.update(ticks % PROGRESS_EVERY)
+    return ticks
+
+
 def settings_line(loaded: LoadedScenario, keys: Keys, output: Path) -> str:
     """What ``-v`` says before the run: the scenario as resolved, the run id, the trace."""
     scenario = loaded.scenario
@@ -71,37 +103,26 @@ def settings_line(loaded: LoadedScenario, keys: Keys, output: Path) -> str:
     )
 
 
+def pace_wait(ticks: int, period: float, start: float, now: float) -> float:
+    """Seconds to wait after ``ticks`` ticks so that a run paced to one tick per ``period``
+    wall seconds, started at ``start``, is never ahead of the clock; 0 if it is behind."""
+    return max(0.0, start + ticks * period - now)
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     check_video_path(args)
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     keys = Keys(run_id_from_args(args, loaded))
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
-    total = scenario.n_ticks
-    show = not (args.no_progress or args.quiet) and sys.stderr.isatty()
     started = time.perf_counter()
     live = LiveView(*live_address(args.live)) if args.live else None
     if live is not None and not args.quiet:
-        print(f"live view: {live.url} (Foxglove: Open connection)", file=sys.stderr)
+        print(live_line(live.url, lockstep=True, speed=args.speed), file=sys.stderr)
     if args.verbose:
         print(settings_line(loaded, keys, output), file=sys.stderr)
-    with (
-        _closing(live),
-        _stop_between_ticks() as stop,
-        tqdm(total=total, unit="tick", disable=not show, unit_scale=True) as bar,
-    ):
-
-        def on_tick(ticks: int) -> None:
-            if ticks % PROGRESS_EVERY == 0:
-                bar.update(PROGRESS_EVERY)
-
-        try:
-            ticks = reference_trace(
-                loaded, output, keys.run, on_tick=on_tick, should_stop=stop.is_set, live=live
-            )
-        except OSError as exc:
-            raise UserError(f"{output}: {exc.strerror or exc}") from None
-        bar.update(ticks % PROGRESS_EVERY)
+    with _closing(live), _stop_between_ticks() as stop:
+        ticks = _run(args, loaded, keys, output, live, stop)
     if stop.is_set():
         if not args.quiet:
             print(f"stopped after {ticks} ticks; trace: {output}", file=sys.stderr)

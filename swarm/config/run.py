@@ -26,6 +26,9 @@ class RunConfig:
     coordinator_rate: float  # realtime: coordinator rate, Hz of sim time
     peer_timeout: float  # wall seconds a running node waits for a peer before it gives up
     recorder: bool  # whether the world waits for a recorder
+    # lockstep: the world holds each tick's state until t0 + k * dt / speed (a live view at
+    # --speed); realtime is always paced
+    paced: bool = False
 
     @property
     def scenario(self) -> Scenario:
@@ -42,6 +45,7 @@ class RunConfig:
             "coordinator_rate": self.coordinator_rate,
             "peer_timeout": self.peer_timeout,
             "recorder": self.recorder,
+            "paced": self.paced,
         }
 
     @staticmethod
@@ -57,6 +61,7 @@ class RunConfig:
                 float(body["coordinator_rate"]),
                 float(body["peer_timeout"]),
                 bool(body["recorder"]),
+                bool(body.get("paced", False)),
             )
         except (KeyError, TypeError, ValueError, ScenarioError) as exc:
             raise RunConfigError(f"bad run configuration from the world: {exc}") from None

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import struct
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 from websockets.exceptions import ConnectionClosed
@@ -91,3 +93,62 @@ def test_a_foxglove_client_receives_the_robots_of_a_running_swarm(
         except ConnectionClosed:
             pass
         assert scenes >= 10
+
+
+@pytest.mark.timeout(240)
+def test_a_live_lockstep_run_is_paced_to_speed_and_names_the_layout(tmp_path: object) -> None:
+    port = free_port()
+    done = subprocess.run(
+        [
+            *SWARM,
+            "run",
+            "paper-fig5",
+            "--duration",
+            "1",
+            "--speed",
+            "2",
+            f"--live=127.0.0.1:{port}",
+            "--no-progress",
+            "--no-analysis",
+            "-o",
+            f"{tmp_path}/paced.mcap",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=200,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    layout = Path(__file__).parents[2] / "swarm" / "trace" / "foxglove-layout.json"
+    assert (
+        f"[recorder] live view: ws://127.0.0.1:{port} (Foxglove: Open connection, then Layouts "
+        f"> Import from file: {layout}); lockstep paced to 2x the wall clock (--speed)"
+    ) in done.stderr
+    # 100 ticks of 0.01 s at 2x: the last state goes out 99 * 0.005 s after the first, at
+    # the earliest (a loaded machine only makes it later)
+    wall = float(re.search(r"\[world\] 100 ticks in ([0-9.]+) s", done.stderr)[1])
+    assert wall >= 0.49
+
+
+def test_an_unpaced_live_view_says_it_runs_as_fast_as_it_can(tmp_path: object) -> None:
+    done = subprocess.run(
+        [
+            *SWARM,
+            "simulate",
+            "paper-fig5",
+            "--duration",
+            "0.2",
+            "--live=127.0.0.1:0",
+            "--no-progress",
+            "-o",
+            f"{tmp_path}/fast.mcap",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "foxglove-layout.json); lockstep runs as fast as it can: --speed 1 paces it" in (
+        done.stderr
+    )
