@@ -14,10 +14,16 @@ import math
 import os
 import secrets
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
+from swarm.config.channel import CHANNELS
 from swarm.config.errors import UserError
-from swarm.config.scenario import LoadedScenario, load_scenario, with_network_flags
+from swarm.config.scenario import (
+    LoadedScenario,
+    builtin_names,
+    load_scenario,
+    with_network_flags,
+)
 from swarm.transport.endpoints import (
     DEFAULT_ROUTER,
     ENV_CONNECT,
@@ -56,8 +62,42 @@ def run_with(parser: argparse.ArgumentParser, target: str) -> None:
     parser.set_defaults(handler=handler)
 
 
+def completes(action: argparse.Action, completer: Callable[..., list[str]]) -> None:
+    """Tab completion for ``action``: argcomplete reads the action's ``completer``."""
+    vars(action)["completer"] = completer
+
+
+def complete_scenario(prefix: str, **_: object) -> list[str]:
+    """Tab completion of a scenario: the built-in names, and the TOML files and folders
+    that start with ``prefix`` (argcomplete calls it)."""
+    names = [name for name in builtin_names() if name.startswith(prefix)]
+    folder, _slash, start = prefix.rpartition("/")
+    try:
+        entries = sorted(os.scandir(folder or "."), key=lambda e: e.name)
+    except OSError:
+        entries = []
+    for entry in entries:
+        if not entry.name.startswith(start) or entry.name.startswith("."):
+            continue
+        path = f"{folder}/{entry.name}" if folder else entry.name
+        if entry.is_dir():
+            names.append(path + "/")
+        elif entry.name.endswith(".toml"):
+            names.append(path)
+    return names
+
+
+def complete_latency(prefix: str, **_: object) -> list[str]:
+    """Tab completion of ``--latency``: a channel (``state=``, ``rk@``...), not a file."""
+    options = [f"{channel}{sep}" for channel in CHANNELS for sep in ("=", "@")]
+    return [option for option in options if option.startswith(prefix)]
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
+    scenario = parser.add_argument(
+        "scenario", help="a built-in scenario name or a path to a TOML file"
+    )
+    completes(scenario, complete_scenario)
     parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
     parser.add_argument("--robots", type=int, metavar="N", help="scale the scenario to N robots")
     parser.add_argument(
@@ -72,7 +112,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     """``--latency`` and ``--seed``: the channel model (docs/latency.md), for every command
     that runs a scenario."""
-    parser.add_argument(
+    latency = parser.add_argument(
         "--latency",
         action="append",
         default=[],
@@ -83,6 +123,7 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
             "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
         ),
     )
+    completes(latency, complete_latency)
     parser.add_argument(
         "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
     )

@@ -25,6 +25,8 @@ from swarm.cli.args import (
     add_scenario_arguments,
     add_verbosity,
     add_video_arguments,
+    complete_latency,
+    completes,
     formatter,
     positive,
     run_with,
@@ -223,7 +225,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
     )
     add_scenario_arguments(parser)
-    parser.add_argument(
+    latency = parser.add_argument(
         "--latency",
         action="append",
         default=[],
@@ -231,6 +233,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         help="delays to sweep on a channel, e.g. state=0,5,10,25ticks or rk=0,50,100ms; "
         "the first flag is the delay axis, more flags add grid dimensions",
     )
+    completes(latency, complete_latency)
     parser.add_argument(
         "--loss", metavar="[CHANNEL=]LIST", help="Bernoulli losses to sweep, e.g. 0,5,10%%"
     )

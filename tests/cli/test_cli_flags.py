@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
+import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -140,3 +143,36 @@ def test_a_mistyped_flag_or_command_names_the_nearest_valid_one(
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert line in err and len(err.splitlines()) == 1
+
+
+def _complete(line: str, cwd: Path) -> list[str]:
+    """What ``swarm completion``'s shell code would offer for ``line`` (argcomplete's
+    protocol: the request in the environment, the answer on file descriptor 8)."""
+    read, write = os.pipe()
+    env = {**os.environ, "_ARGCOMPLETE": "1", "COMP_LINE": line}
+    env.update(COMP_POINT=str(len(line)), _ARGCOMPLETE_IFS="\n", COMP_TYPE="9")
+    code = f"import os; os.dup2({write}, 8); from swarm.cli.main import main; main()"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, pass_fds=(write,), cwd=cwd, **quiet
+    )
+    os.close(write)
+    with os.fdopen(read, "rb") as answer:
+        out = answer.read().decode()
+    proc.wait(timeout=60)
+    return out.split("\n")
+
+
+def test_completion_offers_scenario_names_and_toml_files(tmp_path: Path) -> None:
+    (tmp_path / "mine.toml").write_text("")
+    (tmp_path / "notes.txt").write_text("")
+    (tmp_path / "more").mkdir()
+    assert _complete("swarm simulate pap", tmp_path) == ["paper-fig5", "paper-fig7", "paper-fig9"]
+    offered = set(_complete("swarm run m", tmp_path))
+    assert offered == {"moving-obstacles", "mine.toml", "more/"}  # no notes.txt
+
+
+def test_completion_offers_channels_after_latency_not_files(tmp_path: Path) -> None:
+    (tmp_path / "state.mcap").write_text("")
+    assert _complete("swarm simulate paper-fig5 --latency st", tmp_path) == ["state=", "state@"]
+    assert "rk@" in _complete("swarm sweep paper-fig5 --latency r", tmp_path)
