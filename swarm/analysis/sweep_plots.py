@@ -5,6 +5,7 @@ Built on a bare :class:`matplotlib.figure.Figure` (Agg), as swarm/plots.py does.
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ import numpy as np
 from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from swarm.analysis.plots import DEFAULT_STYLE, FORMATS, PlotStyle, save
 
@@ -59,21 +61,98 @@ def _x(result: dict[str, Any]) -> tuple[str, str]:
     return "loss", f"Bernoulli loss on {result['loss_channel']} (%)"
 
 
-def _marks(ax: Axes, result: dict[str, Any], key: str) -> None:
+Mark = tuple[float, dict[str, Any]]  # x, and the line's style and label
+
+
+def _mark(x: float, color: str, ls: str, lw: float, label: str) -> Mark:
+    return x, {"color": color, "ls": ls, "lw": lw, "label": label}
+
+
+def critical_marks(result: dict[str, Any], key: str) -> list[Mark]:
+    """The critical delays to mark, on the x axis of ``key``, each with its line style and
+    label: predicted (continuous), predicted (lockstep) and measured; none against loss."""
     if key == "loss":
-        return
+        return []
     to_x = 1.0 / result["dt"] if key == "delay_ticks" else 1.0
     pred, meas = result["predicted_critical_delay"], result["measured_critical_delay"]
+    marks = []
     if pred["seconds"] is not None:
-        ax.axvline(pred["seconds"] * to_x, color="k", ls="--", lw=1,
-                   label=f"predicted {pred['seconds']:.4f} s (continuous)")  # fmt: skip
+        text = f"predicted {pred['seconds']:.4f} s (continuous)"
+        marks.append(_mark(pred["seconds"] * to_x, "k", "--", 1.0, text))
         if result["mode"] == "lockstep":
-            ax.axvline(pred["sampled_ticks"] * result["dt"] * to_x, color="k", ls="-.", lw=1,
-                       label=f"predicted {pred['sampled_ticks']:.2f} ticks (lockstep, "
-                       f"unstable from {pred['first_unstable_tick']})")  # fmt: skip
+            text = (
+                f"predicted {pred['sampled_ticks']:.2f} ticks (lockstep, unstable from "
+                f"{pred['first_unstable_tick']})"
+            )
+            marks.append(_mark(pred["sampled_ticks"] * result["dt"] * to_x, "k", "-.", 1.0, text))
     if meas["seconds"] is not None:
-        ax.axvline(meas["seconds"] * to_x, color="#c1121f", ls=":", lw=1.5,
-                   label=f"measured {meas['seconds']:.4f} s")  # fmt: skip
+        text = f"measured {meas['seconds']:.4f} s"
+        marks.append(_mark(meas["seconds"] * to_x, "#c1121f", ":", 1.5, text))
+    return marks
+
+
+def zoom_window(marks: list[float], span: float) -> tuple[float, float] | None:
+    """The x range of an inset that parts the marks, or None when they stand apart on the
+    axis already (more than 2 % of its ``span`` between any two)."""
+    if len(marks) < 2:
+        return None
+    ordered = sorted(marks)
+    if min(b - a for a, b in itertools.pairwise(ordered)) > 0.02 * span:
+        return None
+    spread = ordered[-1] - ordered[0]
+    half = max(2.0 * spread, 0.01 * span, 1e-9)
+    centre = (ordered[0] + ordered[-1]) / 2
+    return centre - half, centre + half
+
+
+def _marks(ax: Axes, marks: list[Mark], zoom: bool) -> None:
+    """The marks on one panel: lines when they stand apart; when they crowd, a band over
+    them here and, with ``zoom``, an inset in which they stand apart."""
+    xs = [x for x, _ in marks]
+    if not xs:
+        return
+    low, high = ax.get_xlim()
+    window = zoom_window(xs, high - low)
+    if window is None:
+        for x, look in marks:
+            ax.axvline(x, **look)
+        return
+    ax.axvspan(min(xs), max(xs), color="0.6", alpha=0.35, lw=0, zorder=0)
+    if zoom:
+        _inset(ax, marks, window)
+
+
+def _inset(
+    ax: Axes, marks: list[tuple[float, dict[str, Any]]], window: tuple[float, float]
+) -> None:
+    inset = ax.inset_axes((0.04, 0.42, 0.36, 0.5))
+    inset.set_yscale(
+        ax.get_yscale(), **({"linthresh": 1e-2} if ax.get_yscale() == "symlog" else {})
+    )
+    for line in ax.get_lines():
+        xs, ys = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+        drawn: dict[str, Any] = {
+            "color": line.get_color(),
+            "ls": line.get_linestyle(),
+            "lw": line.get_linewidth(),
+        }
+        if line.get_transform() != ax.transData:  # an axhline (the oscillation limit)
+            inset.axhline(float(ys[0]), **drawn)
+            continue
+        if len(xs) > 1 or (len(xs) == 1 and window[0] <= xs[0] <= window[1]):
+            marker: dict[str, Any] = {
+                "marker": line.get_marker(),
+                "ms": 4,
+                "mfc": line.get_markerfacecolor(),
+            }
+            inset.plot(xs, ys, **drawn, **marker)
+    for x, look in marks:
+        inset.axvline(x, **look)
+    inset.set_xlim(*window)
+    inset.tick_params(labelsize=6)
+    inset.set_title("critical delays, zoomed", fontsize=7)
+    inset.grid(alpha=0.3)
+    ax.indicate_inset_zoom(inset, edgecolor="0.4")
 
 
 def write_sweep_plots(
@@ -86,6 +165,7 @@ def write_sweep_plots(
     path = where if named else where / f"sweep.{style.format}"
     path.parent.mkdir(parents=True, exist_ok=True)
     key, label = _x(result)
+    marks = critical_marks(result, key)
     points = result["points"]
     panels = _panels(points)
     series = sorted({p["loss"] for p in points}) if key != "loss" else [None]
@@ -120,7 +200,7 @@ def write_sweep_plots(
                        label="collision radius")  # fmt: skip
         if metric in ("formation_rmse", "time_to_target_s"):
             _honest_span(ax)
-        _marks(ax, result, key)
+        _marks(ax, marks, zoom=ax is axes[0])
         ax.set_title(title, fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes[len(axes) - cols :]:
@@ -130,6 +210,10 @@ def write_sweep_plots(
         if text == "collision radius":
             handles.append(handle)
             labels.append(text)
+    for x, look in marks:  # each mark once, whether drawn as a line, a band or an inset
+        if look["label"] not in labels:
+            handles.append(Line2D([x], [0], color=look["color"], ls=look["ls"], lw=look["lw"]))
+            labels.append(look["label"])
     fig.legend(handles, labels, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle(
         f"{result['scenario']} sweep ({result['mode']}, {result['duration_s']:g} s"
