@@ -16,6 +16,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
+from matplotlib.ticker import MaxNLocator
 
 from swarm.analysis.metrics import Analysis, TickSeries, tick_series
 from swarm.trace.reader import RunData
@@ -221,8 +222,34 @@ def _size(run: RunData, analysis: Analysis, series: TickSeries) -> Figure:
     high = ctrl["r0_alpha"] * 1.5
     ax.set_ylim(max(0.0, low), high)
     ax.set_title(f"{analysis.scenario or 'run'}: swarm size")
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    links = _link_count(ax, run.t, series.n_links)
+    handles, labels = ax.get_legend_handles_labels()
+    # below the axes: inside, the right axis's steps would cross it
+    entries = ([*handles, links], [*labels, links.get_label()])
+    fig.legend(*entries, loc="outside lower center", ncol=3, fontsize=8, frameon=False)
     return fig
+
+
+LINKS_LABEL = (
+    "$\\alpha$-links (right axis): each one gained or lost moves the mean, e.g. a diagonal "
+    "crossing $r^\\alpha$"
+)
+
+
+def _link_count(ax: Axes, t: np.ndarray, n_links: np.ndarray) -> Any:
+    """The number of alpha-links on a right axis: the mean link length jumps whenever a link
+    comes or goes (paper-fig5's rhombus: its diagonal, about r_0 sqrt 2, crossing r^alpha),
+    which without it reads as an unexplained spike."""
+    right = ax.twinx()
+    keep = np.r_[True, np.diff(n_links) != 0]  # the steps only: exact, and light at N = 100
+    keep[-1] = True
+    (line,) = right.step(
+        t[keep], n_links[keep], where="post", color="0.55", lw=0.8, label=LINKS_LABEL
+    )
+    right.set_ylabel("$\\alpha$-links")
+    right.set_ylim(0, max(1, int(n_links.max())) * 2.2)  # in the lower half: under the lines
+    right.yaxis.set_major_locator(MaxNLocator(integer=True))
+    return line
 
 
 def _distances(run: RunData, analysis: Analysis, series: TickSeries) -> Figure:

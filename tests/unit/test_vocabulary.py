@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from swarm.analysis.metrics import analyze
+from swarm.analysis.metrics import analyze, tick_series
 from swarm.analysis.plots import (
     DISCONNECTED_LABEL,
+    LINKS_LABEL,
     SPLIT_LABEL,
+    _link_count,
     _obstacles,
     figures,
     legend_labels,
@@ -86,3 +89,22 @@ def test_sweep_plot_drops_empty_panels_and_does_not_zoom_on_noise() -> None:
     _honest_span(ax)
     low, high = ax.get_ylim()
     assert low == 0.0 and high >= 0.03971 * 1.25
+
+
+def test_the_size_plot_counts_the_links_whose_coming_and_going_moves_the_mean(
+    fig5: Path,
+) -> None:
+    """The mean link length jumps when a link comes or goes (paper-fig5's rhombus: its
+    diagonal crossing r^alpha); the size plot shows the count on a right axis."""
+    run = read_run(fig5, commands=False)
+    size = figures(run, analyze(run))["size"]
+    assert LINKS_LABEL in legend_labels(size)
+    _, right = size.axes
+    (steps,) = right.get_lines()
+    assert set(steps.get_ydata()) == set(tick_series(run, 1.0).n_links.tolist())
+    # by hand: a point where the count starts, at each change, and at the end
+    ax = Figure().subplots()
+    t = np.arange(10.0)
+    line = _link_count(ax, t, np.array([2, 2, 3, 3, 3, 4, 4, 2, 2, 2]))
+    assert line.get_xdata().tolist() == [0.0, 2.0, 5.0, 7.0, 9.0]
+    assert line.get_ydata().tolist() == [2, 3, 4, 2, 2]
