@@ -114,6 +114,20 @@ def _set_limits(ax: Axes, limits: tuple[float, float, float, float]) -> None:
     ax.set_ylim(limits[2], limits[3])
 
 
+def held_positions(p: np.ndarray) -> np.ndarray:
+    """(T, M, 2) positions with a tick that lacks one (NaN: its message was not recorded)
+    showing the last known one, or the first known before any: never a jump to (0, 0)."""
+    out = p.copy()
+    for i in range(1, len(out)):
+        missing = np.isnan(out[i])
+        out[i][missing] = out[i - 1][missing]
+    for i in range(len(out) - 2, -1, -1):
+        missing = np.isnan(out[i])
+        out[i][missing] = out[i + 1][missing]
+    known: np.ndarray = np.nan_to_num(out)  # an obstacle never recorded at all: the origin
+    return known
+
+
 def trail_segments(p: np.ndarray, last: int, first: int) -> list[np.ndarray]:
     """Each robot's path from tick index ``first`` to ``last`` (inclusive), at most
     :data:`TRAIL_POINTS` points: one (P, 2) polyline per robot."""
@@ -169,7 +183,8 @@ class FrameRenderer:
     def _artists(self, ax: Axes) -> None:
         run, ctrl = self.run, self.run.controller
         colors = robot_colors(run.n_robots)
-        first_o = np.nan_to_num(run.obstacle_p[0])
+        self.obstacle_p = held_positions(run.obstacle_p)
+        first_o = self.obstacle_p[0]
         self.obstacle_rings = _circles(ax, first_o, ctrl["r_beta"], "firebrick")
         (self.obstacles,) = ax.plot(*first_o.T, "X", color="firebrick", ms=8, zorder=3)
         self.target_ring = _circles(ax, run.target_p[:1], ctrl["r_tau"], "forestgreen")
@@ -236,7 +251,7 @@ class FrameRenderer:
         pairs = neighbour_pairs(p, float(run.r_alpha[k]))
         self.links.set_segments(list(p[pairs]) if len(pairs) else [])
         self.robots.set_offsets(p)
-        obstacles = np.nan_to_num(run.obstacle_p[k])
+        obstacles = self.obstacle_p[k]
         self.obstacles.set_data(*obstacles.T)
         for n, ring in enumerate(self.obstacle_rings):
             ring.set_center(tuple(obstacles[n // 2]))

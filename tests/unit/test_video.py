@@ -11,6 +11,7 @@ from swarm.analysis.video import (
     fit_limits,
     follow_window,
     frame_ticks,
+    held_positions,
     trail_segments,
 )
 
@@ -60,3 +61,11 @@ def test_trail_segments_end_at_the_frame_and_keep_few_points() -> None:
     assert trails[0][0].tolist() == [400.0, 0.0] and trails[0][-1].tolist() == [999.0, 0.0]
     assert len(trails[0]) <= 61  # TRAIL_POINTS and the last
     assert trail_segments(p, last=5, first=5)[0].tolist() == [[5.0, 0.0]]
+
+
+def test_an_unrecorded_obstacle_position_is_held_not_drawn_at_the_origin() -> None:
+    nan = float("nan")
+    p = np.array([[[nan, nan]], [[1.0, 2.0]], [[nan, nan]], [[3.0, 4.0]]])
+    held = held_positions(p)
+    assert held[:, 0].tolist() == [[1.0, 2.0], [1.0, 2.0], [1.0, 2.0], [3.0, 4.0]]
+    assert np.isnan(p).any()  # the run's own array is left as it was
