@@ -434,7 +434,7 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         type=positive,
         metavar="X",
         help="realtime: sim seconds per wall second (1); lockstep: at most that, e.g. 1 to "
-        "watch a --live view at the wall clock's pace (default: as fast as it can)",
+        "watch a live view at the wall clock's pace (default: as fast as it can)",
     )
     parser.add_argument(
         "--agent-rate",
