@@ -158,11 +158,13 @@ class World(Logic):
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
         say: Callable[[str], None] = say_on_stdout,
+        monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__()
         self.keys, self.config, self.counts, self.clock = keys, config, counts, clock
         # what the world tells whoever runs it (the launcher shows a node's stdout)
         self.say = say
+        self.monotonic = monotonic  # the pacing's clock (paced lockstep)
         scenario = config.scenario
         self.model = WorldModel(scenario)
         self.n = scenario.n_robots
@@ -347,9 +349,9 @@ class World(Logic):
         self.started = True
         self.mode.start(now)
         self.last_command[:] = now
-        return self._observe()
+        return self.observe()
 
-    def _observe(self) -> list[Out]:
+    def observe(self) -> list[Out]:
         out: list[Out] = []
         faulted = bool(self.lost or self.rejoining or self.coordinator_lost)
         if faulted:
@@ -385,7 +387,9 @@ class World(Logic):
         self.model.advance(self.braked(u))
         if self.model.tick >= self.total:
             return self.end(True, COMPLETE)
-        return self._observe()
+        if self.mode.holds_next_state():
+            return []  # paced lockstep: the mode publishes it at its time (deadline)
+        return self.observe()
 
     def deadline(self) -> float | None:
         return self.mode.deadline()
@@ -479,6 +483,7 @@ class WorldMode(Protocol):
     def on_command(self, message: Command) -> list[Out]: ...
     def on_agent_lost(self, robot: int) -> list[Out]: ...
     def on_router_back(self, now: float) -> None: ...
+    def holds_next_state(self) -> bool: ...
     def deadline(self) -> float | None: ...
     def on_timer(self, now: float) -> list[Out]: ...
     def release_at(self) -> float | None: ...
@@ -496,13 +501,27 @@ class LockstepWorld:
 
     def __init__(self, world: World) -> None:
         self.w = world
-        network = network_model(world.config.scenario)
+        config = world.config
+        network = network_model(config.scenario)
         self.links: Receiver[np.ndarray] = (
             LockstepReceiver(network, lambda _link: np.zeros(2)) if network.active else Direct()
         )
+        # paced (--speed with lockstep: a live view at the wall clock's pace): tick k's
+        # state, once complete, waits for its time on the world's own clock
+        self.paced = config.paced
+        self._t0 = 0.0
+        self._step_period = config.scenario.sim.dt / config.speed
+        self._held = False
 
     def start(self, now: float) -> None:
-        pass
+        self._t0 = now
+
+    def _due(self) -> float:
+        return self._t0 + self.w.published * self._step_period
+
+    def holds_next_state(self) -> bool:
+        self._held = self.paced and self.w.monotonic() < self._due()
+        return self._held
 
     def on_command(self, message: Command) -> list[Out]:
         w, robot, tick = self.w, message.robot, message.header.tick
@@ -540,10 +559,14 @@ class LockstepWorld:
         pass
 
     def deadline(self) -> float | None:
-        return None  # lockstep runs on the commands alone
+        # lockstep runs on the commands alone; paced, a held state goes out at its time
+        return self._due() if self._held else None
 
     def on_timer(self, now: float) -> list[Out]:
-        return []
+        if not self._held:
+            return []
+        self._held = False
+        return self.w.observe() if self.w.ended is None else []
 
     def release_at(self) -> float | None:
         return None
@@ -590,6 +613,9 @@ class RealtimeWorld:
 
     def start(self, now: float) -> None:
         self._t0 = now
+
+    def holds_next_state(self) -> bool:
+        return False  # the wall clock, not the commands, says when the next tick comes
 
     def on_command(self, message: Command) -> list[Out]:
         return self._deliver(self.links.arrive(message, f"command:{message.robot}"))

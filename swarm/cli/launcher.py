@@ -40,8 +40,16 @@ import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: import
 from swarm.analysis.metrics import analyze
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
-from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
+from swarm.cli.args import (
+    check_video_path,
+    node_argv,
+    paced_speed,
+    run_id_from_args,
+    scenario_argv,
+    scenario_from_args,
+)
 from swarm.cli.main import main as cli_main
+from swarm.cli.video import film, video_line
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
 from swarm.trace.reader import read_run
 from swarm.transport.endpoints import (
@@ -421,11 +429,12 @@ def secure_directory(given: str | None, n: int, router: bool) -> tuple[str | Non
 def main(args: argparse.Namespace) -> int:
     # Checked here so a bad flag fails before any process starts; the world applies the same
     # flags and serves the result to every node inside world/config.
+    check_video_path(args)
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
     run_id = run_id_from_args(args, loaded)
-    if args.speed <= 0:
-        raise UserError("--speed must be positive")
+    if args.mode == "lockstep":
+        paced_speed(args.speed, scenario.sim.dt, args.peer_timeout)
     if args.max_restarts < 0:
         raise UserError(f"--max-restarts {args.max_restarts}: expected 0 or more")
     output = Path(args.output or f"runs/{scenario.meta.name}.mcap")
@@ -452,7 +461,8 @@ def main(args: argparse.Namespace) -> int:
         args.scenario, args.set, args.robots, args.duration, args.latency, args.seed
     )
     world_args = [
-        "world", *scenario_args, f"--mode={args.mode}", f"--speed={args.speed!r}",
+        "world", *scenario_args, f"--mode={args.mode}",
+        *([] if args.speed is None else [f"--speed={args.speed!r}"]),
         f"--start-timeout={args.start_timeout!r}", f"--peer-timeout={args.peer_timeout!r}",
         "--progress-lines",
     ]  # fmt: skip
@@ -460,8 +470,11 @@ def main(args: argparse.Namespace) -> int:
         world_args.append(f"--agent-rate={args.agent_rate!r}")
     if args.coordinator_rate:
         world_args.append(f"--coordinator-rate={args.coordinator_rate!r}")
-    timeout = [f"--start-timeout={args.start_timeout!r}"]
-    router_args = ["router", f"--listen={endpoint}"]
+    # every node but the world and the router: the start timeout, and -v for -v (docs/cli.md)
+    timeout = [f"--start-timeout={args.start_timeout!r}", *(["-v"] if args.verbose else [])]
+    if args.verbose:
+        world_args.append("-v")
+    router_args = ["router", f"--listen={endpoint}", *(["-v"] if args.verbose else [])]
     agent_args = timeout
     if secure is not None:
         router_args += [f"--robots={n}"] + (["--log-denials"] if args.log_denials else [])
@@ -538,7 +551,7 @@ def main(args: argparse.Namespace) -> int:
     if output.exists():
         traces = [output, *(p for p in parts.written if p.exists())]
         launch.info(f"swarm run: trace {', '.join(map(str, traces))} ({wall:.1f} s wall)")
-        if not stop and (args.plots or not (args.no_analysis or args.quiet)):
+        if not stop and (args.plots or args.video or not (args.no_analysis or args.quiet)):
             _analysis(traces, args, launch)
     if stop:
         return EXIT_INTERRUPTED
@@ -692,7 +705,7 @@ def _supervise(
             _restart_recorder(launch, parts)
         if stop and stopping_since is None:
             stopping_since = now
-            launch.say("swarm run: stopping the run")
+            launch.info("swarm run: stopping the run")  # -q: the status (130) says it
             launch.signal_all(signal.SIGINT, launch.alive({"world"}))
         if len(stop) > 1:  # a second Ctrl-C: everything ends now
             launch.say("swarm run: second signal: killing every node")
@@ -756,6 +769,8 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):
                 launch.info(f"swarm run: plot {path}")
+        if args.video:
+            launch.info(f"swarm run: {video_line(film(run, args))}")
     except Exception as exc:  # the run itself succeeded; a failing summary is only reported
         print(f"swarm run: analysis failed: {exc}", file=sys.stderr)
 

@@ -9,7 +9,9 @@ line on stderr and exit status 2; Ctrl-C is exit status 130.
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
+import re
 import sys
 from collections.abc import Callable, Sequence
 
@@ -22,19 +24,57 @@ from swarm.cli.args import (
     add_run_id,
     add_scenario_arguments,
     add_verbosity,
+    add_video_arguments,
+    complete_latency,
+    completes,
     formatter,
+    positive,
     run_with,
 )
 from swarm.cli.nodes import NODE_COMMANDS
 from swarm.config.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_USAGE, UserError
-from swarm.config.scenario import ScenarioError, builtin_names, builtin_text, load_scenario
+from swarm.config.scenario import (
+    ScenarioError,
+    builtin_names,
+    builtin_path,
+    builtin_text,
+    load_scenario,
+)
+
+_INVALID_CHOICE = re.compile(r"invalid choice: '(?P<given>[^']*)' \(choose from (?P<valid>.*)\)")
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but a usage error is a single line."""
+    """argparse, but a usage error is a single line, with the nearest valid spelling of a
+    mistyped flag, command or choice."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}{self._hint(message)} (see --help)\n")
+
+    def _hint(self, message: str) -> str:
+        match = _INVALID_CHOICE.search(message)
+        if match is not None:
+            valid = [v.strip(" '") for v in match["valid"].split(",")]
+            return _nearest(match["given"], valid)
+        return ""
+
+
+def parse(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace:
+    """``parser.parse_args``, but flags no command knows are reported by the command (its
+    ``prog`` and usage), with the nearest flag it does know."""
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        command = sub.choices.get(getattr(args, "command", ""), parser)
+        flags = [o for a in command._actions for o in a.option_strings if o.startswith("--")]
+        first = next((e.split("=", 1)[0] for e in extras if e.startswith("-")), "")
+        command.error(f"unrecognized arguments: {' '.join(extras)}{_nearest(first, flags)}")
+    return args
+
+
+def _nearest(given: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(given, valid, n=1, cutoff=0.6) if given else []
+    return f"; did you mean {close[0]}?" if close else ""
 
 
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:
@@ -56,11 +96,16 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
             return 0
 
         for name in builtin_names():
+            if args.quiet:  # names only: for scripts (for name in $(swarm scenarios -q))
+                print(name)
+                continue
             scenario = load_scenario(name).scenario
             print(
                 f"{name:<22} {scenario.n_robots:>3} robots  {len(scenario.obstacles):>3} obstacles"
                 f"  {scenario.sim.duration:>6.0f} s  {scenario.meta.description}"
             )
+            if args.verbose:
+                print(f"{'':<22} {builtin_path(name)}")
         return 0
 
     parser.set_defaults(handler=handler)
@@ -77,7 +122,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
             "  swarm simulate paper-fig5\n"
             "  swarm simulate paper-fig7 -o fig7.mcap --duration 300\n"
             "  swarm simulate my.toml --robots 16 --set controller.c=0.5\n"
-            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3"
+            "  swarm simulate paper-fig5 --latency state=50ms+-10ms,loss=2% --seed 3\n"
+            "  swarm simulate paper-fig5 --live --speed 10      # watch it in Foxglove"
         ),
         formatter_class=formatter,
     )
@@ -87,6 +133,14 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     add_run_id(parser, "run id: the key namespace swarm/RUN_ID/** (NAME-<random>)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_live_argument(parser)
+    parser.add_argument(
+        "--speed",
+        type=positive,
+        metavar="X",
+        help="at most X sim seconds per wall second, e.g. 1 to watch a --live view at the "
+        "wall clock's pace (default: as fast as it can)",
+    )
+    add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.simulate:run_simulate")
 
@@ -108,7 +162,8 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
             "  swarm analyze runs/paper-fig5.mcap\n"
             "  swarm analyze runs/paper-fig5.mcap --json\n"
             "  swarm analyze runs/paper-fig5.mcap runs/paper-fig5.part2.mcap\n"
-            "  swarm analyze runs/paper-fig5.mcap --plots plots/"
+            "  swarm analyze runs/paper-fig5.mcap --plots plots/\n"
+            "  swarm analyze runs/paper-fig5.mcap --video fig5.mp4 --video-speed 20"
         ),
         formatter_class=formatter,
     )
@@ -117,13 +172,36 @@ def _add_analyze(sub: argparse._SubParsersAction) -> None:
         "more",
         metavar="PART.mcap",
         nargs="*",
+        default=[],  # without it, argparse 3.11 lists PART.mcap as required when FILE is missing
         help="later parts of the same run (a restarted recorder's files), joined with it",
     )
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON")
     add_plots(parser, "write trajectories, size and distances (.png, or --format) to DIR")
     add_figure_style(parser)
+    add_video_arguments(parser)
 
     run_with(parser, "swarm.cli.analyze:run_analyze")
+
+
+def _add_convert(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "convert",
+        help="a copy of a trace with every wire channel as JSON, for Foxglove's plots",
+        description=(
+            "Copy a trace with every msgpack wire channel (/world/state, /agent/3/command,\n"
+            "...) re-encoded as JSON with a JSON Schema, so Foxglove's Plot and Raw Messages\n"
+            "panels decode each one (/world/state.p[2].x); the typed channels, metadata and\n"
+            "attachments are copied as they are (docs/trace-format.md, 'JSON copy').\n\n"
+            "examples:\n"
+            "  swarm convert runs/paper-fig5.mcap              # -> runs/paper-fig5.json.mcap\n"
+            "  swarm convert runs/paper-fig5.mcap -o fig5-json.mcap"
+        ),
+        formatter_class=formatter,
+    )
+    parser.add_argument("trace", metavar="TRACE.mcap", help="the trace to convert")
+    add_output(parser, "OUT.mcap", "the JSON copy (TRACE.json.mcap beside the trace)")
+
+    run_with(parser, "swarm.cli.convert:run_convert")
 
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
@@ -150,7 +228,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         formatter_class=formatter,
     )
     add_scenario_arguments(parser, robots_list=True)
-    parser.add_argument(
+    latency = parser.add_argument(
         "--latency",
         action="append",
         default=[],
@@ -158,6 +236,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         help="delays to sweep on a channel, e.g. state=0,5,10,25ticks or rk=0,50,100ms; "
         "the first flag is the delay axis, more flags add grid dimensions",
     )
+    completes(latency, complete_latency)
     parser.add_argument(
         "--loss", metavar="[CHANNEL=]LIST", help="Bernoulli losses to sweep, e.g. 0,5,10%%"
     )
@@ -302,6 +381,7 @@ COMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_scenarios,
     _add_simulate,
     _add_analyze,
+    _add_convert,
     _add_sweep,
     _add_theory,
     _add_distributed,
@@ -337,8 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     for add in COMMANDS:
         add(sub)
-    for command in sub.choices.values():  # the flags every command shares
-        add_verbosity(command)
+    for name, command in sub.choices.items():  # the flags every command shares
+        add_verbosity(command, name)
+        command.set_defaults(command=name)
     return parser
 
 
@@ -348,7 +429,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         import argcomplete
 
         argcomplete.autocomplete(parser)
-    args = parser.parse_args(argv)
+    args = parse(parser, argv)
     if not hasattr(args, "handler"):
         parser.print_help()
         return EXIT_USAGE
@@ -360,7 +441,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"swarm: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("swarm: interrupted", file=sys.stderr)
+        if not args.quiet:  # -q: the exit status (130) says it
+            print("swarm: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         # `swarm analyze --json | head`: the reader left; say nothing more and exit quietly.

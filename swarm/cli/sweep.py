@@ -52,6 +52,7 @@ from swarm.analysis.sweep import (
 )
 from swarm.analysis.sweep_plots import write_sweep_plots
 from swarm.analysis.theory import Baseline, critical_loss, default_window, predict
+from swarm.cli.args import scenario_argv
 from swarm.cli.sweep_points import load_group, load_point, run_baseline, run_point
 from swarm.config.channel import LinkSpec, parse_spec
 from swarm.config.errors import UserError
@@ -672,4 +673,30 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
     elif not args.quiet:
         print("\n".join(table_lines(result)))
+    if args.verbose:  # with --json on stderr: stdout stays the document
+        print("\n".join(rerun_lines(result, args)), file=sys.stderr if args.json else sys.stdout)
     return 0
+
+
+def rerun_lines(result: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """The command that reruns each point alone (``-v``): the reference for a lockstep
+    sweep (it equals a lockstep run bit for bit), ``swarm run`` for a realtime one."""
+    lines = ["rerun a point alone:"]
+    for point in result["points"]:
+        # a point's own grid values: its --vary settings and its --robots count
+        overrides = [*args.set, *(f"{key}={value}" for key, value in point["vary"].items())]
+        flags = scenario_argv(
+            args.scenario,
+            overrides,
+            point["robots"],
+            args.duration,
+            point["latency"],
+            point["seed"],
+        )
+        if args.mode == "realtime":
+            command = ["swarm", "run", *flags, "--mode=realtime"]
+            command += [f"--speed={args.speed!r}"] if args.speed is not None else []
+        else:
+            command = ["swarm", "simulate", *flags]
+        lines.append(f"  {point['index']:>3}: {shlex.join(command)}")
+    return lines

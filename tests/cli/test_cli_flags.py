@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
+import sys
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
-from swarm.cli.main import build_parser, version
+from swarm.cli.args import VERBOSITY
+from swarm.cli.main import build_parser, main, version
 
 Cli = Callable[..., subprocess.CompletedProcess[str]]
 
@@ -65,8 +69,10 @@ def test_shared_flags_have_one_spelling_on_every_command() -> None:
         assert all(a.option_strings == ["-o", "--output"] for a in output), name
     for dest, expected in SHARED.items():
         assert spellings[dest] == {expected}, (dest, spellings[dest])
-    # -q and -v mean one thing: the same help wherever they appear
-    assert len(by_option["--quiet"]) == 1 and len(by_option["--verbose"]) == 1
+    # -q and -v mean one thing, the written contract (docs/cli.md), whose row for each
+    # command is its help: no help names what its command lacks
+    assert by_option["--quiet"] == {quiet for quiet, _ in VERBOSITY.values()}
+    assert by_option["--verbose"] == {verbose for _, verbose in VERBOSITY.values()}
 
 
 def test_every_command_runs_with_run_id_and_output_spellings() -> None:
@@ -98,3 +104,75 @@ def test_quiet_run_with_lowlatency_prints_nothing(swarm_cli: Cli, tmp_path: obje
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert result.stdout == "" and result.stderr == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (
+            ["analyze", "t.mcap", "--fsp", "3"],
+            "swarm analyze: error: unrecognized arguments: --fsp 3; did you mean --fps?",
+        ),
+        (
+            ["simulate", "paper-fig5", "--sett=controller.c=1"],
+            "swarm simulate: error: unrecognized arguments: --sett=controller.c=1; did you mean "
+            "--set?",
+        ),
+        (["analyse", "t.mcap"], "(choose from 'scenarios', 'simulate', 'analyze',"),
+        (["analyse", "t.mcap"], "; did you mean analyze?"),
+        (
+            ["analyze", "t.mcap", "--video-view", "folow"],
+            "invalid choice: 'folow' (choose from 'follow', 'whole'); did you mean follow?",
+        ),
+        (
+            ["compare", "a.mcap", "b.mcap", "--zzz"],
+            "swarm compare: error: unrecognized arguments: --zzz (see --help)",
+        ),
+        # PART.mcap is optional: only the file is missing
+        (
+            ["analyze"],
+            "swarm analyze: error: the following arguments are required: FILE.mcap (see --help)",
+        ),
+    ],
+)
+def test_a_mistyped_flag_or_command_names_the_nearest_valid_one(
+    argv: list[str], line: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert line in err and len(err.splitlines()) == 1
+
+
+def _complete(line: str, cwd: Path) -> list[str]:
+    """What ``swarm completion``'s shell code would offer for ``line`` (argcomplete's
+    protocol: the request in the environment, the answer on file descriptor 8)."""
+    read, write = os.pipe()
+    env = {**os.environ, "_ARGCOMPLETE": "1", "COMP_LINE": line}
+    env.update(COMP_POINT=str(len(line)), _ARGCOMPLETE_IFS="\n", COMP_TYPE="9")
+    code = f"import os; os.dup2({write}, 8); from swarm.cli.main import main; main()"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], env=env, pass_fds=(write,), cwd=cwd, **quiet
+    )
+    os.close(write)
+    with os.fdopen(read, "rb") as answer:
+        out = answer.read().decode()
+    proc.wait(timeout=60)
+    return out.split("\n")
+
+
+def test_completion_offers_scenario_names_and_toml_files(tmp_path: Path) -> None:
+    (tmp_path / "mine.toml").write_text("")
+    (tmp_path / "notes.txt").write_text("")
+    (tmp_path / "more").mkdir()
+    assert _complete("swarm simulate pap", tmp_path) == ["paper-fig5", "paper-fig7", "paper-fig9"]
+    offered = set(_complete("swarm run m", tmp_path))
+    assert offered == {"moving-obstacles", "mine.toml", "more/"}  # no notes.txt
+
+
+def test_completion_offers_channels_after_latency_not_files(tmp_path: Path) -> None:
+    (tmp_path / "state.mcap").write_text("")
+    assert _complete("swarm simulate paper-fig5 --latency st", tmp_path) == ["state=", "state@"]
+    assert "rk@" in _complete("swarm sweep paper-fig5 --latency r", tmp_path)
