@@ -236,6 +236,13 @@ def networks() -> set[str]:
     return set(sh("docker", "network", "ls", "--format", "{{.Name}}").split())
 
 
+# Swarm mode's own network, kept by `swarm leave` (Docker's documentation says so). Removed
+# afterwards when the engine lets it go; dockerd 20.10 sometimes keeps a phantom endpoint on
+# it ("has active endpoints" with no container attached) until the engine restarts. It is
+# harmless (the next `swarm init` reuses it), so it is the one network allowed to stay.
+SWARM_BRIDGE = "docker_gwbridge"
+
+
 @pytest.fixture
 def single_node_swarm(image: str) -> Iterator[None]:
     """Swarm mode on this engine for the test; left as it was found (``swarm init`` also
@@ -256,7 +263,7 @@ def single_node_swarm(image: str) -> Iterator[None]:
             for made in networks() - nets:
                 sh("docker", "network", "rm", made, check=False)
             assert swarm_state() == "inactive"
-            assert networks() == nets
+            assert networks() - nets <= {SWARM_BRIDGE} and nets <= networks()
 
 
 @pytest.mark.timeout(600)
