@@ -126,7 +126,9 @@ def main(args: argparse.Namespace) -> int:
     try:
         if live is not None:
             log(RECORDER, f"live view: {live.url} (Foxglove: Open connection)")
-        with Runtime(net, keys, RECORDER) as rt:
+        # An observer: Zenoh's thread only queues what arrives, so a slow disk or a busy
+        # recorder never pushes back on what the router forwards to the control loop.
+        with Runtime(net, keys, RECORDER, handle_on_zenoh_thread=False) as rt:
             return node_main(
                 RECORDER,
                 lambda: run_recorder(

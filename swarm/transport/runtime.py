@@ -10,10 +10,12 @@ Receive path: each subscription is a callback that runs on Zenoh's own network t
 (:func:`swarm.transport.loop.drive`) runs, that callback decodes the sample with
 :func:`swarm.wire.messages.decode` (the one validation layer), checks that the key's owner sent
 it and runs the node's handler right there, publishing its outputs from the same thread: one
-thread wake-up per message instead of three (docs/performance.md). A bad message is counted per
-reason and dropped, never raised. Liveliness changes, queries, signals and timers go through
-one queue to the main thread. Both threads run node logic
-only under the runtime's one lock, so node logic never runs concurrently with itself.
+thread wake-up per message instead of three (docs/performance.md). That thread never waits for
+the lock: while the main thread holds it (or earlier samples wait), a sample goes to the inbox
+and the main thread handles it, in order (issue 29). A bad message is counted per reason and
+dropped, never raised. Liveliness changes, queries, signals and timers go through one queue to
+the main thread. Both threads run node logic only under the runtime's one lock, so node logic
+never runs concurrently with itself.
 
 Publishing is reliable with ``CongestionControl.BLOCK`` (lockstep must not lose a message).
 The transport is Zenoh's default batched one; ``--lowlatency`` (on every node of a run, router
@@ -147,6 +149,13 @@ class LogicLock:
         self._holder = None
         self._lock.release()
 
+    def try_enter(self) -> bool:
+        """Take the lock if it is free now, without waiting (then leave with ``__exit__``)."""
+        if not self._lock.acquire(blocking=False):
+            return False
+        self._holder = threading.get_ident()
+        return True
+
     def held_here(self) -> bool:
         return self._holder == threading.get_ident()
 
@@ -180,7 +189,12 @@ class Runtime:
     """One Zenoh session for one node, with a single inbox and the node's liveliness token."""
 
     def __init__(
-        self, net: Endpoints, keys: Keys, member: str, clock: Callable[[], int] = time.time_ns
+        self,
+        net: Endpoints,
+        keys: Keys,
+        member: str,
+        clock: Callable[[], int] = time.time_ns,
+        handle_on_zenoh_thread: bool = True,
     ) -> None:
         self.keys = keys
         self.member = member
@@ -203,6 +217,14 @@ class Runtime:
         # Set by drive() while the node's loop runs: messages go straight to the node's handler
         # on Zenoh's thread. Unset (before and after the loop), they wait in the inbox.
         self._sink: Callable[[Inbound], None] | None = None
+        # Zenoh's receiving thread never waits (issue 29): it handles a sample only when the
+        # lock is free and no earlier sample waits in the inbox, else it queues it for the main
+        # thread. A receiving thread that waited for a lock held across a blocked put stopped
+        # reading, and so did the peers it pushed back on. An observer (the recorder) queues
+        # every sample: its writing never slows what the router forwards to the control loop.
+        self._direct = handle_on_zenoh_thread
+        self._backlog = 0  # samples in the inbox; while any waits, later ones queue behind it
+        self._backlog_lock = threading.Lock()
         self._kept_thread_states: set[int] = set()
         # The router's loss and return (docs/reliability.md, "Router lost"): the last
         # payload sent and received per key (a reference each, no copy), who was there when
@@ -284,19 +306,32 @@ class Runtime:
         def on_sample(sample: zenoh.Sample) -> None:
             keep()
             key, payload, recv_ns = str(sample.key_expr), sample.payload.to_bytes(), clock()
-            # Outside the node's loop, and for a message this node sent to itself (Zenoh
-            # delivers it inside the put, with the lock held here), the main thread takes it.
-            if self._sink is None or self.lock.held_here():
-                inbox.put(_Data(key, payload, recv_ns))
-                return
-            try:
-                with self.lock:
-                    self._receive(key, payload, recv_ns)
-            except Exception as exc:  # a bug: raised on the main thread, not lost in pyo3
-                inbox.put(_Failure(exc))
+            # Outside the node's loop, while the lock is taken (by the main thread, or by this
+            # one: a message this node sent to itself comes inside the put) or while earlier
+            # samples wait in the inbox, the main thread takes it, in order.
+            if self._direct and self._sink is not None and self.lock.try_enter():
+                try:
+                    if not self._backlog:
+                        self._receive(key, payload, recv_ns)
+                        return
+                except Exception as exc:  # a bug: raised on the main thread, not lost in pyo3
+                    inbox.put(_Failure(exc))
+                    return
+                finally:
+                    self.lock.__exit__()
+            self._queue_data(_Data(key, payload, recv_ns))
 
         handler = zenoh.handlers.Callback(on_sample, indirect=False)
         self._declared.append(self.session.declare_subscriber(key_expr, handler))
+
+    def _queue_data(self, data: _Data) -> None:
+        with self._backlog_lock:
+            self._backlog += 1
+        self._inbox.put(data)
+
+    def _dequeued(self) -> None:
+        with self._backlog_lock:
+            self._backlog -= 1
 
     def watch_members(self) -> None:
         inbox, keys = self._inbox, self.keys
@@ -451,7 +486,13 @@ class Runtime:
     def _event_of(self, item: _Item) -> Event | None:
         """What an inbox entry means, or None for nothing to act on (lock held)."""
         if isinstance(item, _Data):
-            return self._decode(item.key, item.payload, item.recv_ns)
+            try:
+                if self._sink is not None:  # handled here as Zenoh's thread would have
+                    self._receive(item.key, item.payload, item.recv_ns)
+                    return None
+                return self._decode(item.key, item.payload, item.recv_ns)
+            finally:
+                self._dequeued()
         if isinstance(item, Presence):
             return self._presence(item)
         if isinstance(item, Stop):
@@ -559,10 +600,10 @@ class Runtime:
             return True
 
     def _receive(self, key: str, payload: bytes, recv_ns: int) -> None:
-        """A sample on Zenoh's thread, lock held: decoded, then handled, held or dropped."""
+        """A sample while the loop runs, lock held: decoded, then handled, held or dropped."""
         sink = self._sink
-        if sink is None:  # the loop ended while this callback waited for the lock
-            self._inbox.put(_Data(key, payload, recv_ns))
+        if sink is None:  # the loop ended just before this callback took the lock
+            self._queue_data(_Data(key, payload, recv_ns))
             return
         event = self._decode(key, payload, recv_ns)
         if event is not None:

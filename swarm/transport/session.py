@@ -63,15 +63,23 @@ def zenoh_config(net: Endpoints, access_control: Mapping[str, Any] | None = None
 
 
 # Zenoh's runtimes (rx, tx, acceptor, net, app) each start their own worker threads, and on
-# loopback a message crosses several of them before it reaches Python. Handing all of them to
-# the app runtime cut the round trip through the router from ~416 to ~255 us and a node's CPU
-# per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when the
-# first session of the process opens; a ZENOH_RUNTIME set by the user wins. (Two app workers
-# measured slower at N = 100.)
+# loopback a message crosses several of them before it reaches Python. Handing rx, acc and net
+# to the app runtime cut the round trip through the router from ~416 to ~255 us and a node's
+# CPU per received message from ~100 to ~60 us here (docs/performance.md). Read by zenoh when
+# the first session of the process opens; a ZENOH_RUNTIME set by the user wins. (Two app
+# workers measured slower at N = 100.)
+#
+# The tx runtime keeps its own thread: it drains the link's queue, and the app thread runs the
+# node's handlers, which publish. With tx handed to the app thread too, a put that found the
+# queue full (a loaded router reading slowly) waited for the one thread that could empty it,
+# and that thread was blocked in Python (on the node's lock, held by the put's caller, or in
+# the put itself): nothing went out, not even keep-alives, until Zenoh closed the link 5 s
+# later (wait_before_close) and the node "lost" a router that ran all along (issue 29,
+# docs/reliability.md "Why a loaded machine lost its router").
 ENV_ZENOH_RUNTIME = "ZENOH_RUNTIME"
+ENV_RUST_LOG = "RUST_LOG"  # Zenoh's log filter, e.g. RUST_LOG=warn
 ZENOH_RUNTIME = (
-    "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app),"
-    " app: (worker_threads: 1))"
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 )
 
 
@@ -92,6 +100,10 @@ def use_zenoh_runtime(mode: str = "client") -> None:
 
 def open_session(net: Endpoints, access_control: Mapping[str, Any] | None = None) -> zenoh.Session:
     use_zenoh_runtime(net.mode)
+    if os.environ.get(ENV_RUST_LOG) and net.mode == "client":
+        # Zenoh's own log, on the node's stderr, only when asked for: it says why a link
+        # closed ("Unable to push non droppable network message ... Closing transport!").
+        zenoh.init_log_from_env_or("error")
     try:
         config = zenoh_config(net, access_control)
     except ValueError as exc:  # CertificateError: one line naming the file, before connecting

@@ -368,3 +368,74 @@ def test_rejection_counts_are_bounded_whatever_keys_arrive() -> None:
     assert counters.rejected[Reason.OVERSIZE, OTHER_KEY] == 1  # past the cap: shared
     by_reason = counters.rejected_by_reason()
     assert sum(sum(per.values()) for per in by_reason.values()) == 10_001
+
+
+class _WorldThatCountsCommands(Logic):
+    """Notes the tick of each command it handles and the thread it ran on; ends after three."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ticks: list[int] = []
+        self.threads: set[int] = set()
+
+    def handlers(self):
+        return {"command": self.on_command}
+
+    def on_command(self, event: Inbound):
+        self.ticks.append(event.message.header.tick)
+        self.threads.add(threading.get_ident())
+        self.finished = len(self.ticks) == 3
+        return []
+
+    def stalled(self, idle: float) -> str | None:
+        return "nothing arrived" if idle > 60.0 else None
+
+
+def test_zenohs_thread_never_waits_for_the_lock_and_queued_samples_keep_their_order() -> None:
+    # Issue 29: a receiving thread that waited for the node's lock stopped reading the link
+    # (and, with it, the router that forwarded to it). While the lock is held elsewhere, a
+    # sample is queued for the main thread; later samples queue behind it, in order.
+    limit_s = 30.0  # generous: the machine may be loaded; only a hang takes this long
+    port = free_port()
+    keys = Keys("queued")
+    router = Runtime(Net("router", (), (f"tcp/127.0.0.1:{port}",)), keys, "router")
+    node = Runtime(Net("client", (f"tcp/127.0.0.1:{port}",)), keys, "world")
+    sender = zenoh.open(_client(port))
+    logic = _WorldThatCountsCommands()
+    raised: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            drive(node, logic)
+        except BaseException as exc:
+            raised.append(exc)
+
+    def command(tick: int) -> None:
+        header = Header(tick, 0.01 * tick, "agent/1", 1)
+        sender.put(keys.command(1), encode(Command(header, 1, np.zeros(2))))
+
+    node.subscribe(f"{keys.prefix}/agent/*/command")
+    node.announce()
+    deadline = time.monotonic() + limit_s
+    while not list(sender.liveliness().get(keys.alive("world"), timeout=1.0)):
+        assert time.monotonic() < deadline, "the node's token never appeared"
+    loop = threading.Thread(target=run, daemon=True)
+    loop.start()
+    while node._sink is None:
+        time.sleep(0.01)
+    with node.lock:  # as the main thread holds it across a tick, or a blocked put
+        command(0)
+        command(1)
+        deadline = time.monotonic() + limit_s
+        while node._inbox.qsize() < 2:  # both callbacks returned, the lock still held here
+            assert time.monotonic() < deadline, "Zenoh's thread waited for the lock"
+            time.sleep(0.01)
+        assert logic.ticks == []
+    command(2)
+    loop.join(limit_s)
+    assert not loop.is_alive(), "drive() hung"
+    sender.close()
+    node.close()
+    router.close()
+    assert raised == []
+    assert logic.ticks == [0, 1, 2]
