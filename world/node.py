@@ -199,6 +199,8 @@ class World(Logic):
         # (tick it left at, tick a recorder joined again at or None): the trace's holes
         self.trace_gaps: list[tuple[int, int | None]] = []
         self.recorder_absent_at_end = False  # nobody to confirm the end: it is not waited for
+        self.started_at = 0.0  # monotonic time of the first tick
+        self._told_recorder_wait = False
         self.mode: WorldMode = (
             RealtimeWorld(self) if config.mode == "realtime" else LockstepWorld(self)
         )
@@ -343,8 +345,13 @@ class World(Logic):
             return self.slots.claim(body.get("robot"), self.started, body.get("claimant"))
         return super().on_request(request)
 
+    def recorder_wait(self) -> float:
+        """Wall seconds the world waits after the end for the recorder's confirmation."""
+        return self.config.peer_timeout + max(self._ended_at - self.started_at, 0.0)
+
     def start(self, now: float) -> list[Out]:
         self.started = True
+        self.started_at = now
         self.mode.start(now)
         self.last_command[:] = now
         return self._observe()
@@ -424,8 +431,18 @@ class World(Logic):
             if gone is not None and time.monotonic() - gone > RECORDER_GRACE_S:
                 self.finished = True  # it left without confirming: run_world reports the failure
                 return None
-            if time.monotonic() - self._ended_at > self.config.peer_timeout:
-                return f"the recorder did not confirm the end within {self.config.peer_timeout:g} s"
+            # An observer that fell behind (issue 29: it queues what it cannot write yet)
+            # confirms once it has caught up: it gets the peer timeout plus as long as the run
+            # took, while its token says it is alive.
+            waited, limit = time.monotonic() - self._ended_at, self.recorder_wait()
+            if waited > limit:
+                return f"the recorder did not confirm the end within {limit:.0f} s"
+            if waited > self.config.peer_timeout and not self._told_recorder_wait:
+                self._told_recorder_wait = True
+                self.say(
+                    f"the recorder has not confirmed the end after {waited:.0f} s; it is "
+                    f"alive, so waiting up to {limit:.0f} s for it to catch up"
+                )
             return None
         if not self.started:
             return None

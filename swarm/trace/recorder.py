@@ -488,7 +488,10 @@ class Recorder(Logic):
         return self._check()
 
     def stalled(self, idle: float) -> str | None:
-        if self.end is not None and time.monotonic() - self.end_seen_at > self.config.peer_timeout:
+        # After the end, the tallies are awaited while messages still come: a recorder that
+        # fell behind (issue 29: it queues what it has not written yet) is still catching up.
+        since_end = time.monotonic() - self.end_seen_at
+        if self.end is not None and min(since_end, idle) > self.config.peer_timeout:
             return "after the end of the run still missing: " + "; ".join(self.shortfall()[:8])
         return None
 

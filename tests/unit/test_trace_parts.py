@@ -3,6 +3,7 @@ joins under way, the reader's join, and the world that goes on without its recor
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -164,3 +165,36 @@ def test_the_world_goes_on_without_its_recorder_and_names_the_gap(run) -> None:
     world.on_presence(Presence(RECORDER, False))
     world.end(True, "complete")
     assert world.recorder_absent_at_end and not world.finished  # it stays for the grace
+
+
+def test_a_recorder_behind_after_the_end_waits_while_messages_still_come(run) -> None:
+    # Issue 29: a recorder that fell behind reads the world's end long before the agents'
+    # tallies it queued after it; it gives up only after the peer timeout of silence.
+    loaded, _ = run
+    config = config_of(loaded)
+    recorder = Recorder(Keys("r"), config, writer=None)  # type: ignore[arg-type]
+    recorder.end = End(Header(0, 0.0, WORLD, 1), 1, "complete", True)
+    recorder.end_seen_at = time.monotonic() - 10 * config.peer_timeout  # read long ago
+    assert recorder.stalled(idle=0.0) is None  # but a message was just handled
+    reason = recorder.stalled(idle=config.peer_timeout + 1.0)
+    assert reason is not None and reason.startswith("after the end of the run still missing")
+
+
+def test_the_world_waits_for_a_live_recorder_as_long_as_the_run_took(run) -> None:
+    loaded, _ = run
+    world = World(Keys("r"), config_of(loaded), Counter())
+    for member in (WORLD, "coordinator", RECORDER, *(agent_name(i) for i in range(4))):
+        world.on_presence(Presence(member, True))
+    world.start(time.monotonic() - 100.0)  # a run of 100 s wall
+    world.end(True, "complete")
+    assert world.recorder_wait() >= world.config.peer_timeout + 100.0 - 1.0
+    wait = world.recorder_wait()
+
+    def ended_ago(seconds: float) -> None:  # the same run, ended that long ago
+        world.started_at -= seconds - (time.monotonic() - world._ended_at)
+        world._ended_at = time.monotonic() - seconds
+
+    ended_ago(world.config.peer_timeout + 1.0)  # past the peer timeout: still waiting
+    assert world.stalled(0.0) is None and not world.finished
+    ended_ago(wait + 1.0)  # past the whole wait
+    assert "did not confirm the end" in (world.stalled(0.0) or "")
