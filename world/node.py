@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 
@@ -73,6 +73,47 @@ PROGRESS_PERIOD_S = 0.5  # wall seconds between progress lines for the launcher
 # as swarm.equations.dynamics.braking says (docs/reliability.md, "Router lost").
 COMMAND_TIMEOUT_S = 1.0
 COMMAND_PERIODS = 3
+# Realtime: how long the world runs before it judges whether the machine keeps the requested
+# speed, and below what share of it it says so in one line (issue 29: the run goes on, late).
+PACE_JUDGED_AFTER_S = 1.0
+PACE_WARN_BELOW = 0.5
+
+
+@dataclass
+class Pace:
+    """How far behind the wall-clock schedule a realtime world runs: tick k is due at
+    start + k dt / speed; it is late when it starts more than one tick period after that."""
+
+    period: float  # wall seconds per tick at the requested speed
+    started: float = 0.0  # monotonic time of tick 0
+    ticks: int = 0  # ticks started
+    late: int = 0
+    max_lag: float = 0.0
+    last: float = 0.0  # monotonic time the last tick started
+    judged: bool = False
+
+    def tick(self, now: float, due: float) -> None:
+        lag = now - due
+        self.ticks += 1
+        self.late += lag > self.period
+        self.max_lag = max(self.max_lag, lag)
+        self.last = now
+
+    def achieved_speed(self, requested: float) -> float:
+        """The speed reached: sim time run over the wall time it took (the requested speed
+        before there is anything to measure)."""
+        wall = self.last - self.started
+        if self.ticks < 2 or wall <= 0:
+            return requested
+        return (self.ticks - 1) * self.period * requested / wall  # period * requested = dt
+
+    def summary(self, requested: float) -> str:
+        share = 100.0 * self.late / max(self.ticks, 1)
+        return (
+            f"realtime: speed {self.achieved_speed(requested):.3g} reached of {requested:g} "
+            f"requested; {self.late} of {self.ticks} ticks late ({share:.0f} %), "
+            f"largest lag {self.max_lag:.3g} s"
+        )
 
 
 def say_on_stdout(text: str) -> None:
@@ -349,6 +390,11 @@ class World(Logic):
         """Wall seconds the world waits after the end for the recorder's confirmation."""
         return self.config.peer_timeout + max(self._ended_at - self.started_at, 0.0)
 
+    def pace_summary(self) -> str | None:
+        """Realtime: the speed reached, the late ticks and the largest lag, in one line."""
+        mode = self.mode
+        return mode.pace.summary(self.config.speed) if isinstance(mode, RealtimeWorld) else None
+
     def start(self, now: float) -> list[Out]:
         self.started = True
         self.started_at = now
@@ -602,11 +648,12 @@ class RealtimeWorld:
         self.command_tick = np.zeros(world.n, dtype=np.int64)  # the tick of each held u
         self._t0 = 0.0
         self._step_period = config.scenario.sim.dt / config.speed
+        self.pace = Pace(self._step_period)
         agent_period = 1.0 / (config.agent_rate * config.speed)  # wall s between commands
         self.command_timeout = max(COMMAND_TIMEOUT_S, COMMAND_PERIODS * agent_period)
 
     def start(self, now: float) -> None:
-        self._t0 = now
+        self._t0 = self.pace.started = now
 
     def on_command(self, message: Command) -> list[Out]:
         return self._deliver(self.links.arrive(message, f"command:{message.robot}"))
@@ -641,10 +688,27 @@ class RealtimeWorld:
 
     def on_timer(self, now: float) -> list[Out]:
         w = self.w
+        self._keep_pace(now)
         stale = w.last_command < now - self.command_timeout
         if stale.any():
             w.u[stale] = braking(w.model.v[stale], w.config.scenario.robots.mass)
         return w.advance(w.u.copy())
+
+    def _keep_pace(self, now: float) -> None:
+        """Count this tick's lag; once, early on, say in one line that the machine cannot
+        keep the requested speed. The run goes on late: nothing waits for the clock."""
+        pace, speed = self.pace, self.w.config.speed
+        pace.tick(now, cast(float, self.deadline()))
+        if pace.judged or now - pace.started < PACE_JUDGED_AFTER_S:
+            return
+        pace.judged = True
+        reached = pace.achieved_speed(speed)
+        if reached < PACE_WARN_BELOW * speed:
+            self.w.say(
+                f"warning: this machine keeps about speed {reached:.3g}, not the {speed:g} "
+                f"requested ({pace.ticks} ticks in the first {now - pace.started:.1f} s): the "
+                "run goes on late, and its summary says how late"
+            )
 
     def release_at(self) -> float | None:
         return self.links.release_at()

@@ -73,6 +73,9 @@ def run_world(
         print(progress_line(ticks, world.model.t), flush=True)
     log(WORLD, f"{ticks} ticks in {wall:.2f} s ({ticks / max(wall, 1e-9):,.0f} ticks/s); "
         + rt.rejected_summary())  # fmt: skip
+    pace = world.pace_summary()
+    if pace is not None:
+        log(WORLD, pace)
     gap = world.trace_gap()
     if gap is not None:  # the run itself is whole; its trace is not
         log(WORLD, f"warning: the trace has a gap: {gap}")
