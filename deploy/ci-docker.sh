@@ -41,8 +41,10 @@ fi
 if ! docker info >/dev/null 2>&1; then
   [ "$(id -u)" = 0 ] || die "no Docker engine answers and I am not root to start one"
   say "starting dockerd --iptables=false (log: $DOCKERD_LOG)"
-  # setsid: the engine outlives this script and the test session that called it.
-  setsid nohup dockerd --iptables=false >"$DOCKERD_LOG" 2>&1 </dev/null &
+  # setsid: the engine outlives this script and the test session that called it. 9>&-: it
+  # must not inherit the lock's descriptor, or it holds the lock for its whole life and the
+  # next caller (the Docker tests' fixture, after CI's background call) waits forever.
+  setsid nohup dockerd --iptables=false >"$DOCKERD_LOG" 2>&1 </dev/null 9>&- &
   for _ in $(seq 1 120); do
     docker info >/dev/null 2>&1 && break
     sleep 0.5
