@@ -15,7 +15,7 @@ and ``loss_rate`` = lost / decided. Sensing counts with state: one decision cove
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -114,3 +114,63 @@ def latency_stats(path: str | Path) -> dict[str, Any] | None:
             "transport_s": percentiles(transport[channel]),
         }
     return out
+
+
+def lateness(
+    ticks: np.ndarray, stamps_ns: np.ndarray, dt: float, speed: float
+) -> dict[str, Any] | None:
+    """A realtime run's lateness (issue 29) from the world's state stamps: tick k is due at
+    stamp_0 + k dt / speed; it is late when its state went out more than one tick period
+    after that. ``achieved_speed`` is the sim time between the first and last state over the
+    wall time between them. None with fewer than two states."""
+    if ticks.size < 2:
+        return None
+    order = np.argsort(ticks, kind="stable")
+    ticks, wall = ticks[order], (stamps_ns[order] - stamps_ns[order][0]) / 1e9
+    period = dt / speed
+    lag = wall - (ticks - ticks[0]) * period
+    span = float(wall[-1])
+    sim = float(ticks[-1] - ticks[0]) * dt
+    return {
+        "requested_speed": speed,
+        "achieved_speed": round(sim / span, 6) if span > 0 else None,
+        "late_ticks": int(np.count_nonzero(lag > period)),
+        "ticks": int(ticks.size),
+        "max_lag_s": round(max(float(lag.max()), 0.0), 6),
+    }
+
+
+def realtime_stats(paths: Sequence[Path], metadata: dict[str, str]) -> dict[str, Any] | None:
+    """``lateness`` of a realtime trace's world states (over all its parts); None for a
+    lockstep or simulated one."""
+    if metadata.get("mode") != "realtime" or "speed" not in metadata:
+        return None
+    ticks: list[int] = []
+    stamps: list[int] = []
+    for path in paths:
+        try:
+            with Path(path).open("rb") as f:
+                for _, channel, message in _messages(f):
+                    if _kind(channel.topic) != "state":
+                        continue
+                    try:
+                        tick = decode("state", message.data).header.tick
+                    except ProtocolError:
+                        continue
+                    ticks.append(tick)
+                    stamps.append(message.publish_time)
+        except OSError as exc:
+            raise UserError(f"{path}: {exc.strerror or exc}") from None
+    dt, speed = float(metadata["dt"]), float(metadata["speed"])
+    return lateness(np.asarray(ticks), np.asarray(stamps, dtype=np.int64), dt, speed)
+
+
+def lateness_line(stats: dict[str, Any]) -> str:
+    """The summary's line for :func:`lateness`."""
+    share = 100.0 * stats["late_ticks"] / max(stats["ticks"], 1)
+    reached = stats["achieved_speed"]
+    return (
+        f"  realtime              speed {reached if reached is None else f'{reached:.3g}'} "
+        f"reached of {stats['requested_speed']:g} requested; {stats['late_ticks']} of "
+        f"{stats['ticks']} ticks late ({share:.0f} %), largest lag {stats['max_lag_s']:.3g} s"
+    )

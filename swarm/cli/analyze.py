@@ -10,7 +10,7 @@ from typing import Any
 
 from swarm.analysis.judge import judge
 from swarm.analysis.metrics import analyze
-from swarm.analysis.netstats import latency_stats
+from swarm.analysis.netstats import latency_stats, lateness_line, realtime_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, judge_window, summary_lines
 from swarm.config.errors import UserError
@@ -26,12 +26,16 @@ def run_analyze(args: argparse.Namespace) -> int:
     result = analyze(run)
     for line in _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
+    realtime = realtime_stats(paths, run.metadata)
     if args.json:
         judged = judge(run, result, judge_window(result)).to_json()
-        document = {**result.to_json(), **_parts_json(run, paths), "judgement": judged}
+        late = {} if realtime is None else {"realtime": realtime}  # realtime traces only
+        document = {**result.to_json(), **_parts_json(run, paths), **late, "judgement": judged}
         print(json.dumps(document, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result, run)))
+        if realtime is not None:
+            print(lateness_line(realtime))
         gaps = gaps_line(run)
         if gaps is not None:
             print(gaps)

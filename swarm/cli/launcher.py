@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
 from swarm.analysis.metrics import analyze
+from swarm.analysis.netstats import lateness_line, realtime_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
@@ -751,7 +752,10 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
             gaps = gaps_line(run)
-            print("\n".join([*summary_lines(result, run), *([gaps] if gaps else [])]), flush=True)
+            realtime = realtime_stats(traces, run.metadata)
+            late = [] if realtime is None else [lateness_line(realtime)]
+            lines = [*summary_lines(result, run), *late, *([gaps] if gaps else [])]
+            print("\n".join(lines), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):

@@ -264,8 +264,10 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py),
     # `judgement` by the judge (swarm/analysis/judge.py)
     assert list(out) == [*KEYS, *EXTRA_KEYS, "latency", "judgement"]
-    # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py)
-    assert sorted([*out, "parts", "gaps"]) == sorted(_documented_keys())
+    # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py),
+    # `realtime` only for a realtime trace (tests/unit/test_pace.py)
+    assert "realtime" not in out
+    assert sorted([*out, "parts", "gaps", "realtime"]) == sorted(_documented_keys())
     assert out["latency"] is None  # no channel model in realtime: no decisions
     assert out["ticks"] == 100 and out["robots"] == 4 and out["scenario"] == "paper-fig5"
     assert out["collisions"] == 0 and out["time_to_target_s"] is None
