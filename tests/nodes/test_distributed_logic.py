@@ -427,7 +427,7 @@ def test_zenohs_thread_never_waits_for_the_lock_and_queued_samples_keep_their_or
         command(0)
         command(1)
         deadline = time.monotonic() + limit_s
-        while node._inbox.qsize() < 2:  # both callbacks returned, the lock still held here
+        while node._backlog < 2:  # both callbacks returned (queued), the lock still held here
             assert time.monotonic() < deadline, "Zenoh's thread waited for the lock"
             time.sleep(0.01)
         assert logic.ticks == []
