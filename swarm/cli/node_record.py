@@ -130,9 +130,11 @@ def main(args: argparse.Namespace) -> int:
     # The viewer's server is up before the recorder joins, so before the run's first tick.
     live = LiveView(*live_address(args.live), name=f"swarm {keys.run}") if args.live else None
     try:
+        # An observer: Zenoh's thread only queues what arrives, so a slow disk or a busy
+        # recorder never pushes back on what the router forwards to the control loop.
         with (
             errors_only(args.quiet),
-            Runtime(net, keys, RECORDER) as rt,
+            Runtime(net, keys, RECORDER, handle_on_zenoh_thread=False) as rt,
             node_session(args.verbose, rt, net),
         ):
             return node_main(
