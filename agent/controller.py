@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.forces import (
+    NeighbourView,
     ObstacleForce,
     control,
     neighbour_force,
@@ -41,12 +42,23 @@ def command_step(
     repulsion: ObstacleForce,
     adaptation: Adaptation,
     ctrl: Controller,
+    neighbours: NeighbourView | None = None,
 ) -> np.ndarray:
     """u for ``rows`` (eq. 8), indices or a slice; ``all_p``/``all_v`` are every robot's
     shared state. A robot process passes its row as a slice: a view costs it less than the
-    copies that indexing with an array makes."""
+    copies that indexing with an array makes.
+
+    With ``neighbours`` (the neighbour channel), the rows' own p_i, v_i still come from
+    ``all_p``/``all_v``, as do the target terms; the neighbour term reads each row's view of
+    the others, and only the robots it hears. ``target_p``/``target_v`` may be one per row."""
     p, v = all_p[rows], all_v[rows]
-    f_j = neighbour_force(p, v, rows, all_p, all_v, adaptation.r_alpha, adaptation.k_d, ctrl)
+    r_alpha, k_d = adaptation.r_alpha, adaptation.k_d
+    if neighbours is None:
+        f_j = neighbour_force(p, v, rows, all_p, all_v, r_alpha, k_d, ctrl)
+    else:
+        f_j = neighbour_force(
+            p, v, rows, neighbours.p, neighbours.v, r_alpha, k_d, ctrl, neighbours.heard
+        )
     k_t = target_gain(adaptation.r_k, ctrl)
     f_t = target_force(p, v, target_p, target_v, k_t, ctrl)
     return control(repulsion.force, f_j, f_t)

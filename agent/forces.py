@@ -118,6 +118,17 @@ def obstacle_force(
     )
 
 
+@dataclass(frozen=True)
+class NeighbourView:
+    """What each robot of a block holds of every robot, when its neighbours' states reach it
+    over links of their own (the neighbour channel, docs/latency.md): a view per row, and
+    whom the row hears. Only the neighbour term (eqs. 2, 14, 15, 17) reads it."""
+
+    p: np.ndarray  # (n, N, 2): row i's p_j as robot i holds it (its own entry is not read)
+    v: np.ndarray  # (n, N, 2)
+    heard: np.ndarray  # (n, N) bool: robot i hears robot j, and its state is fresh enough
+
+
 def neighbour_force(
     p: np.ndarray,
     v: np.ndarray,
@@ -127,8 +138,13 @@ def neighbour_force(
     r_alpha: float,
     k_d: float,
     ctrl: Controller,
+    heard: np.ndarray | None = None,
 ) -> np.ndarray:
     """Eqs. 2, 14, 15 and 17: f_i^j for the robots ``rows`` of ``all_p`` (indices or a slice).
+
+    ``all_p``, ``all_v``: every robot's state, (N, 2) shared by the rows, or (n, N, 2) as
+    each row holds it. ``heard`` (n, N): only these pairs can be linked; a robot never heard,
+    or heard too long ago, is no neighbour (eq. 2's N_i^alpha without it).
 
     Every pair (i, j) is evaluated and an unlinked one adds 0.0 (:func:`_sum_over_j`): for one
     row that is fewer numpy calls than gathering the linked pairs, and a numpy call is most
@@ -139,7 +155,9 @@ def neighbour_force(
     """
     offsets = np.subtract(p[:, None], all_p, order="F")  # p_i - p_j, (n, N, 2)
     distance = _length(offsets)
-    linked = (distance <= r_alpha) & _not_self(rows, all_p.shape[0])  # c_i^j (eqs. 2, 15)
+    linked = (distance <= r_alpha) & _not_self(rows, all_p.shape[-2])  # c_i^j (eqs. 2, 15)
+    if heard is not None:
+        linked &= heard
     d = np.maximum(distance, MIN_DISTANCE)
     k1, k2 = ctrl.k_ip_1j, ctrl.k_ip_2j
     # Eq. 17 (the gradient of eq. 16 with its sign typo fixed; see docs/model.md):

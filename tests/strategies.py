@@ -1,4 +1,5 @@
-"""Hypothesis strategies: random scenarios and random channel models.
+"""Hypothesis strategies: random scenarios and random channel models (every channel, the
+neighbour channel's per-link specs, ranges and staleness, blackouts).
 
 Shared by the in-process differential tests (tests/unit/test_differential.py) and the smaller set
 of the same cases run through real processes (tests/system/test_differential_processes.py).
@@ -76,6 +77,14 @@ def scenario_data(draw: st.DrawFn) -> dict[str, Any]:
     return data
 
 
+def _blackout(draw: st.DrawFn) -> str:
+    """Outages a run of a few dozen ticks sees: up to 5 per second, 1-40 ticks long."""
+    rate = draw(st.sampled_from(["0.5/s", "2/s", "5/s", "0.02/tick"]))
+    duration = draw(st.sampled_from(["1tick", "5ticks", "40ticks", "30ms", "0.2s"]))
+    length = draw(st.sampled_from(["", ":exp", ":fixed"]))
+    return f"blackout={rate}:{duration}{length}"
+
+
 def _spec(draw: st.DrawFn) -> str:
     """One link spec of the grammar in swarm/config/channel.py."""
     items = []
@@ -94,19 +103,47 @@ def _spec(draw: st.DrawFn) -> str:
     elif loss == "ge":
         p_gb, p_bg = draw(st.integers(1, 30)), draw(st.integers(5, 80))
         items.append(f"loss=ge:{p_gb}%/{p_bg}%")
+    if draw(st.integers(0, 3)) == 0:
+        items.append(_blackout(draw))
     return ",".join(items) or "none"
 
 
+def _neighbour_links(draw: st.DrawFn, n_robots: int) -> dict[str, Any]:
+    """The neighbour channel: its spec for every link, for the links into some robots and for
+    some pairs (each more specific key winning), and the range rules and staleness."""
+    out: dict[str, Any] = {}
+    if draw(st.booleans()):
+        out["neighbour"] = _spec(draw)
+    for _ in range(draw(st.integers(0, 2))):
+        out[f"neighbour@{draw(st.integers(0, n_robots - 1))}"] = _spec(draw)
+    for _ in range(draw(st.integers(0, 2))):
+        i, j = draw(st.lists(st.integers(0, n_robots - 1), min_size=2, max_size=2, unique=True))
+        out[f"neighbour@{i}:{j}"] = _spec(draw)
+    if draw(st.booleans()):  # the drawn clusters are 4-25 m apart: some pairs out of range
+        out["comm_range"] = float(draw(st.sampled_from([8, 15, 30, 60])))
+    loss = draw(st.sampled_from(["", "linear:5:40", "linear:0m:20m", "logdistance:20:2.5:4"]))
+    if loss:
+        out["range_loss"] = loss
+    if draw(st.booleans()):
+        out["max_age"] = draw(st.sampled_from([0.01, 0.05, 0.2]))
+    if not out:  # the channel on, perfect: neighbours from the links, state for the rest
+        out["neighbour"] = "none"
+    return out
+
+
 @st.composite
-def network_data(draw: st.DrawFn, n_robots: int) -> dict[str, Any]:
-    """A ``[network]`` table: some channels delayed, jittered and lossy, some robots with
-    their own spec, compensation on or off, a seed."""
-    links: dict[str, str] = {}
+def network_data(draw: st.DrawFn, n_robots: int, neighbour: bool = False) -> dict[str, Any]:
+    """A ``[network]`` table: some channels delayed, jittered, lossy and blacked out, some
+    robots with their own spec, compensation on or off, a seed; with ``neighbour``, in half
+    the cases the neighbour channel too (per-link specs, ranges, staleness)."""
+    links: dict[str, Any] = {}
     for channel in draw(st.lists(st.sampled_from(CHANNELS), unique=True, max_size=4)):
         links[channel] = _spec(draw)
     for _ in range(draw(st.integers(0, 2))):
         channel = draw(st.sampled_from(CHANNELS))
         links[f"{channel}@{draw(st.integers(0, n_robots - 1))}"] = _spec(draw)
+    if neighbour and draw(st.booleans()):
+        links.update(_neighbour_links(draw, n_robots))
     return {
         **links,
         "seed": draw(st.integers(0, 2**31 - 1)),
@@ -123,10 +160,11 @@ class Case:
 
 
 @st.composite
-def cases(draw: st.DrawFn, network: bool = True) -> Case:
+def cases(draw: st.DrawFn, network: bool = True, neighbour: bool = False) -> Case:
     data = draw(scenario_data())
     if network:
-        data["network"] = draw(network_data(len(data["robots"]["positions"])))
+        n = len(data["robots"]["positions"])
+        data["network"] = draw(network_data(n, neighbour))
     try:
         scenario = validate_scenario(data, "random")
     except ScenarioError:

@@ -16,10 +16,25 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal, cast
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    Strict,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from swarm.config.bounds import MAX_ROBOTS, MAX_TICKS
-from swarm.config.channel import SpecError, parse_latency, parse_link_key, parse_spec
+from swarm.config.channel import (
+    LINK_CHANNELS,
+    SpecError,
+    parse_latency,
+    parse_link_key,
+    parse_range_loss,
+    parse_spec,
+)
 
 BUILTIN_PACKAGE = "swarm.config.scenarios"
 
@@ -175,9 +190,10 @@ class Trace(_Strict):
 class Network(BaseModel):
     """The ``[network]`` table: the channel model (swarm/channel/model.py, docs/latency.md).
 
-    Besides ``seed`` and ``compensate``, every key is a link: ``CHANNEL`` (all robots) or
-    ``"CHANNEL@N"`` (robot N only, replacing the channel's spec for it), with a spec string
-    in the grammar of ``--latency``, e.g. ``state = "50ms+-10ms,loss=2%"``.
+    Besides the named fields, every key is a link: ``CHANNEL`` (all robots) or
+    ``"CHANNEL@N"`` (robot N only, replacing the channel's spec for it), or for the
+    neighbour channel ``"neighbour@I:J"`` (robot I's view of robot J), with a spec string in
+    the grammar of ``--latency``, e.g. ``state = "50ms+-10ms,loss=2%"``.
     """
 
     # Link keys are not fixed names ("state@3"), so they are extras, each checked below.
@@ -189,16 +205,38 @@ class Network(BaseModel):
     compensate: Annotated[bool, Strict()] = doc(
         False, "", "agents predict stale neighbour states forward (docs/latency.md)"
     )
+    comm_range: Positive | None = doc(
+        None, "m", "robot i hears robot j only while they are this close at the sending tick"
+    )
+    range_loss: str | None = doc(
+        None, "", "neighbour loss by distance: linear:START:END or logdistance:D50:N:SIGMA"
+    )
+    max_age: Positive | None = doc(
+        None, "s", "a neighbour state held longer than this is no neighbour (no alpha-link)"
+    )
+
+    @field_validator("range_loss")
+    @classmethod
+    def _range_loss_parses(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse_range_loss(value)
+            except SpecError as exc:
+                raise ValueError(str(exc)) from None
+        return value
 
     @model_validator(mode="after")
     def _links_parse(self) -> Network:
         for key, value in (self.model_extra or {}).items():
             try:
                 parse_link_key(key)
-            except SpecError:
+            except SpecError as exc:
+                if key.partition("@")[0] in LINK_CHANNELS:  # a link, badly addressed
+                    raise ValueError(str(exc)) from None
                 raise ValueError(
-                    f"{key}: unknown key (expected seed, compensate, or a link: "
-                    "state, repulsion, rk, command, or CHANNEL@N)"
+                    f"{key}: unknown key (expected seed, compensate, comm_range, range_loss, "
+                    "max_age, or a link: state, repulsion, rk, command, neighbour, CHANNEL@N "
+                    "or neighbour@I:J)"
                 ) from None
             if not isinstance(value, str):
                 raise ValueError(f"{key}: expected a spec string, got {type(value).__name__}")
@@ -227,11 +265,11 @@ class Scenario(_Strict):
     @model_validator(mode="after")
     def _network_robots(self) -> Scenario:
         for key in self.network.links:
-            robot = parse_link_key(key)[1]
-            if robot is not None and robot >= self.n_robots:
-                raise ValueError(
-                    f"network.{key}: robot {robot} is not in this run of {self.n_robots} robots"
-                )
+            for robot in parse_link_key(key).robots:
+                if robot >= self.n_robots:
+                    raise ValueError(
+                        f"network.{key}: robot {robot} is not in this run of {self.n_robots} robots"
+                    )
         return self
 
     @model_validator(mode="after")
@@ -444,9 +482,11 @@ def with_network_flags(
     for text in latency:
         try:
             key, _ = parse_latency(text)
-            robot = parse_link_key(key)[1]
-            if robot is not None and robot >= scenario.n_robots:
-                raise SpecError(f"robot {robot} is not in this run of {scenario.n_robots} robots")
+            for robot in parse_link_key(key).robots:
+                if robot >= scenario.n_robots:
+                    raise SpecError(
+                        f"robot {robot} is not in this run of {scenario.n_robots} robots"
+                    )
         except SpecError as exc:
             raise ScenarioError("--latency", text, str(exc)) from None
         data[key] = text.partition("=")[2].strip()

@@ -68,9 +68,19 @@ def _type(annotation: Any) -> str:
     return str(annotation)
 
 
+def _constraints(annotation: Any) -> list[Any]:
+    """The Gt/Ge/Lt/Le of an ``Annotated[...] | None`` (an optional bounded number)."""
+    out = []
+    for arg in typing.get_args(annotation):
+        if typing.get_origin(arg) is typing.Annotated:
+            for meta in typing.get_args(arg)[1:]:
+                out += list(meta.metadata) if isinstance(meta, FieldInfo) else [meta]
+    return out
+
+
 def _bounds(field: FieldInfo) -> str:
     parts = []
-    for m in field.metadata:
+    for m in [*field.metadata, *_constraints(field.annotation)]:
         if isinstance(m, Gt):
             parts.append(f"> {m.gt}")
         elif isinstance(m, Ge):
@@ -128,9 +138,10 @@ def reference() -> str:
         if model is Network:
             out += [
                 "",
-                "Any other key is a link: `state`, `repulsion`, `rk`, `command` (every robot) or",
-                '`"CHANNEL@N"` (robot N only), whose value is a spec string in the grammar of',
-                '`--latency`, e.g. `state = "50ms+-10ms,loss=2%"`.',
+                "Any other key is a link: `state`, `repulsion`, `rk`, `command`, `neighbour`",
+                '(every robot) or `"CHANNEL@N"` (robot N only; for `neighbour`, every link into',
+                'robot N) or `"neighbour@I:J"` (robot I\'s view of robot J), whose value is a spec',
+                'string in the grammar of `--latency`, e.g. `state = "50ms+-10ms,loss=2%"`.',
             ]
     assert set(Scenario.model_fields) == {t.strip("[]") for t, _, _ in SECTIONS}
     return "\n".join([*out, "", END])

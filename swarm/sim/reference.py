@@ -6,8 +6,11 @@ functions they call, in the same order, on the same data.
 With a channel model (``[network]``, swarm/channel/model.py) every receiver works from what it
 holds: robot i from its delayed copy of the state (its own position included) and of r_k,
 the coordinator from each robot's delayed repulsion, the world from each robot's delayed
-command. Robots holding the same (state tick, r_k tick) are computed in one call; the
-controller functions are row-wise bit-identical, so grouping never changes a number.
+command. With the neighbour channel modelled, robot i's state copy gives only its own state,
+the target and its sensing, and its view of each robot j comes from the (i, j) link
+(swarm/channel/neighbours.py). Robots holding the same (state tick, r_k tick) are computed in
+one call; the controller functions are row-wise bit-identical, so grouping never changes a
+number.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from agent.controller import command_step, repulsion_step
-from agent.forces import ObstacleForce
+from agent.forces import NeighbourView, ObstacleForce
 from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
     CHANNELS,
@@ -30,6 +33,7 @@ from swarm.channel.model import (
     network_model,
     predict_positions,
 )
+from swarm.channel.neighbours import NeighbourHold, NeighbourLinks
 from swarm.config.scenario import Scenario
 from world.model import Observation, WorldModel
 
@@ -45,6 +49,7 @@ class Held:
     rk: np.ndarray  # (N,) at robot i
     command: np.ndarray  # (N,) robot i's, at the world
     applied_u: np.ndarray  # (N, 2) the commands the world integrates this tick
+    neighbour: NeighbourHold | None = None  # what robot i holds of robot j (neighbour channel)
 
 
 @dataclass(frozen=True)
@@ -134,82 +139,118 @@ def _simulate_network(
     n_ticks: int | None,
     should_stop: Callable[[], bool] | None,
 ) -> Iterator[TickRecord]:
-    ctrl, dt, n = scenario.controller, scenario.sim.dt, scenario.n_robots
-    world = WorldModel(scenario)
+    loop = _NetworkLoop(scenario, model)
     total = scenario.n_ticks if n_ticks is None else n_ticks
-    robots = np.arange(n)
-    lines: dict[str, DelayLine] = {c: model.delay_line(c, robots) for c in CHANNELS}
-    # What each receiver holds before the first message arrives: the initial conditions,
-    # known to all (the tick-0 state), nothing sensed (so r_k = r_0^alpha), and u = 0.
-    no_adaptation = adapt(np.zeros(n), np.zeros(n), ctrl)
-    observations: dict[int, Observation] = {}
-    repulsions: dict[int, ObstacleForce] = {}
-    adaptations: dict[int, Adaptation] = {}
-    commands: dict[int, np.ndarray] = {}
-    histories: tuple[dict[int, Any], ...] = (repulsions, adaptations, commands)
     for k in range(total):
         if should_stop is not None and should_stop():
             return
-        obs = observations[k] = world.observe()
+        record = loop.tick(k)
+        yield record
+        loop.world.advance(record.held.applied_u if record.held is not None else record.u)
+        if k % PRUNE_EVERY == PRUNE_EVERY - 1:
+            loop.prune()
 
-        # Agents, step 1: each on its copy of the state (tick 0's until one arrives).
-        held_state = lines["state"].step(k)
+
+class _NetworkLoop:
+    """The closed loop under a channel model, one tick at a time: every receiver works from
+    what its links hold (docs/latency.md, "What a receiver holds")."""
+
+    def __init__(self, scenario: Scenario, model: NetworkModel) -> None:
+        self.scenario, self.model = scenario, model
+        self.ctrl, self.dt, n = scenario.controller, scenario.sim.dt, scenario.n_robots
+        self.world = WorldModel(scenario)
+        self.robots = np.arange(n)
+        self.lines: dict[str, DelayLine] = {c: model.delay_line(c, self.robots) for c in CHANNELS}
+        # Robot i's view of robot j from the (i, j) link, when the neighbour channel is
+        # modelled; otherwise from the state robot i holds.
+        self.neighbours = NeighbourLinks(model, self.robots) if model.neighbours_modelled else None
+        # What each receiver holds before the first message arrives: the initial conditions,
+        # known to all (the tick-0 state), nothing sensed (so r_k = r_0^alpha), and u = 0.
+        self.no_adaptation = adapt(np.zeros(n), np.zeros(n), self.ctrl)
+        self.observations: dict[int, Observation] = {}
+        self.repulsions: dict[int, ObstacleForce] = {}
+        self.adaptations: dict[int, Adaptation] = {}
+        self.commands: dict[int, np.ndarray] = {}
+
+    def tick(self, k: int) -> TickRecord:
+        obs = self.observations[k] = self.world.observe()
+        held_state = self.lines["state"].step(k)
         state = np.maximum(held_state, 0)
-        state_groups = _groups(state, robots)
-        views = {s: delayed_view(observations[s], k, dt, model.compensate)
-                 for s, _ in state_groups}  # fmt: skip
-        if len(state_groups) == 1:
-            view = views[state_groups[0][0]]
-            repulsion = repulsion_step(view.p, view.v, view.obstacle_p, view.obstacle_v,
-                                       view.sensed, ctrl)  # fmt: skip
-        else:
-            force, magnitude, count = np.empty((n, 2)), np.empty(n), np.empty(n)
-            for s, rows in state_groups:
-                view = views[s]
-                part = repulsion_step(view.p[rows], view.v[rows], view.obstacle_p,
-                                      view.obstacle_v, view.sensed[rows], ctrl)  # fmt: skip
-                force[rows], magnitude[rows], count[rows] = (
-                    part.force, part.magnitude_sum, part.count,
-                )  # fmt: skip
-            repulsion = ObstacleForce(force, magnitude, count)
-        repulsions[k] = repulsion
-
-        # The coordinator: eq. 19 on each robot's repulsion as it holds it (none yet: zero).
-        held_rep = lines["repulsion"].step(k)
-        sums, sensed = np.zeros(n), np.zeros(n)
-        for s, rows in _groups(held_rep, robots):
+        views = {s: delayed_view(self.observations[s], k, self.dt, self.model.compensate)
+                 for s, _ in _groups(state, self.robots)}  # fmt: skip
+        neighbours = None if self.neighbours is None else self.neighbours.step(k, obs.p, obs.v)
+        repulsion = self.repulsions[k] = self._repulse(state, views)
+        held_rep = self.lines["repulsion"].step(k)
+        adaptation = self.adaptations[k] = self._adapt(held_rep)
+        held_rk = self.lines["rk"].step(k)
+        u = self.commands[k] = self._command(k, state, views, held_rk, repulsion, neighbours)
+        held_u = self.lines["command"].step(k)
+        applied = np.zeros((self.robots.shape[0], 2))
+        for s, rows in _groups(held_u, self.robots):
             if s != NO_MESSAGE:
-                sums[rows] = repulsions[s].magnitude_sum[rows]
-                sensed[rows] = repulsions[s].count[rows]
-        adaptation = adaptations[k] = adapt(sums, sensed, ctrl)
+                applied[rows] = self.commands[s][rows]
+        copies = (held_state.copy(), held_rep.copy(), held_rk.copy(), held_u.copy())
+        held = Held(*copies, applied, neighbours)
+        return TickRecord(obs, repulsion, adaptation, u, held)
 
-        # Agents, step 2: on the same state copy and their copy of r_k.
-        held_rk = lines["rk"].step(k)
-        u = np.empty((n, 2))
+    def _repulse(self, state: np.ndarray, views: dict[int, Observation]) -> ObstacleForce:
+        """Agents, step 1: eq. 9, each on its copy of the state (tick 0's until one arrives)."""
+        ctrl, groups = self.ctrl, _groups(state, self.robots)
+        if len(groups) == 1:
+            view = views[groups[0][0]]
+            return repulsion_step(view.p, view.v, view.obstacle_p, view.obstacle_v,
+                                  view.sensed, ctrl)  # fmt: skip
+        n = self.robots.shape[0]
+        force, magnitude, count = np.empty((n, 2)), np.empty(n), np.empty(n)
+        for s, rows in groups:
+            view = views[s]
+            part = repulsion_step(view.p[rows], view.v[rows], view.obstacle_p,
+                                  view.obstacle_v, view.sensed[rows], ctrl)  # fmt: skip
+            force[rows], magnitude[rows], count[rows] = (
+                part.force, part.magnitude_sum, part.count,
+            )  # fmt: skip
+        return ObstacleForce(force, magnitude, count)
+
+    def _adapt(self, held_rep: np.ndarray) -> Adaptation:
+        """The coordinator: eq. 19 on each robot's repulsion as it holds it (none yet: zero)."""
+        n = self.robots.shape[0]
+        sums, sensed = np.zeros(n), np.zeros(n)
+        for s, rows in _groups(held_rep, self.robots):
+            if s != NO_MESSAGE:
+                sums[rows] = self.repulsions[s].magnitude_sum[rows]
+                sensed[rows] = self.repulsions[s].count[rows]
+        return adapt(sums, sensed, self.ctrl)
+
+    def _command(
+        self,
+        k: int,
+        state: np.ndarray,
+        views: dict[int, Observation],
+        held_rk: np.ndarray,
+        repulsion: ObstacleForce,
+        neighbours: NeighbourHold | None,
+    ) -> np.ndarray:
+        """Agents, step 2: on the same state copy, their copy of r_k, and (the neighbour
+        channel) their view of the other robots."""
+        u = np.empty((self.robots.shape[0], 2))
         pairs = state * (k + 2) + (held_rk + 1)  # one number per (state tick, r_k tick)
-        for pair, rows in _groups(pairs, robots):
+        for pair, rows in _groups(pairs, self.robots):
             s, r = divmod(pair, k + 2)
             view, r = views[s], r - 1
-            ad = no_adaptation if r == NO_MESSAGE else adaptations[r]
+            ad = self.no_adaptation if r == NO_MESSAGE else self.adaptations[r]
+            seen = None
+            if neighbours is not None:
+                seen = NeighbourView(neighbours.p[rows], neighbours.v[rows], neighbours.heard[rows])
             u[rows] = command_step(rows, view.p, view.v, view.target_p, view.target_v,
-                                   _rows_of(repulsion, rows), ad, ctrl)  # fmt: skip
-        commands[k] = u
+                                   _rows_of(repulsion, rows), ad, self.ctrl, seen)  # fmt: skip
+        return u
 
-        # The world: each robot's command as it holds it (none yet: u = 0).
-        held_u = lines["command"].step(k)
-        applied = np.zeros((n, 2))
-        for s, rows in _groups(held_u, robots):
-            if s != NO_MESSAGE:
-                applied[rows] = commands[s][rows]
-
-        held = Held(held_state.copy(), held_rep.copy(), held_rk.copy(), held_u.copy(), applied)
-        yield TickRecord(obs, repulsion, adaptation, u, held)
-        world.advance(applied)
-
-        if k % PRUNE_EVERY == PRUNE_EVERY - 1:
-            _prune(observations, lines["state"].oldest_needed(), keep=0)
-            for history, channel in zip(histories, CHANNELS[1:], strict=True):
-                _prune(history, lines[channel].oldest_needed())
+    def prune(self) -> None:
+        """Drop the history no link can still deliver."""
+        _prune(self.observations, self.lines["state"].oldest_needed(), keep=0)
+        histories: tuple[dict[int, Any], ...] = (self.repulsions, self.adaptations, self.commands)
+        for history, channel in zip(histories, CHANNELS[1:], strict=True):
+            _prune(history, self.lines[channel].oldest_needed())
 
 
 def _groups(held: np.ndarray, robots: np.ndarray) -> list[tuple[int, np.ndarray]]:

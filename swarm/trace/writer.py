@@ -277,9 +277,9 @@ def _scene_jsonschema() -> bytes:
 
 def network_metadata(loaded: LoadedScenario) -> dict[str, str]:
     """The channel model in the trace's ``swarm.run`` record, so analysis can tell runs apart
-    without parsing the whole config."""
+    without parsing the whole config. The neighbour channel's rules appear once set."""
     network = loaded.scenario.network
     return {
-        "network": json.dumps(network.model_dump(mode="json"), sort_keys=True),
+        "network": json.dumps(network.model_dump(mode="json", exclude_none=True), sort_keys=True),
         "network_seed": str(network.seed),
     }
