@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
@@ -23,16 +24,18 @@ def run_analyze(args: argparse.Namespace) -> int:
             raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     run = read_run(*paths, commands=False)
     result = analyze(run)
+    information = age_of_information(run)
     for line in _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
-        document = {**result.to_json(), **_parts_json(run, paths)}
+        aoi = None if information is None else information.to_json()
+        document = {**result.to_json(), **_parts_json(run, paths), "age_of_information": aoi}
         print(json.dumps(document, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result)))
-        gaps = gaps_line(run)
-        if gaps is not None:
-            print(gaps)
+        for extra in (information_line(information), gaps_line(run)):
+            if extra is not None:
+                print(extra)
         if len(run.parts) > 1:
             print(_joined_line(run))
     if args.plots:

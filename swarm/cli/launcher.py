@@ -37,6 +37,7 @@ from typing import IO
 from tqdm import tqdm
 
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
+from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.metrics import analyze
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
@@ -757,8 +758,9 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
         run = read_run(*traces, commands=False)
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
-            gaps = gaps_line(run)
-            print("\n".join([*summary_lines(result), *([gaps] if gaps else [])]), flush=True)
+            lines = (information_line(age_of_information(run)), gaps_line(run))
+            extra = [line for line in lines if line is not None]
+            print("\n".join([*summary_lines(result), *extra]), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):

@@ -13,12 +13,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
 from swarm.cli.args import live_address, run_id_from_args, scenario_from_args
 from swarm.config.errors import UserError
 from swarm.sim.record import reference_trace
 from swarm.trace.live import LiveView
+from swarm.trace.reader import read_run
 from swarm.wire.keys import Keys
 
 PROGRESS_EVERY = 1000  # ticks between progress-bar updates; tqdm per tick costs ~1 us
@@ -95,5 +97,7 @@ def run_simulate(args: argparse.Namespace) -> int:
         f"({ticks / max(wall, 1e-9):,.0f} ticks/s)\ntrace: {output}"
     )
     # Reading the closed file back also proves it is a valid, complete trace.
-    print("\n".join(summary_lines(analyze(output))))
+    run = read_run(output, commands=False)
+    information = information_line(age_of_information(run))
+    print("\n".join([*summary_lines(analyze(run)), *([information] if information else [])]))
     return 0

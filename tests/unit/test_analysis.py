@@ -261,11 +261,13 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     capsys.readouterr()
     assert main(["analyze", str(trace), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py)
-    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency"]
+    # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py),
+    # `age_of_information` from the channel model replayed (swarm/analysis/information.py)
+    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency", "age_of_information"]
     # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py)
     assert sorted([*out, "parts", "gaps"]) == sorted(_documented_keys())
     assert out["latency"] is None  # no channel model in realtime: no decisions
+    assert out["age_of_information"] is None  # no channel model
     assert out["ticks"] == 100 and out["robots"] == 4 and out["scenario"] == "paper-fig5"
     assert out["collisions"] == 0 and out["time_to_target_s"] is None
 

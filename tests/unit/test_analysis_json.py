@@ -6,7 +6,8 @@ obstacle sensed, nulls; all of paper-fig7: shrinks, a split, the target reached)
 a hand-built run with rejection tallies and a truncated file, and ``swarm sweep --json`` of a
 pair under two state delays (the sweep spreads the analysis into each point). Key order is
 part of what is compared: a reader may rely on it (the JSON is printed, not re-sorted).
-One key was added since, by hand, last: ``faults`` (issue 14's node-loss events; [] here).
+Two keys were added since, by hand, last: ``faults`` (issue 14's node-loss events; [] here)
+and, after ``latency``, ``age_of_information`` (issue 24; null: no channel model).
 """
 
 from __future__ import annotations
