@@ -29,6 +29,7 @@ import numpy as np
 
 from swarm.channel.model import (
     NO_MESSAGE,
+    Decisions,
     DelayLine,
     NetworkModel,
     link_distances,
@@ -60,6 +61,35 @@ def _pairs(receivers: np.ndarray, n_robots: int) -> tuple[np.ndarray, np.ndarray
     return receiver[keep], sender[keep], row[keep]
 
 
+def initially_known(model: NetworkModel, receivers: np.ndarray, p0: np.ndarray) -> np.ndarray:
+    """(n, N): whether each receiver knows robot j's tick-0 state before any message: if j
+    was within ``comm_range`` of it at tick 0 (always, without a range); never itself."""
+    n_all = p0.shape[0]
+    known = np.ones((receivers.shape[0], n_all), dtype=bool)
+    if model.comm_range is not None:
+        receiver, sender, row = _pairs(receivers, n_all)
+        known[row, sender] = link_distances(p0, receiver, sender) <= model.comm_range
+    known[np.arange(receivers.shape[0]), receivers] = False
+    return known
+
+
+def source_and_heard(
+    model: NetworkModel, held: np.ndarray, known: np.ndarray, tick: int, receivers: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n, N) the send tick of each held state (tick 0's before any arrived; ``tick`` for a
+    receiver's own entry), and whether it counts for eq. 2: heard or initially known, and
+    no older than ``network.max_age`` at ``tick``; never the receiver itself."""
+    own = (np.arange(receivers.shape[0]), receivers)
+    source = np.maximum(held, 0)
+    source[own] = tick
+    heard = (held != NO_MESSAGE) | known
+    limit = model.max_age_ticks
+    if limit is not None:
+        heard &= tick - source <= limit
+    heard[own] = False
+    return source, heard
+
+
 class NeighbourTicks:
     """Which send tick each neighbour link into ``receivers`` holds, and whom they hear;
     call :meth:`step` once per tick, in order. (The analysis replays just this.)"""
@@ -72,33 +102,22 @@ class NeighbourTicks:
         self.line = DelayLine(model.neighbour_link(self.receiver, self.sender))
         self.own = (np.arange(n), self.receivers)
         self.held = np.full((n, n_all), NO_MESSAGE, dtype=np.int64)
-        self._known = np.zeros((n, n_all), dtype=bool)  # the initial state known (tick 0)
+        self._known = np.zeros((n, n_all), dtype=bool)
 
     def step(self, tick: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The true positions at ``tick`` -> per link whose held send tick changed: (its
-        row, its sender, the new send tick). :attr:`held` then holds every link's."""
-        distance = link_distances(p, self.receiver, self.sender) if self.model.ranged else None
+        index among the links, the new send tick). :attr:`held` then holds every link's."""
         if tick == 0:
-            known = np.ones(self.receiver.shape[0], dtype=bool)
-            if self.model.comm_range is not None and distance is not None:
-                known = distance <= self.model.comm_range
-            self._known[self.row, self.sender] = known
+            self._known = initially_known(self.model, self.receivers, p)
+        distance = link_distances(p, self.receiver, self.sender) if self.model.ranged else None
         held = self.line.step(tick, distance)
         changed = held != self.held[self.row, self.sender]
         self.held[self.row[changed], self.sender[changed]] = held[changed]
         return np.flatnonzero(changed), held[changed]
 
     def source_and_heard(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n, N) the send tick of each held state (tick 0's before any arrives; the tick
-        itself for a robot's own entry), and whether it counts for eq. 2."""
-        source = np.maximum(self.held, 0)
-        source[self.own] = tick
-        heard = (self.held != NO_MESSAGE) | self._known
-        limit = self.model.max_age_ticks
-        if limit is not None:
-            heard &= tick - source <= limit
-        heard[self.own] = False
-        return source, heard
+        """What :func:`source_and_heard` says of the links at ``tick``."""
+        return source_and_heard(self.model, self.held, self._known, tick, self.receivers)
 
 
 class NeighbourLinks:
@@ -139,3 +158,75 @@ class NeighbourLinks:
             age = (tick - source).astype(float) * self.model.dt
             p_held = predict_positions(p_held, v_held, age[..., None])
         return NeighbourHold(source, heard, p_held, v_held)
+
+
+# -- realtime: the links into one robot, message by message -----------------------------------
+
+
+@dataclass(frozen=True)
+class HeardState:
+    """Robot ``sender``'s state of ``send_tick`` as its link into a robot delivers it."""
+
+    sender: int
+    send_tick: int
+    p: np.ndarray  # (2,)
+    v: np.ndarray  # (2,)
+
+    kind = "neighbour"  # as a message's: what a node's realtime mode dispatches on
+
+
+class NeighbourDecisions:
+    """Realtime: the model's decisions for the links into ``robot``, one state at a time.
+
+    The q-th state of a tick (a world that publishes one twice) gets fresh draws; a state
+    older than one already decided steps a fresh block up to its tick, which decides exactly
+    as the first would have (the chains and blackouts are pure functions of the draws)."""
+
+    def __init__(self, model: NetworkModel, robot: int) -> None:
+        self.model = model
+        self.receiver, self.sender, _ = _pairs(np.array([robot], dtype=np.int64), model.n_robots)
+        self._link = model.neighbour_link(self.receiver, self.sender)
+        self._stepped = -1
+        self._last: tuple[int, int] = (-1, -1)  # (tick, q) of the last state decided
+
+    def decide(self, tick: int, p: np.ndarray) -> Decisions:
+        """For the state of ``tick`` (every robot's true positions ``p`` then): per sender,
+        in :attr:`sender` order."""
+        last_tick, q = self._last
+        q = q + 1 if tick == last_tick else 0
+        self._last = (tick, q)
+        if tick < self._stepped:
+            self._link = self.model.neighbour_link(self.receiver, self.sender)
+        self._stepped = max(self._stepped, tick)
+        ranged = self.model.ranged
+        distance = link_distances(p, self.receiver, self.sender) if ranged else None
+        return self._link.decide(tick, q, distance)
+
+
+class NeighbourTable:
+    """Realtime: the newest state each link into ``robot`` has delivered, by send tick (the
+    tick-0 state, from the scenario's initial conditions, before any: as
+    :class:`NeighbourTicks` holds it, known if within range at tick 0)."""
+
+    def __init__(self, model: NetworkModel, robot: int, p0: np.ndarray, v0: np.ndarray) -> None:
+        self.model = model
+        self.receivers = np.array([robot], dtype=np.int64)
+        self.held = np.full((1, model.n_robots), NO_MESSAGE, dtype=np.int64)
+        self._known = initially_known(model, self.receivers, p0)
+        self._p = np.array(p0, dtype=float)[None].copy()
+        self._v = np.array(v0, dtype=float)[None].copy()
+
+    def offer(self, state: HeardState) -> bool:
+        """Keep ``state`` unless the link already delivered a newer one; whether it was kept."""
+        j = state.sender
+        if state.send_tick < self.held[0, j]:
+            return False  # jitter released an older state after a newer one
+        self.held[0, j] = state.send_tick
+        self._p[0, j], self._v[0, j] = state.p, state.v
+        return True
+
+    def hold(self, tick: int) -> NeighbourHold:
+        """What the robot holds at ``tick`` (the tick of its own state): its own entry is
+        not read by the force."""
+        source, heard = source_and_heard(self.model, self.held, self._known, tick, self.receivers)
+        return NeighbourHold(source, heard, self._p.copy(), self._v.copy())

@@ -33,7 +33,13 @@ from swarm.channel.model import (
     network_model,
     range_loss_probability,
 )
-from swarm.channel.neighbours import NeighbourLinks
+from swarm.channel.neighbours import (
+    HeardState,
+    NeighbourDecisions,
+    NeighbourLinks,
+    NeighbourTable,
+    NeighbourTicks,
+)
 from swarm.config.channel import (
     Blackout,
     LinearRangeLoss,
@@ -768,3 +774,61 @@ def test_one_robot_at_a_time_equals_the_reference_on_a_mixed_channel() -> None:
 @given(cases(network=True, neighbour=True))
 def test_one_robot_at_a_time_equals_the_reference_on_drawn_cases(case: Case) -> None:
     assert_per_robot_equals_reference(case.loaded.scenario)
+
+
+# -- realtime: the links into one robot, message by message ------------------------------------
+
+
+def test_realtime_decisions_equal_the_lockstep_blocks_and_an_older_state_decides_alike() -> None:
+    model = NetworkModel.build(MIXED, 6, 0.01, seed=8, comm_range=25.0, range_loss="linear:10:25")
+    walk = _walk(6, 120, seed=2)
+    block = NeighbourTicks(model, np.arange(6))
+    alone = [NeighbourDecisions(model, i) for i in range(6)]
+    decided = {}
+    for k, p in enumerate(walk):
+        block.step(k, p)
+        every = block.line.last
+        for i, decisions in enumerate(alone):
+            mine = decisions.decide(k, p)
+            rows = block.receiver == i
+            assert mine.lost.tolist() == every.lost[rows].tolist(), (k, i)
+            assert mine.delay_ticks.tolist() == every.delay_ticks[rows].tolist(), (k, i)
+            assert same_bits(mine.delay_s, every.delay_s[rows])
+            decided[(i, k)] = mine
+    # jitter may hand a realtime agent an older state after a newer one
+    late = NeighbourDecisions(model, 3)
+    late.decide(100, walk[100])
+    again = late.decide(40, walk[40])
+    assert again.lost.tolist() == decided[(3, 40)].lost.tolist()
+    assert same_bits(again.delay_s, decided[(3, 40)].delay_s)
+
+
+def test_the_realtime_table_holds_what_the_lockstep_links_hold_given_the_same_arrivals() -> None:
+    model = NetworkModel.build(
+        {"neighbour": "3ticks+-3ticks,loss=20%"}, 5, 0.01, seed=4, comm_range=22.0, max_age=0.04
+    )
+    walk = _walk(5, 80, seed=7, spread=30.0)
+    velocities = [p * 0.01 for p in walk]
+    links = NeighbourLinks(model, [2])
+    table = NeighbourTable(model, 2, walk[0], velocities[0])
+    arrivals: dict[int, list[tuple[int, int]]] = {}
+    decisions = NeighbourDecisions(model, 2)
+    seen: set[bool] = set()
+    for k, p in enumerate(walk):
+        d = decisions.decide(k, p)
+        for sender, lost, delay in zip(decisions.sender, d.lost, d.delay_ticks, strict=True):
+            if not lost:
+                arrivals.setdefault(k + int(delay), []).append((int(sender), k))
+        # the table gets, at tick k, every message due by then, in any order
+        for sender, sent in reversed(arrivals.pop(k, [])):
+            table.offer(HeardState(sender, sent, walk[sent][sender], velocities[sent][sender]))
+        want = links.step(k, p, velocities[k])
+        got = table.hold(k)
+        seen.update(want.heard[0, np.arange(5) != 2].tolist())
+        assert got.source.tolist() == want.source.tolist(), k
+        assert got.heard.tolist() == want.heard.tolist(), k
+        others = np.arange(5) != 2
+        assert same_bits(got.p[0, others], want.p[0, others]), k
+        assert same_bits(got.v[0, others], want.v[0, others]), k
+    assert seen == {True, False}  # heard and not (out of range, stale)
+    assert not table.offer(HeardState(0, -5, walk[0][0], velocities[0][0]))  # older: kept out
