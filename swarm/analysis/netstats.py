@@ -33,7 +33,7 @@ CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repu
             "command": "command"}  # fmt: skip
 
 
-def _kind(topic: str) -> str | None:
+def kind_of(topic: str) -> str | None:
     """The kind of a stable topic (``/agent/3/net``) or of a format-2 one (``swarm/<run>/...``)."""
     return topic_kind(topic)[1]
 
@@ -47,7 +47,7 @@ def percentiles(values: list[float]) -> dict[str, float] | None:
             "max": round(float(a.max()), 9)}  # fmt: skip
 
 
-def _messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
+def messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
     try:
         yield from NonSeekingReader(f).iter_messages()
     except (McapError, EOFError, struct.error):
@@ -62,8 +62,8 @@ def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
         with Path(path).open("rb") as f:
             # streamed, not through the summary: a truncated trace (its writer killed) has
             # none, and holds its messages up to the cut
-            for _, channel, message in _messages(f):
-                kind = _kind(channel.topic)
+            for _, channel, message in messages(f):
+                kind = kind_of(channel.topic)
                 if kind == "net":
                     try:
                         net = decode("net", message.data)

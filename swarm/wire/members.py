@@ -14,3 +14,9 @@ ROUTER = "router"  # holds no token; named in fault events (docs/reliability.md)
 
 def agent_name(robot: int) -> str:
     return f"agent/{robot}"
+
+
+def robot_of(member: str) -> int | None:
+    """The robot of an agent's member name (``agent/3`` -> 3); None for another member."""
+    prefix, sep, robot = member.partition("/")
+    return int(robot) if prefix == "agent" and sep and robot.isdigit() else None

@@ -8,16 +8,18 @@ computed from those by hand, per robot, and compared with the JSON.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from swarm.analysis.information import age_of_information
+from swarm.analysis.information import _reported, _Reports, age_of_information, network_of
 from swarm.cli import main
 from swarm.config.scenario import Network, Scenario, load_scenario
 from swarm.sim.reference import simulate
 from swarm.trace.reader import read_run
+from tests.unit.test_analysis import make_run, triangle
 
 # Six robots near obstacles (tests/unit/test_neighbour.py's), 8 s at dt = 0.05.
 SCENARIO = """
@@ -160,3 +162,29 @@ def test_the_summary_says_it_only_when_the_channel_model_is_active(
         assert len(line) == int(shown)
         if shown:
             assert "mean 0.10 s, p99 0.10 s, max 0.10 s (the neighbour channel" in line[0]
+
+
+def test_in_realtime_the_ages_are_read_from_what_the_agents_report() -> None:
+    """Robot 0 commands at k + 0.5 ticks of wall time on its own state of tick k; the world
+    stamps tick k at k ticks. Robot 1's states reach it 2 ticks late; robot 2's never (lost):
+    robot 0 holds robot 2's initial state, which max_age = 3 ticks keeps up to tick 3."""
+    tick_ns = 100_000_000  # dt = 0.1 s at speed 1
+    run = make_run(np.stack([triangle(20.0)] * 10), dt=0.1)
+    config = run.config | {
+        "robots": {"positions": triangle(20.0).tolist()},
+        "network": {"neighbour": "none", "max_age": 0.3},
+    }
+    run = replace(run, config=config, metadata=run.metadata | {"mode": "realtime"})
+    reports = _Reports(
+        state_stamps={k: k * tick_ns for k in range(10)},
+        commands={0: [(k * tick_ns + tick_ns // 2, k) for k in range(10)]},
+        released={0: [(1, s, 0.2) for s in range(10)]},
+    )
+    aoi = _reported(run, network_of(run), reports)
+    assert aoi is not None and aoi.channel == "neighbour" and aoi.source == "reported"
+    zero = aoi.robots[0]
+    # ages: robot 1 [0, 1, 2 x 8], robot 2 [0, 1, 2, 3] (then stale: missing at 4..9)
+    assert zero.mean_s == pytest.approx(round(23 / 14 * 0.1, 6))
+    assert (zero.p99_s, zero.max_s, zero.missing_share) == (0.3, 0.3, 0.6)
+    assert aoi.robots[1].mean_s is None  # it reported no command
+    assert aoi.all.max_s == 0.3
