@@ -39,7 +39,7 @@ from swarm.config.channel import NEIGHBOUR
 from swarm.config.errors import UserError
 from swarm.config.scenario import Network
 from swarm.trace.reader import RunData
-from swarm.wire.members import robot_of
+from swarm.wire.members import robot_of_member
 from swarm.wire.messages import Command, Net, ProtocolError, State, decode
 
 DIGITS = 6  # as every float of the analysis
@@ -258,7 +258,7 @@ def _take(reports: _Reports, kind: str | None, data: bytes) -> None:
         entry = (message.header.stamp_ns, message.header.tick)
         reports.commands.setdefault(message.robot, []).append(entry)
     elif isinstance(message, Net):
-        receiver = robot_of(message.header.sender)
+        receiver = robot_of_member(message.header.sender)
         if receiver is None:
             return
         rows = zip(

@@ -22,9 +22,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import NeighbourView, ObstacleForce
-from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
     CHANNELS,
     NO_MESSAGE,
@@ -35,7 +32,10 @@ from swarm.channel.model import (
 )
 from swarm.channel.neighbours import NeighbourHold, NeighbourLinks
 from swarm.config.scenario import Scenario
-from world.model import Observation, WorldModel
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import NeighbourView, ObstacleForce
+from swarm.equations.world_model import Observation, WorldModel
 
 PRUNE_EVERY = 256  # ticks between dropping history no link can still deliver
 

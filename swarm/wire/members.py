@@ -16,7 +16,9 @@ def agent_name(robot: int) -> str:
     return f"agent/{robot}"
 
 
-def robot_of(member: str) -> int | None:
-    """The robot of an agent's member name (``agent/3`` -> 3); None for another member."""
-    prefix, sep, robot = member.partition("/")
-    return int(robot) if prefix == "agent" and sep and robot.isdigit() else None
+def robot_of_member(member: str) -> int | None:
+    """The robot of an agent's member name (``agent/<i>``), or None for any other member."""
+    prefix, _, robot = member.partition("/")
+    if prefix != "agent" or not (robot.isascii() and robot.isdigit()):
+        return None
+    return int(robot)

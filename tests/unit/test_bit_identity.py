@@ -1,10 +1,11 @@
 """A robot process computes exactly the bits of its row of the single-process reference.
 
 The per-robot path is what the distributed nodes do: each agent runs
-:func:`agent.controller.repulsion_step` on its own row with only the obstacles it senses
-(as :func:`world.model.sensed_by` gives them to it), the coordinator runs eq. 19-21 on the
-per-robot sums in robot order, and each agent runs :func:`agent.controller.command_step` on
-``np.array([i])``. The reference is :func:`swarm.sim.reference.close_loop` on all rows at once.
+:func:`swarm.equations.controller.repulsion_step` on its own row with only the obstacles it
+senses (as :func:`swarm.equations.world_model.sensed_by` gives them to it), the coordinator
+runs eq. 19-21 on the per-robot sums in robot order, and each agent runs
+:func:`swarm.equations.controller.command_step` on ``np.array([i])``. The reference is
+:func:`swarm.sim.reference.close_loop` on all rows at once.
 """
 
 from __future__ import annotations
@@ -12,15 +13,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import ObstacleForce
-from coordinator.adaptation import Adaptation, adapt
 from swarm.config.scenario import Scenario, validate_scenario
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import ObstacleForce
+from swarm.equations.sensing import sense_obstacles
+from swarm.equations.world_model import Observation, sensed_by
 from swarm.sim.reference import TickRecord, close_loop, simulate
 from swarm.wire.messages import Command, Header, Repulsion, Rk, Sensing, State, decode, encode
 from world.messages import sensing_robots
-from world.model import Observation, sensed_by
-from world.sensing import sense_obstacles
 
 SEEDS = (0, 1, 2)
 

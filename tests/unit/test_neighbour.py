@@ -21,9 +21,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.controller import command_step, repulsion_step
-from agent.forces import NeighbourView, ObstacleForce, neighbour_force
-from coordinator.adaptation import Adaptation, adapt
 from swarm.channel.model import (
     FIRST_MESSAGE,
     NetworkModel,
@@ -54,11 +51,14 @@ from swarm.config.channel import (
     parse_spec,
 )
 from swarm.config.scenario import Scenario, validate_scenario
+from swarm.equations.adaptation import Adaptation, adapt
+from swarm.equations.controller import command_step, repulsion_step
+from swarm.equations.forces import NeighbourView, ObstacleForce, neighbour_force
+from swarm.equations.world_model import WorldModel, sensed_by
 from swarm.sim.reference import TickRecord, close_loop, simulate
 from swarm.wire.messages import Header, Sensing, State, decode, encode
 from tests.strategies import Case, cases
 from world.messages import sensing_robots
-from world.model import WorldModel, sensed_by
 
 # Six robots near three obstacles (one moving), as in tests/unit/test_network.py: they sense,
 # shrink and link within 100 ticks; robots 4 and 5 start 26 and 13 m from robot 0.
