@@ -21,12 +21,18 @@ import numpy as np
 
 from agent.messages import command_message, repulsion_message
 from swarm.channel.model import FIRST_MESSAGE, network_model, predict_positions, rk_omitted
+from swarm.channel.neighbours import (
+    HeardState,
+    NeighbourDecisions,
+    NeighbourLinks,
+    NeighbourTable,
+)
 from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
 from swarm.equations.adaptation import Adaptation, balance_gain, interaction_range, unsensed
 from swarm.equations.controller import command_step, repulsion_step
-from swarm.equations.forces import ObstacleForce
+from swarm.equations.forces import NeighbourView, ObstacleForce
 from swarm.transport.events import Presence
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
 from swarm.transport.wiring import Input, Key, Output, Wiring, channels_of
@@ -179,7 +185,15 @@ class Agent(Logic):
             view.p[i : i + 1], view.v[i : i + 1], view.sensed_p, view.sensed_v, ones, self.ctrl
         )
 
-    def command(self, view: View, repulsion: ObstacleForce, adaptation: Adaptation) -> np.ndarray:
+    def command(
+        self,
+        view: View,
+        repulsion: ObstacleForce,
+        adaptation: Adaptation,
+        neighbours: NeighbourView | None = None,
+    ) -> np.ndarray:
+        """u_i; ``neighbours``: what its neighbour links hold of the others (the neighbour
+        channel), else every robot's state from ``view``."""
         u = command_step(
             self.rows,
             view.p,
@@ -189,6 +203,7 @@ class Agent(Logic):
             repulsion,
             adaptation,
             self.ctrl,
+            neighbours,
         )
         return cast(np.ndarray, u[0])
 
@@ -352,7 +367,10 @@ class LockstepAgent:
     publishes tick k + 1 only after every command of tick k). The repulsion goes out once
     the state and sensing of tick k are in, the command once r_k of tick k is; with a
     channel model both work from what the robot's links hold at tick k (its ``state`` link
-    carries the pair, its ``rk`` link the r_k it would use)."""
+    carries the pair, its ``rk`` link the r_k it would use, and with the neighbour channel
+    its N - 1 neighbour links what it holds of each other robot: the same
+    :class:`~swarm.channel.neighbours.NeighbourLinks` the reference steps for all robots,
+    fed the true state of tick k)."""
 
     def __init__(self, agent: Agent) -> None:
         self.agent = agent
@@ -375,6 +393,10 @@ class LockstepAgent:
         self.commanded_tick = -1
         self.senses = False  # whether this robot senses something in the state it holds
         self.view: View | None = None  # the view of self.repulsion_tick
+        self.neighbour_links = (
+            NeighbourLinks(network, [agent.robot]) if network.neighbours_modelled else None
+        )
+        self.neighbours: NeighbourView | None = None  # what they hold at self.repulsion_tick
 
     def _check_tick(self, tick: int, what: str) -> None:
         due = self.commanded_tick + 1
@@ -451,6 +473,9 @@ class LockstepAgent:
         # repulsion still carries tick k and its t.
         held_state, held_sensing = self._hold("state", tick, (state, sensing))
         self.view = view_of(held_state, held_sensing, tick, self.dt, self.compensate)
+        if self.neighbour_links is not None:  # robot j sends its state of tick k to it now
+            hold = self.neighbour_links.step(tick, state.p, state.v)
+            self.neighbours = NeighbourView(hold.p, hold.v, hold.heard)
         self.repulsion = agent.repulse(self.view)
         self.repulsion_tick = tick
         out: list[Out] = []
@@ -500,7 +525,7 @@ class LockstepAgent:
             return []  # the repulsion of this tick is still to come, or it was commanded
         adaptation = self._hold("rk", tick, adaptation)
         assert self.view is not None  # set with self.repulsion in _repulsion
-        u = agent.command(self.view, self.repulsion, adaptation)
+        u = agent.command(self.view, self.repulsion, adaptation, self.neighbours)
         self.commanded_tick = tick
         out = [] if held else self._resumed_if_waited(state)
         out.append(agent.command_out(tick, state.header.t, u))
@@ -552,13 +577,16 @@ class LockstepAgent:
 class RealtimeAgent:
     """Realtime: repulsion and command on the agent's own timer (``agent_rate``), from the
     newest state, sensing and r_k its links have delivered (with a channel model each is
-    held for its drawn delay first, or lost)."""
+    held for its drawn delay first, or lost). With the neighbour channel, each state that
+    comes in is also robot j's message on the (i, j) link, for every j: decided per link,
+    held, and kept per link when delivered (a :class:`NeighbourTable`)."""
 
     def __init__(self, agent: Agent) -> None:
         self.agent = agent
         config = agent.config
+        network = network_model(config.scenario)
         self.links = RealtimeLinks.of(
-            network_model(config.scenario),
+            network,
             config.speed,
             agent.keys,
             agent.member,
@@ -572,7 +600,16 @@ class RealtimeAgent:
             "state": self._take_state,
             "sensing": self._take_sensing,
             "rk": self._take_rk,
+            HeardState.kind: self._take_neighbour,
         }
+        self.decisions: NeighbourDecisions | None = None
+        self.table: NeighbourTable | None = None
+        if network.neighbours_modelled:  # before any message: the initial conditions
+            robots = config.scenario.robots
+            p0 = np.array(robots.positions, dtype=float)
+            v0 = np.array(robots.velocities or [(0.0, 0.0)] * agent.n, dtype=float)
+            self.decisions = NeighbourDecisions(network, agent.robot)
+            self.table = NeighbourTable(network, agent.robot, p0, v0)
 
     def _deliver(self, deliveries: list[Delivery[Any]]) -> list[Out]:
         for delivery in deliveries:
@@ -581,7 +618,8 @@ class RealtimeAgent:
         return self.links.reports()
 
     def on_state(self, state: State) -> list[Out]:
-        return self._deliver(self.links.arrive(state, f"state:{self.agent.robot}"))
+        heard = [] if self.decisions is None else self.links.hear(state, self.decisions)
+        return self._deliver([*heard, *self.links.arrive(state, f"state:{self.agent.robot}")])
 
     def on_sensing(self, sensing: Sensing) -> list[Out]:
         return self._deliver(self.links.arrive(sensing, f"sensing:{sensing.robot}"))
@@ -605,6 +643,10 @@ class RealtimeAgent:
     def _take_sensing(self, sensing: Sensing) -> None:
         if not _older(sensing, self.agent.sensing):
             self.agent.sensing = sensing
+
+    def _take_neighbour(self, heard: HeardState) -> None:
+        assert self.table is not None  # only its neighbour links deliver these
+        self.table.offer(heard)
 
     def _take_rk(self, rk: Rk) -> None:
         # resumed at the next timer, if the world counts on the coordinator too
@@ -639,7 +681,11 @@ class RealtimeAgent:
         view = view_of(state, sensing, tick, 0.0, compensate=False)
         repulsion = agent.repulse(view)
         adaptation, events = self._adaptation(now, state)
-        u = agent.command(view, repulsion, adaptation)
+        neighbours = None
+        if self.table is not None:  # their newest states, judged at its own state's tick
+            hold = self.table.hold(tick)
+            neighbours = NeighbourView(hold.p, hold.v, hold.heard)
+        u = agent.command(view, repulsion, adaptation, neighbours)
         return [
             *events,
             agent.repulsion_out(tick, t, repulsion, state.sensed.size),

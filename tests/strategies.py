@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from hypothesis import assume
 from hypothesis import strategies as st
@@ -131,18 +131,21 @@ def _neighbour_links(draw: st.DrawFn, n_robots: int) -> dict[str, Any]:
     return out
 
 
+Neighbour = Literal["never", "sometimes", "always"]
+
+
 @st.composite
-def network_data(draw: st.DrawFn, n_robots: int, neighbour: bool = False) -> dict[str, Any]:
+def network_data(draw: st.DrawFn, n_robots: int, neighbour: Neighbour = "never") -> dict[str, Any]:
     """A ``[network]`` table: some channels delayed, jittered, lossy and blacked out, some
-    robots with their own spec, compensation on or off, a seed; with ``neighbour``, in half
-    the cases the neighbour channel too (per-link specs, ranges, staleness)."""
+    robots with their own spec, compensation on or off, a seed; the neighbour channel too
+    (per-link specs, ranges, staleness) in half the cases (``sometimes``) or all."""
     links: dict[str, Any] = {}
     for channel in draw(st.lists(st.sampled_from(CHANNELS), unique=True, max_size=4)):
         links[channel] = _spec(draw)
     for _ in range(draw(st.integers(0, 2))):
         channel = draw(st.sampled_from(CHANNELS))
         links[f"{channel}@{draw(st.integers(0, n_robots - 1))}"] = _spec(draw)
-    if neighbour and draw(st.booleans()):
+    if neighbour == "always" or (neighbour == "sometimes" and draw(st.booleans())):
         links.update(_neighbour_links(draw, n_robots))
     return {
         **links,
@@ -160,7 +163,7 @@ class Case:
 
 
 @st.composite
-def cases(draw: st.DrawFn, network: bool = True, neighbour: bool = False) -> Case:
+def cases(draw: st.DrawFn, network: bool = True, neighbour: Neighbour = "sometimes") -> Case:
     data = draw(scenario_data())
     if network:
         n = len(data["robots"]["positions"])

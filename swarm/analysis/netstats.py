@@ -1,6 +1,6 @@
 """Injected versus measured latency per channel, from a trace (``swarm analyze``'s ``latency``).
 
-Three numbers per channel class (state, rk, repulsion, command), all in wall seconds:
+Three numbers per channel class (state, rk, repulsion, command, neighbour), in wall seconds:
 
 - ``injected_s``: the delay the receiver's channel model held each delivered message
   (``delay_s / speed``), from the ``net`` decisions (realtime runs with a channel model);
@@ -10,6 +10,7 @@ Three numbers per channel class (state, rk, repulsion, command), all in wall sec
   sender-to-recorder latency (the recorder receives every message undelayed).
 
 and ``loss_rate`` = lost / decided. Sensing counts with state: one decision covers the pair.
+The neighbour channel's messages are the states, so its ``transport_s`` is None.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from mcap.reader import NonSeekingReader
 from mcap.records import Channel
 from mcap.records import Message as McapMessage
 
-from swarm.config.channel import CHANNELS
+from swarm.config.channel import LINK_CHANNELS
 from swarm.config.errors import UserError
 from swarm.wire.keys import topic_kind
 from swarm.wire.messages import Net, ProtocolError, decode
@@ -58,7 +59,7 @@ def messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
 def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
     """The trace's valid net messages, and the transport latency (s) per channel class."""
     nets: list[Net] = []
-    transport: dict[str, list[float]] = {c: [] for c in CHANNELS}
+    transport: dict[str, list[float]] = {c: [] for c in LINK_CHANNELS}
     try:
         with Path(path).open("rb") as f:
             # streamed, not through the summary: a truncated trace (its writer killed) has
@@ -86,7 +87,7 @@ def latency_stats(path: str | Path) -> dict[str, Any] | None:
     if not nets:
         return None
     out: dict[str, Any] = {}
-    for channel in CHANNELS:
+    for channel in LINK_CHANNELS:
         decided = lost = 0
         injected: list[float] = []
         measured: list[float] = []

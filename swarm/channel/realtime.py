@@ -19,9 +19,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from swarm.channel.model import Link, NetworkModel
+from swarm.channel.neighbours import HeardState, NeighbourDecisions
 from swarm.channel.receiver import Arrival, Delivery, LinkName
+from swarm.config.channel import NEIGHBOUR
 from swarm.wire.keys import Keys
-from swarm.wire.messages import Header, Message, Net, Out
+from swarm.wire.messages import Header, Message, Net, Out, State
 
 BATCH = 256  # decisions per net message: keeps the message count ~1/256 of the data's
 NO_MEASUREMENT = -1.0
@@ -143,8 +145,12 @@ class RealtimeReceiver:
         return Decision(name, tick, bool(d.lost[0]), delay_ns)
 
     def arrive(self, arrival: Arrival[Any]) -> list[Delivery[Any]]:
+        return self.take(arrival, None if self.closed else self._decide(arrival))
+
+    def take(self, arrival: Arrival[Any], decision: Decision | None) -> list[Delivery[Any]]:
+        """An arrival with its decision (made here, or for a block of links by the caller:
+        the neighbour links); None: delivered now, unreported."""
         delivery = Delivery(arrival.link, arrival.send_tick, arrival.message)
-        decision = None if self.closed else self._decide(arrival)
         if decision is None:
             return [delivery]
         if decision.lost:
@@ -215,6 +221,26 @@ class RealtimeLinks:
 
     def release(self) -> list[Delivery[Any]]:
         return self.receiver.release(self.clock())
+
+    def hear(self, state: State, decisions: NeighbourDecisions) -> list[Delivery[Any]]:
+        """The neighbour links into this robot (docs/latency.md, "The neighbour channel"):
+        robot j's part of the world's state, per link lost or held for its drawn delay.
+        Every link is decided and reported, a perfect one too: the analysis reads the age of
+        the neighbour states each robot used from these reports."""
+        receiver = self.receiver
+        if receiver.closed:
+            return []
+        tick, now = state.header.tick, self.clock()
+        decided = decisions.decide(tick, state.p)
+        out: list[Delivery[Any]] = []
+        senders, lost_ones = decisions.sender.tolist(), decided.lost.tolist()
+        for sender, lost, delay_s in zip(senders, lost_ones, decided.delay_s.tolist(), strict=True):
+            link = LinkName(NEIGHBOUR, sender)
+            heard = HeardState(sender, tick, state.p[sender], state.v[sender])
+            decision = Decision(link, tick, lost, round(delay_s / receiver.speed * 1e9))
+            arrival = Arrival(link, tick, heard, now, stamp_ns=state.header.stamp_ns)
+            out.extend(receiver.take(arrival, decision))
+        return out
 
     def release_at(self) -> float | None:
         """The monotonic time the next held message falls due, or None."""

@@ -41,7 +41,6 @@ from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.metrics import analyze
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, summary_lines
-from swarm.channel.model import network_model
 from swarm.cli.args import node_argv, run_id_from_args, scenario_argv, scenario_from_args
 from swarm.cli.main import main as cli_main
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, UserError
@@ -425,11 +424,6 @@ def main(args: argparse.Namespace) -> int:
     # flags and serves the result to every node inside world/config.
     loaded = scenario_from_args(args)
     scenario = loaded.scenario
-    if network_model(scenario).neighbours_modelled:
-        raise UserError(
-            "the neighbour channel (neighbour links, network.comm_range, range_loss, max_age) "
-            "runs in swarm simulate only so far; the distributed agents do not model it yet"
-        )
     run_id = run_id_from_args(args, loaded)
     if args.speed <= 0:
         raise UserError("--speed must be positive")

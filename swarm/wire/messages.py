@@ -23,7 +23,7 @@ from typing import Any, ClassVar, cast
 import msgpack
 import numpy as np
 
-from swarm.config.channel import CHANNELS
+from swarm.config.channel import LINK_CHANNELS
 
 # 2: vectors as float64 bin; State.sensed, and the messages it lets the lockstep protocol omit
 SCHEMA_VERSION = 2
@@ -197,7 +197,7 @@ class Net:
 
     kind: ClassVar[str] = "net"
     header: Header
-    channels: list[str]  # the link's channel: one of swarm.config.channel.CHANNELS
+    channels: list[str]  # the link's channel: one of swarm.config.channel.LINK_CHANNELS
     robots: list[int]  # the link's robot
     send_ticks: list[int]  # the message's header tick
     lost: list[int]  # 1 if the model dropped it, else 0
@@ -528,8 +528,8 @@ def _net(header: Header, data: dict[str, Any]) -> Net:
     if n > MAX_NET_BATCH or any(len(c) != n for c in columns):
         raise ProtocolError(f"expected lists of one length <= {MAX_NET_BATCH}")
     channel, robot, send_tick, lost, injected, measured = columns
-    if not all(c in CHANNELS for c in channel):
-        raise ProtocolError(f"channels: expected one of {', '.join(CHANNELS)}")
+    if not all(c in LINK_CHANNELS for c in channel):
+        raise ProtocolError(f"channels: expected one of {', '.join(LINK_CHANNELS)}")
     for name, values in (("robots", robot), ("send_ticks", send_tick)):
         if not all(type(x) is int and 0 <= x <= _MAX_ID for x in values):
             raise ProtocolError(f"{name}: expected non-negative integers")

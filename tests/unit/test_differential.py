@@ -5,9 +5,10 @@ routed by each node's wiring) against the single-process reference, bit for bit,
 Hypothesis draws the scenarios (2-12 robots, 0-8 obstacles stationary, moving and on
 waypoints, starts that do and do not sense, targets near and far) and the channel models
 (delay 0-30 ticks or ms on each channel, jitter of each distribution, Bernoulli and
-Gilbert-Elliott loss, per-robot links, compensation on and off, seeds). The profile sets how
-many (tests/conftest.py: ``SWARM_HYPOTHESIS_PROFILE=ci|thorough``). A failing case shrinks to a
-minimal one; keep it below as an ``@example``.
+Gilbert-Elliott loss, blackouts, per-robot links, compensation on and off, seeds; in half the
+cases the neighbour channel: per-link and per-pair specs, comm_range, range loss, max_age).
+The profile sets how many (tests/conftest.py: ``SWARM_HYPOTHESIS_PROFILE=ci|thorough``). A
+failing case shrinks to a minimal one; keep it below as an ``@example``.
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def _record_coverage(case: Case, sensed: bool) -> None:
     scenario = case.loaded.scenario
     event("some robot senses an obstacle" if sensed else "nothing sensed")
     event(f"{scenario.n_robots} robots")
-    event("channel model active" if network_model(scenario).active else "perfect channels")
+    model = network_model(scenario)
+    event("channel model active" if model.active else "perfect channels")
+    event("neighbour channel" if model.neighbours_modelled else "no neighbour channel")
 
 
 # CI's profile draws 200 cases per test (a minute or two on a quiet machine): the limit leaves
@@ -65,6 +68,13 @@ def test_composed_nodes_equal_the_reference_under_a_channel_model(case: Case) ->
 
 
 @pytest.mark.timeout(DRAWN_CASES_TIMEOUT_S)
+@given(cases(network=True, neighbour="always"))
+def test_composed_nodes_equal_the_reference_under_the_neighbour_channel(case: Case) -> None:
+    """Every agent's N - 1 neighbour links (specs per link, per receiver and per pair,
+    comm_range, range loss, max_age, blackouts) against the reference's N(N - 1)."""
+    _record_coverage(case, assert_composition_equals_reference(case))
+
+
 @given(cases(network=False))
 def test_composed_nodes_equal_the_reference_without_a_channel_model(case: Case) -> None:
     _record_coverage(case, assert_composition_equals_reference(case))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from swarm.channel.model import (
@@ -57,7 +57,6 @@ from swarm.equations.forces import NeighbourView, ObstacleForce, neighbour_force
 from swarm.equations.world_model import WorldModel, sensed_by
 from swarm.sim.reference import TickRecord, close_loop, simulate
 from swarm.wire.messages import Header, Sensing, State, decode, encode
-from tests.strategies import Case, cases
 from world.messages import sensing_robots
 
 # Six robots near three obstacles (one moving), as in tests/unit/test_network.py: they sense,
@@ -766,14 +765,6 @@ def test_one_robot_at_a_time_equals_the_reference_on_a_mixed_channel() -> None:
     assert_per_robot_equals_reference(scenario)
     compensated = scenario_with(network | {"compensate": True})
     assert_per_robot_equals_reference(compensated.model_copy(update={"sim": BASE_SIM_SHORT}))
-
-
-# A quarter of the profile's examples: the node logic composed in one process meets the same
-# cases in tests/unit/test_differential.py; this one needs no node, only the channel.
-@settings(max_examples=max(25, settings.default.max_examples // 4))
-@given(cases(network=True, neighbour=True))
-def test_one_robot_at_a_time_equals_the_reference_on_drawn_cases(case: Case) -> None:
-    assert_per_robot_equals_reference(case.loaded.scenario)
 
 
 # -- realtime: the links into one robot, message by message ------------------------------------
