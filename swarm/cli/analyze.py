@@ -9,10 +9,11 @@ from pathlib import Path
 from typing import Any
 
 from swarm.analysis.information import age_of_information, information_line
+from swarm.analysis.judge import judge
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import gaps_line, summary_lines
+from swarm.analysis.summary import gaps_line, judge_window, summary_lines
 from swarm.config.errors import UserError
 from swarm.trace.reader import RunData, read_run
 
@@ -28,11 +29,17 @@ def run_analyze(args: argparse.Namespace) -> int:
     for line in _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
+        judged = judge(run, result, judge_window(result)).to_json()
         aoi = None if information is None else information.to_json()
-        document = {**result.to_json(), **_parts_json(run, paths), "age_of_information": aoi}
+        document = {
+            **result.to_json(),
+            **_parts_json(run, paths),
+            "judgement": judged,
+            "age_of_information": aoi,
+        }
         print(json.dumps(document, indent=2))
     elif not args.quiet:
-        print("\n".join(summary_lines(result)))
+        print("\n".join(summary_lines(result, run)))
         for extra in (information_line(information), gaps_line(run)):
             if extra is not None:
                 print(extra)

@@ -753,7 +753,7 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
         if not (args.no_analysis or args.quiet):
             lines = (information_line(age_of_information(run)), gaps_line(run))
             extra = [line for line in lines if line is not None]
-            print("\n".join([*summary_lines(result), *extra]), flush=True)
+            print("\n".join([*summary_lines(result, run), *extra]), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)
             for path in write_plots(run, result, Path(args.plots), style):

@@ -99,5 +99,6 @@ def run_simulate(args: argparse.Namespace) -> int:
     # Reading the closed file back also proves it is a valid, complete trace.
     run = read_run(output, commands=False)
     information = information_line(age_of_information(run))
-    print("\n".join([*summary_lines(analyze(run)), *([information] if information else [])]))
+    extra = [information] if information else []
+    print("\n".join([*summary_lines(analyze(run), run), *extra]))
     return 0
