@@ -28,7 +28,8 @@ from typing import Any, Literal
 from swarm.analysis.judge import DEFAULT_WINDOW_S, FAILURES, VERDICTS, Shape, judge, shape_from_json
 from swarm.analysis.metrics import analyze
 from swarm.analysis.stats import mean_interval, wilson_interval
-from swarm.channel.model import CHANNELS, ROUNDING_SLACK
+from swarm.channel.model import ROUNDING_SLACK
+from swarm.config.channel import LINK_CHANNELS
 from swarm.config.scenario import ScenarioError, parse_override
 from swarm.trace.reader import RunData
 
@@ -99,8 +100,10 @@ def parse_delay_list(text: str) -> DelayAxis:
     channel = key.strip()
     if not sep:
         raise SweepError(f"{flag} {text!r}: expected CHANNEL=LIST, e.g. state=0,5,10,25ticks")
-    if channel not in CHANNELS:
-        raise SweepError(f"{flag} {text!r}: unknown channel {channel!r} ({', '.join(CHANNELS)})")
+    if channel not in LINK_CHANNELS:
+        raise SweepError(
+            f"{flag} {text!r}: unknown channel {channel!r} ({', '.join(LINK_CHANNELS)})"
+        )
     items = _split_list(body, f"{flag} {text!r}")
     unit_of_last = re.fullmatch(rf"({_NUMBER})\s*(ms|s|ticks|tick)", items[-1])
     if unit_of_last is None:
@@ -129,8 +132,10 @@ def parse_loss_list(text: str, default_channel: str) -> LossAxis:
     flag = "--loss"
     key, sep, body = text.rpartition("=")
     channel = key.strip() if sep else default_channel
-    if sep and channel not in CHANNELS:
-        raise SweepError(f"{flag} {text!r}: unknown channel {channel!r} ({', '.join(CHANNELS)})")
+    if sep and channel not in LINK_CHANNELS:
+        raise SweepError(
+            f"{flag} {text!r}: unknown channel {channel!r} ({', '.join(LINK_CHANNELS)})"
+        )
     raw = body.strip()
     percent = raw.endswith("%")
     items = _split_list(raw[:-1] if percent else raw, f"{flag} {text!r}")

@@ -76,6 +76,8 @@ def test_delay_and_loss_lists_parse() -> None:
     assert rk.channel == "rk" and rk.unit == "s"
     assert rk.values == pytest.approx((0.0, 0.05, 0.1))
     assert parse_delay_list("command=1s,2s").values == (1.0, 2.0)
+    assert parse_delay_list("neighbour=0,200,400ticks").channel == "neighbour"
+    assert parse_loss_list("neighbour=0,5%", "state") == LossAxis("neighbour", (0.0, 0.05))
     assert parse_loss_list("0,5,10%", "state") == LossAxis("state", (0.0, 0.05, 0.1))
     assert parse_loss_list("rk=0,0.5", "state") == LossAxis("rk", (0.0, 0.5))
 
