@@ -89,9 +89,11 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="CHANNEL=SPEC",
         help=(
-            "delay/jitter/loss on a channel (state, repulsion, rk, command; CHANNEL@N for "
-            "robot N), e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
-            "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
+            "delay/jitter/loss/blackouts on a channel (state, repulsion, rk, command, "
+            "neighbour; CHANNEL@N for robot N, neighbour@I:J for robot I's view of robot J), "
+            "e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
+            "state=loss=ge:0.05/0.5  neighbour=25ticks,blackout=0.05/s:2s; replaces that key "
+            "of [network]; repeatable"
         ),
     )
     parser.add_argument(
