@@ -14,11 +14,15 @@ from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats
 from swarm.analysis.plots import PlotStyle, write_plots
 from swarm.analysis.summary import gaps_line, judge_window, summary_lines
+from swarm.cli.args import check_video_path
+from swarm.cli.verbosity import channel_lines
+from swarm.cli.video import film, video_line
 from swarm.config.errors import UserError
 from swarm.trace.reader import RunData, read_run
 
 
 def run_analyze(args: argparse.Namespace) -> int:
+    check_video_path(args)
     paths = [Path(args.trace), *(Path(p) for p in getattr(args, "more", []))]
     for path in paths:
         if not path.is_file():
@@ -26,7 +30,7 @@ def run_analyze(args: argparse.Namespace) -> int:
     run = read_run(*paths, commands=False)
     result = analyze(run)
     information = age_of_information(run)
-    for line in _part_lines(run):  # stderr keeps stdout the document
+    for line in [] if args.quiet else _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     if args.json:
         judged = judge(run, result, judge_window(result)).to_json()
@@ -45,6 +49,11 @@ def run_analyze(args: argparse.Namespace) -> int:
                 print(extra)
         if len(run.parts) > 1:
             print(_joined_line(run))
+    if args.verbose:  # with --json on stderr: stdout stays the document
+        print(
+            "\n".join(channel_lines(run.channel_counts)),
+            file=sys.stderr if args.json else sys.stdout,
+        )
     if args.plots:
         try:
             style = PlotStyle(args.format, not args.no_title)
@@ -54,6 +63,10 @@ def run_analyze(args: argparse.Namespace) -> int:
         # With --json, stdout is exactly the JSON document, so the file list goes to stderr.
         for file in [] if args.quiet else written:
             print(f"plot: {file}", file=sys.stderr if args.json else sys.stdout)
+    if args.video:
+        video = film(run, args)
+        if not args.quiet:
+            print(video_line(video), file=sys.stderr if args.json else sys.stdout)
     return 0
 
 

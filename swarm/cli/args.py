@@ -14,10 +14,16 @@ import math
 import os
 import secrets
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
+from swarm.config.channel import CHANNELS
 from swarm.config.errors import UserError
-from swarm.config.scenario import LoadedScenario, load_scenario, with_network_flags
+from swarm.config.scenario import (
+    LoadedScenario,
+    builtin_names,
+    load_scenario,
+    with_network_flags,
+)
 from swarm.transport.endpoints import (
     DEFAULT_ROUTER,
     ENV_CONNECT,
@@ -56,10 +62,44 @@ def run_with(parser: argparse.ArgumentParser, target: str) -> None:
     parser.set_defaults(handler=handler)
 
 
+def completes(action: argparse.Action, completer: Callable[..., list[str]]) -> None:
+    """Tab completion for ``action``: argcomplete reads the action's ``completer``."""
+    vars(action)["completer"] = completer
+
+
+def complete_scenario(prefix: str, **_: object) -> list[str]:
+    """Tab completion of a scenario: the built-in names, and the TOML files and folders
+    that start with ``prefix`` (argcomplete calls it)."""
+    names = [name for name in builtin_names() if name.startswith(prefix)]
+    folder, _slash, start = prefix.rpartition("/")
+    try:
+        entries = sorted(os.scandir(folder or "."), key=lambda e: e.name)
+    except OSError:
+        entries = []
+    for entry in entries:
+        if not entry.name.startswith(start) or entry.name.startswith("."):
+            continue
+        path = f"{folder}/{entry.name}" if folder else entry.name
+        if entry.is_dir():
+            names.append(path + "/")
+        elif entry.name.endswith(".toml"):
+            names.append(path)
+    return names
+
+
+def complete_latency(prefix: str, **_: object) -> list[str]:
+    """Tab completion of ``--latency``: a channel (``state=``, ``rk@``...), not a file."""
+    options = [f"{channel}{sep}" for channel in CHANNELS for sep in ("=", "@")]
+    return [option for option in options if option.startswith(prefix)]
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser, robots_list: bool = False) -> None:
     """The scenario and its overrides; ``robots_list``: ``--robots`` takes a list (a sweep
     axis, parsed by the command) instead of one count."""
-    parser.add_argument("scenario", help="a built-in scenario name or a path to a TOML file")
+    scenario = parser.add_argument(
+        "scenario", help="a built-in scenario name or a path to a TOML file"
+    )
+    completes(scenario, complete_scenario)
     parser.add_argument("--duration", type=float, metavar="S", help="override sim.duration")
     if robots_list:
         parser.add_argument(
@@ -83,7 +123,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, robots_list: bool = 
 def add_network_arguments(parser: argparse.ArgumentParser) -> None:
     """``--latency`` and ``--seed``: the channel model (docs/latency.md), for every command
     that runs a scenario."""
-    parser.add_argument(
+    latency = parser.add_argument(
         "--latency",
         action="append",
         default=[],
@@ -96,6 +136,7 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
             "of [network]; repeatable"
         ),
     )
+    completes(latency, complete_latency)
     parser.add_argument(
         "--seed", type=int, metavar="S", help="seed of the channel model's draws (network.seed)"
     )
@@ -151,17 +192,114 @@ def add_figure_style(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_verbosity(parser: argparse.ArgumentParser) -> None:
-    """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them)."""
+def video_size(text: str) -> tuple[int, int]:
+    """``--video-size WxH``: even pixel counts from 64 to 7680 (H.264's chroma is halved)."""
+    width, _, height = text.lower().partition("x")
+    if not (width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 960x540")
+    size = (int(width), int(height))
+    if not all(64 <= side <= 7680 for side in size):
+        raise argparse.ArgumentTypeError(f"{text!r}: each side from 64 to 7680 pixels")
+    return size
+
+
+def add_video_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--video`` and how it is filmed (``swarm.analysis.video``): analyze, simulate, run."""
+    group = parser.add_argument_group("video")
+    group.add_argument(
+        "--video",
+        metavar="FILE.mp4|FILE.gif",
+        help="film the run: robots, alpha-links, trails, obstacles with r^beta, the target, "
+        "t and r_k^alpha (ffmpeg from the imageio-ffmpeg package)",
+    )
+    group.add_argument(
+        "--fps", type=positive, default=25.0, metavar="N", help="video frames per second (25)"
+    )
+    group.add_argument(
+        "--video-speed",
+        type=positive,
+        metavar="X",
+        help="sim seconds per video second (the whole run in 20 s of video)",
+    )
+    group.add_argument(
+        "--video-size",
+        type=video_size,
+        default=(960, 540),
+        metavar="WxH",
+        help="frame size in pixels (960x540)",
+    )
+    group.add_argument(
+        "--video-view",
+        choices=("follow", "whole"),
+        default="follow",
+        help="follow: the camera on the swarm's centroid, the field in an inset; "
+        "whole: the whole field (follow)",
+    )
+
+
+def check_video_path(args: argparse.Namespace) -> None:
+    """A bad ``--video`` file name fails before anything runs (one line, status 2)."""
+    video = getattr(args, "video", None)
+    if video is not None and not video.lower().endswith((".mp4", ".gif")):
+        raise UserError(f"--video {video}: the file must end in .mp4 or .gif")
+
+
+_NODE_QUIET = "only errors (one line each); the exit status says the rest"
+_NODE_VERBOSE = (
+    "also the session (endpoints, run, profile) at the start and the messages sent and "
+    "received per key at the end"
+)
+# The one -q/-v contract (docs/cli.md, "Output"): what each command leaves out with -q and
+# adds with -v, as its --help says it. Errors are always one line on stderr, status 2.
+VERBOSITY: dict[str, tuple[str, str]] = {
+    "scenarios": ("only the names, one a line", "also each scenario's file"),
+    "simulate": (
+        "nothing but errors: no progress bar, no summary",
+        "also the run's settings before it starts, and the trace's messages per channel",
+    ),
+    "analyze": (
+        "nothing but errors and the --json document: no summary, no notes",
+        "also the trace's messages per channel",
+    ),
+    "convert": ("nothing but errors", "also each channel with its schema and messages"),
+    "sweep": (
+        "nothing but errors and the --json document: no progress bar, no table",
+        "also the command that reruns each point alone",
+    ),
+    "theory": (
+        "nothing but errors and the --json document: no table, no plots line",
+        "also the scenario as resolved before the undelayed run starts",
+    ),
+    "run": (
+        "nothing but errors, with a failing node's last lines",
+        "also each node's command line and its -v lines; the progress as lines",
+    ),
+    "router": (_NODE_QUIET, "also the endpoints it connects to and the ACL's rules"),
+    "world": (_NODE_QUIET, _NODE_VERBOSE),
+    "agent": (_NODE_QUIET, _NODE_VERBOSE),
+    "coordinator": (_NODE_QUIET, _NODE_VERBOSE),
+    "record": (_NODE_QUIET, _NODE_VERBOSE),
+    "compare": (
+        "nothing but errors and the --json document: the exit status says (0 equal, 1 different)",
+        "also each trace's scenario, run id and producer",
+    ),
+    "healthcheck": (
+        "nothing: the exit status says (0 up, 1 not)",
+        "also where it looked and how long the check took",
+    ),
+    "certs": ("nothing but errors", "also each file written"),
+    "fuzz": ("nothing but errors: no report", "also the messages sent per key, a line each"),
+    "completion": ("the shell code only (as without it)", "the shell code only (as without it)"),
+}
+
+
+def add_verbosity(parser: argparse.ArgumentParser, command: str) -> None:
+    """``-q/--quiet`` and ``-v/--verbose``, on every command (``swarm`` adds them), with the
+    command's row of :data:`VERBOSITY` as their help."""
+    quiet, verbose = VERBOSITY[command]
     group = parser.add_mutually_exclusive_group()
-    group.add_argument(
-        "-q", "--quiet", action="store_true",
-        help="no progress bar and no summary: only errors (and what --json asks for)",
-    )  # fmt: skip
-    group.add_argument(
-        "-v", "--verbose", action="store_true",
-        help="more detail (swarm run: each node's command line, the progress as lines)",
-    )  # fmt: skip
+    group.add_argument("-q", "--quiet", action="store_true", help=quiet)
+    group.add_argument("-v", "--verbose", action="store_true", help=verbose)
 
 
 def add_lowlatency(parser: argparse.ArgumentParser) -> None:
@@ -309,7 +447,11 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         help="lockstep: every tick waits for every node; realtime: the wall clock (lockstep)",
     )  # fmt: skip
     parser.add_argument(
-        "--speed", type=positive, default=1.0, help="realtime: sim seconds per wall second (1)"
+        "--speed",
+        type=positive,
+        metavar="X",
+        help="realtime: sim seconds per wall second (1); lockstep: at most that, e.g. 1 to "
+        "watch a live view at the wall clock's pace (default: as fast as it can)",
     )
     parser.add_argument(
         "--agent-rate",
@@ -329,6 +471,16 @@ def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a running node waits for a silent peer before it stops the run "
         f"({PEER_TIMEOUT_S:g})",
     )  # fmt: skip
+
+
+def paced_speed(speed: float | None, dt: float, peer_timeout: float) -> None:
+    """A lockstep ``--speed`` must leave a tick's wait well inside the peers' patience:
+    a node gives up on a peer silent for ``--peer-timeout``."""
+    if speed is not None and dt / speed > peer_timeout / 2:
+        raise UserError(
+            f"--speed {speed:g}: one tick of {dt:g} s would take {dt / speed:g} s of wall "
+            f"time, more than half of --peer-timeout ({peer_timeout:g} s)"
+        )
 
 
 def node_argv(*args: str) -> list[str]:

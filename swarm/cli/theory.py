@@ -47,6 +47,13 @@ def theory(args: argparse.Namespace) -> tuple[dict[str, Any], Baseline, dict[str
     loaded = load_scenario(args.scenario, args.set, args.robots, args.duration)
     loaded = with_network_flags(loaded, args.latency)
     scenario = loaded.scenario
+    if args.verbose:  # on stderr: with --json, stdout stays the document
+        print(
+            f"swarm theory: {scenario.meta.name} ({loaded.source}): {scenario.n_robots} robots, "
+            f"{len(scenario.obstacles)} obstacles, {scenario.n_ticks} ticks of dt = "
+            f"{scenario.sim.dt:g} s, run without a channel model",
+            file=sys.stderr,
+        )
     given = {text.partition("=")[0].strip() for text in args.latency}
     base = baseline(loaded, args.window)
     channels = args.channel or list(CHANNEL_ORDER)
