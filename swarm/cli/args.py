@@ -16,7 +16,7 @@ import secrets
 import sys
 from collections.abc import Callable, Mapping, Sequence
 
-from swarm.config.channel import CHANNELS
+from swarm.config.channel import LINK_CHANNELS
 from swarm.config.errors import UserError
 from swarm.config.scenario import (
     LoadedScenario,
@@ -89,7 +89,7 @@ def complete_scenario(prefix: str, **_: object) -> list[str]:
 
 def complete_latency(prefix: str, **_: object) -> list[str]:
     """Tab completion of ``--latency``: a channel (``state=``, ``rk@``...), not a file."""
-    options = [f"{channel}{sep}" for channel in CHANNELS for sep in ("=", "@")]
+    options = [f"{channel}{sep}" for channel in LINK_CHANNELS for sep in ("=", "@")]
     return [option for option in options if option.startswith(prefix)]
 
 

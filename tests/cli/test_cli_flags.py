@@ -176,3 +176,4 @@ def test_completion_offers_channels_after_latency_not_files(tmp_path: Path) -> N
     (tmp_path / "state.mcap").write_text("")
     assert _complete("swarm simulate paper-fig5 --latency st", tmp_path) == ["state=", "state@"]
     assert "rk@" in _complete("swarm sweep paper-fig5 --latency r", tmp_path)
+    assert _complete("swarm run paper-fig5 --latency n", tmp_path) == ["neighbour=", "neighbour@"]
