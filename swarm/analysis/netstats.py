@@ -1,6 +1,6 @@
 """Injected versus measured latency per channel, from a trace (``swarm analyze``'s ``latency``).
 
-Three numbers per channel class (state, rk, repulsion, command), all in wall seconds:
+Three numbers per channel class (state, rk, repulsion, command, neighbour), in wall seconds:
 
 - ``injected_s``: the delay the receiver's channel model held each delivered message
   (``delay_s / speed``), from the ``net`` decisions (realtime runs with a channel model);
@@ -10,6 +10,7 @@ Three numbers per channel class (state, rk, repulsion, command), all in wall sec
   sender-to-recorder latency (the recorder receives every message undelayed).
 
 and ``loss_rate`` = lost / decided. Sensing counts with state: one decision covers the pair.
+The neighbour channel's messages are the states, so its ``transport_s`` is None.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from mcap.reader import NonSeekingReader
 from mcap.records import Channel
 from mcap.records import Message as McapMessage
 
-from swarm.config.channel import CHANNELS
+from swarm.config.channel import LINK_CHANNELS
 from swarm.config.errors import UserError
 from swarm.wire.keys import topic_kind
 from swarm.wire.messages import Net, ProtocolError, decode
@@ -34,7 +35,7 @@ CLASS_OF = {"state": "state", "sensing": "state", "rk": "rk", "repulsion": "repu
             "command": "command"}  # fmt: skip
 
 
-def _kind(topic: str) -> str | None:
+def kind_of(topic: str) -> str | None:
     """The kind of a stable topic (``/agent/3/net``) or of a format-2 one (``swarm/<run>/...``)."""
     return topic_kind(topic)[1]
 
@@ -48,7 +49,7 @@ def percentiles(values: list[float]) -> dict[str, float] | None:
             "max": round(float(a.max()), 9)}  # fmt: skip
 
 
-def _messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
+def messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
     try:
         yield from NonSeekingReader(f).iter_messages()
     except (McapError, EOFError, struct.error):
@@ -58,13 +59,13 @@ def _messages(f: BinaryIO) -> Iterator[tuple[Any, Channel, McapMessage]]:
 def net_decisions(path: str | Path) -> tuple[list[Net], dict[str, list[float]]]:
     """The trace's valid net messages, and the transport latency (s) per channel class."""
     nets: list[Net] = []
-    transport: dict[str, list[float]] = {c: [] for c in CHANNELS}
+    transport: dict[str, list[float]] = {c: [] for c in LINK_CHANNELS}
     try:
         with Path(path).open("rb") as f:
             # streamed, not through the summary: a truncated trace (its writer killed) has
             # none, and holds its messages up to the cut
-            for _, channel, message in _messages(f):
-                kind = _kind(channel.topic)
+            for _, channel, message in messages(f):
+                kind = kind_of(channel.topic)
                 if kind == "net":
                     try:
                         net = decode("net", message.data)
@@ -86,7 +87,7 @@ def latency_stats(path: str | Path) -> dict[str, Any] | None:
     if not nets:
         return None
     out: dict[str, Any] = {}
-    for channel in CHANNELS:
+    for channel in LINK_CHANNELS:
         decided = lost = 0
         injected: list[float] = []
         measured: list[float] = []
@@ -150,8 +151,8 @@ def realtime_stats(paths: Sequence[Path], metadata: dict[str, str]) -> dict[str,
     for path in paths:
         try:
             with Path(path).open("rb") as f:
-                for _, channel, message in _messages(f):
-                    if _kind(channel.topic) != "state":
+                for _, channel, message in messages(f):
+                    if kind_of(channel.topic) != "state":
                         continue
                     try:
                         tick = decode("state", message.data).header.tick

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.judge import judge
 from swarm.analysis.metrics import analyze
 from swarm.analysis.netstats import latency_stats, lateness_line, realtime_stats
@@ -28,21 +29,28 @@ def run_analyze(args: argparse.Namespace) -> int:
             raise UserError(f"{path}: {'not a file' if path.exists() else 'no such file'}")
     run = read_run(*paths, commands=False)
     result = analyze(run)
+    information = age_of_information(run)
     for line in [] if args.quiet else _part_lines(run):  # stderr keeps stdout the document
         print(f"swarm analyze: {line}", file=sys.stderr)
     realtime = realtime_stats(paths, run.metadata)
     if args.json:
         judged = judge(run, result, judge_window(result)).to_json()
+        aoi = None if information is None else information.to_json()
         late = {} if realtime is None else {"realtime": realtime}  # realtime traces only
-        document = {**result.to_json(), **_parts_json(run, paths), **late, "judgement": judged}
+        document = {
+            **result.to_json(),
+            **_parts_json(run, paths),
+            **late,
+            "judgement": judged,
+            "age_of_information": aoi,
+        }
         print(json.dumps(document, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result, run)))
-        if realtime is not None:
-            print(lateness_line(realtime))
-        gaps = gaps_line(run)
-        if gaps is not None:
-            print(gaps)
+        lateness = None if realtime is None else lateness_line(realtime)
+        for extra in (lateness, information_line(information), gaps_line(run)):
+            if extra is not None:
+                print(extra)
         if len(run.parts) > 1:
             print(_joined_line(run))
     if args.verbose:  # with --json on stderr: stdout stays the document

@@ -16,7 +16,7 @@ import secrets
 import sys
 from collections.abc import Callable, Mapping, Sequence
 
-from swarm.config.channel import CHANNELS
+from swarm.config.channel import LINK_CHANNELS
 from swarm.config.errors import UserError
 from swarm.config.scenario import (
     LoadedScenario,
@@ -89,7 +89,7 @@ def complete_scenario(prefix: str, **_: object) -> list[str]:
 
 def complete_latency(prefix: str, **_: object) -> list[str]:
     """Tab completion of ``--latency``: a channel (``state=``, ``rk@``...), not a file."""
-    options = [f"{channel}{sep}" for channel in CHANNELS for sep in ("=", "@")]
+    options = [f"{channel}{sep}" for channel in LINK_CHANNELS for sep in ("=", "@")]
     return [option for option in options if option.startswith(prefix)]
 
 
@@ -129,9 +129,11 @@ def add_network_arguments(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="CHANNEL=SPEC",
         help=(
-            "delay/jitter/loss on a channel (state, repulsion, rk, command; CHANNEL@N for "
-            "robot N), e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
-            "state=loss=ge:0.05/0.5; replaces that key of [network]; repeatable"
+            "delay/jitter/loss/blackouts on a channel (state, repulsion, rk, command, "
+            "neighbour; CHANNEL@N for robot N, neighbour@I:J for robot I's view of robot J), "
+            "e.g. state=50ms+-10ms,loss=2%%  rk=3ticks  command=20ms+-5ms:normal  "
+            "state=loss=ge:0.05/0.5  neighbour=25ticks,blackout=0.05/s:2s; replaces that key "
+            "of [network]; repeatable"
         ),
     )
     completes(latency, complete_latency)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from swarm.analysis.information import age_of_information, information_line
 from swarm.analysis.metrics import analyze
 from swarm.analysis.summary import summary_lines
 from swarm.cli.args import check_video_path, live_address, run_id_from_args, scenario_from_args
@@ -139,7 +140,9 @@ def run_simulate(args: argparse.Namespace) -> int:
     )
     # Reading the closed file back also proves it is a valid, complete trace.
     run = read_run(output, commands=False)
-    print("\n".join(summary_lines(analyze(run), run)))
+    information = information_line(age_of_information(run))
+    extra = [information] if information else []
+    print("\n".join([*summary_lines(analyze(run), run), *extra]))
     if args.verbose:
         print("\n".join(channel_lines(run.channel_counts)))
     if args.video:

@@ -262,13 +262,15 @@ def test_swarm_analyze_json_prints_exactly_the_documented_keys(
     assert main(["analyze", str(trace), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     # `latency` is added by `swarm analyze` from the trace's net decisions (swarm/netstats.py),
-    # `judgement` by the judge (swarm/analysis/judge.py)
-    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency", "judgement"]
+    # `judgement` by the judge (swarm/analysis/judge.py), `age_of_information` from the channel
+    # model replayed or reported (swarm/analysis/information.py)
+    assert list(out) == [*KEYS, *EXTRA_KEYS, "latency", "judgement", "age_of_information"]
     # `parts` and `gaps` only for a run read from several files (tests/unit/test_trace_parts.py),
     # `realtime` only for a realtime trace (tests/unit/test_pace.py)
     assert "realtime" not in out
     assert sorted([*out, "parts", "gaps", "realtime"]) == sorted(_documented_keys())
     assert out["latency"] is None  # no channel model in realtime: no decisions
+    assert out["age_of_information"] is None  # no channel model
     assert out["ticks"] == 100 and out["robots"] == 4 and out["scenario"] == "paper-fig5"
     assert out["collisions"] == 0 and out["time_to_target_s"] is None
 

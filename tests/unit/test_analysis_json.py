@@ -13,6 +13,8 @@ verdict and reason), and in ``swarm sweep --json`` each point's ``group``, ``var
 prediction's mode and excess age, the measurement's ``first_failure_s`` and the document's
 axes, groups, series, aggregates, command and version. Every earlier key kept its value and its
 place (checked when the files were rewritten).
+Issue 24 added ``age_of_information`` after ``judgement`` in ``swarm analyze --json`` (null
+here: no channel model).
 """
 
 from __future__ import annotations
