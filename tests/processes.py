@@ -27,7 +27,9 @@ from swarm.wire.keys import topic_kind
 from swarm.wire.messages import DATA_KINDS
 
 SWARM = [sys.executable, "-m", "swarm.cli"]
-RUN_TIMEOUT_S = 120
+# The longest a whole `swarm run` of a test may take: a hang's limit, not a speed (the longest
+# run by design, the 80 s realtime one, started under CI's load in up to a minute).
+RUN_TIMEOUT_S = 300
 # What a process group is given to end on SIGTERM at a test's end (a launcher stops its
 # nodes in that time) before SIGKILL.
 REAP_GRACE_S = 10.0

@@ -180,12 +180,13 @@ def test_sigint_stops_every_node_and_leaves_a_readable_trace(
 
 def test_realtime_run_reaches_the_target(tmp_path: Path) -> None:
     trace = tmp_path / "rt.mcap"
-    # A sped-up realtime run: 400 s of sim time in about 50 s of wall time. Faster runs make
-    # the data staler relative to the dynamics: measured on this 2-core machine, --speed 20
-    # and once --speed 10 went unstable near the obstacles (stale repulsion), --speed 8 and 12
-    # reached the target. That is the realtime mode's real effect, not a defect.
+    # A sped-up realtime run: 400 s of sim time (the reference reaches the target at 291 s) in
+    # 80 s of wall time. Faster runs make the data staler relative to the dynamics: measured on
+    # this 2-core machine, --speed 20 and once --speed 10 went unstable near the obstacles
+    # (stale repulsion), and --speed 8 did once under CI's load (1.5 km off at the end). That
+    # is the realtime mode's real effect, not a defect; --speed 5 leaves it a margin.
     done = swarm_run([
-        "paper-fig5", "--mode", "realtime", "--speed", "8", "--set", "sim.dt=0.05",
+        "paper-fig5", "--mode", "realtime", "--speed", "5", "--set", "sim.dt=0.05",
         "--duration", "400", "--agent-rate", "20", "--coordinator-rate", "20",
         "-o", str(trace), "--no-analysis",
     ])  # fmt: skip

@@ -24,14 +24,15 @@ from tests.system.test_node_loss import (
 
 pytestmark = pytest.mark.timeout(420)
 
-# 30 s of sim time at twice the wall clock: 15 s of wall time. The kill comes with the
-# launcher's first progress line (2 s in); a restarted node takes 2-3 s to import and join
-# here, more under load, so the run outlasts that by a wide margin. (test_node_loss.RUN sets
-# r_beta = 250 m: robots 0-2 sense from the start, so the coordinator's r_k matters all along.)
-REALTIME = ["--mode", "realtime", "--duration", "30", "--speed", "2"]
-TICKS = 3000
+# 60 s of sim time on the wall clock. The kill comes with the launcher's first progress line
+# (2 s in); a restarted node takes 2-3 s to import and join on a quiet machine, and took more
+# than the 13 s left of a 15 s run under CI's load, so the run outlasts that by a wide margin.
+# (test_node_loss.RUN sets r_beta = 250 m: robots 0-2 sense from the start, so the
+# coordinator's r_k matters all along.)
+REALTIME = ["--mode", "realtime", "--duration", "60", "--speed", "1"]
+TICKS = 6000
 AGENTS = {f"agent/{i}" for i in range(4)}
-LAG_TICKS = 25  # an agent's view of the world's tick may lag: 0.125 s of wall time here
+LAG_TICKS = 25  # an agent's view of the world's tick may lag: 0.25 s of wall time here
 
 
 def assert_completed(killed: Killed) -> None:

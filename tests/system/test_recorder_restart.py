@@ -36,8 +36,10 @@ def analyze_json(*traces: Path) -> tuple[dict, str]:
 
 MODES = {
     "lockstep": ["--duration", "30"],
-    # realtime: the joining recorder has no order checks, and nothing it can count at the end
-    "realtime": ["--duration", "20", "--mode", "realtime", "--speed", "2"],
+    # realtime: the joining recorder has no order checks, and nothing it can count at the end.
+    # 60 s on the wall clock: the restarted recorder must start and write ticks before the end
+    # (a 10 s run left it too little under CI's load: its part held no whole tick)
+    "realtime": ["--duration", "60", "--mode", "realtime", "--speed", "1"],
 }
 
 
