@@ -173,7 +173,10 @@ def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path, reaper: 
     assert_nobody_collided(killed)
     # every tick has the r_k the agents used: held, r_0^alpha, then the restarted one's
     run = killed.run
-    assert killed.analysis["incomplete_ticks"] <= 1  # the tick of the loss may lack its r_k
+    # the tick of the loss may lack its r_k, and so may the last one, cut by the interrupt
+    # before its r_k was recorded: no other tick inside the run is missing
+    inside = set(range(int(run.tick[0]), int(run.tick[-1]) + 1)) - set(run.tick.tolist())
+    assert len(inside) <= 1 and killed.analysis["incomplete_ticks"] <= len(inside) + 1
     assert np.isfinite(run.r_k).all() and int(run.tick[-1]) > rejoined["tick"]
 
 
