@@ -188,7 +188,10 @@ def test_compose_run_is_lockstep_with_the_reference(
             back = time.monotonic() - killed
             print(f"\nrouter container running again {back:.1f} s after its kill", file=sys.stderr)
         world = compose.exit_code("world", timeout=600)
-        recorder = compose.exit_code("recorder", timeout=60)
+        # A recorder that fell behind writes what it queued before it ends, for as long as it
+        # still makes progress (issue 29; the world waits for it the peer timeout plus the
+        # run's length): CI once saw it still writing 60 s after the world's end.
+        recorder = compose.exit_code("recorder", timeout=RECORDER_CATCH_UP_S)
         logs = compose("logs", "--no-color", "world", "recorder")
         assert (world, recorder) == (0, 0), logs[-4000:]
         agents = compose("ps", "-q", "agent").split()
@@ -235,6 +238,9 @@ def swarm_state() -> str:
 def networks() -> set[str]:
     return set(sh("docker", "network", "ls", "--format", "{{.Name}}").split())
 
+
+# How long a recorder may go on writing after the world's end: a hang's limit, not a speed.
+RECORDER_CATCH_UP_S = 300
 
 # Swarm mode's own network, kept by `swarm leave` (Docker's documentation says so). Removed
 # afterwards when the engine lets it go; dockerd 20.10 sometimes keeps a phantom endpoint on
