@@ -165,7 +165,9 @@ def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path, reaper: 
     fallback = faults(killed, "coordinator", "fallback")
     if rejoined["tick"] - lost["tick"] > hold_ticks:  # down longer than the hold
         assert {f["observer"] for f in fallback} == agents
-        assert all(f["tick"] - h["tick"] == hold_ticks for f, h in zip(
+        # the hold counts from the last r_k the agent used; its `held` event is stamped with
+        # the tick it noticed the loss on, which may be that one or the one before
+        assert all(f["tick"] - h["tick"] in (hold_ticks, hold_ticks + 1) for f, h in zip(
             sorted(fallback, key=lambda f: f["observer"]),
             sorted(held, key=lambda f: f["observer"]), strict=True))  # fmt: skip
     else:
