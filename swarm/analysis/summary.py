@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from typing import Any
 
+from swarm.analysis.information import AgeOfInformation, information_line
 from swarm.analysis.judge import judge
 from swarm.analysis.metrics import FORMATION_TOLERANCE, Analysis, Span
+from swarm.analysis.netstats import lateness_line
 from swarm.trace.reader import RunData
 
 JUDGE_WINDOW_S = 100.0  # at most half the run, as swarm sweep's default window
@@ -104,6 +107,16 @@ def summary_lines(a: Analysis, run: RunData | None = None) -> list[str]:
         f" (final distance {_m(a.final_target_distance)})",
         *extra,
     ]
+
+
+def extra_lines(
+    run: RunData, realtime: dict[str, Any] | None, information: AgeOfInformation | None
+) -> list[str]:
+    """The lines after the summary, each only when it has something to say: how late a
+    realtime run ran, the age of information under a channel model, the unanalysed ticks.
+    ``swarm analyze`` and ``swarm run`` print the same ones."""
+    late = None if realtime is None else lateness_line(realtime)
+    return [line for line in (late, information_line(information), gaps_line(run)) if line]
 
 
 def gaps_line(run: RunData) -> str | None:

@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from swarm.analysis.information import age_of_information, information_line
+from swarm.analysis.information import age_of_information
 from swarm.analysis.judge import judge
 from swarm.analysis.metrics import analyze
-from swarm.analysis.netstats import latency_stats, lateness_line, realtime_stats
+from swarm.analysis.netstats import latency_stats, realtime_stats
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import gaps_line, judge_window, summary_lines
+from swarm.analysis.summary import extra_lines, judge_window, summary_lines
 from swarm.cli.args import check_video_path
 from swarm.cli.verbosity import channel_lines
 from swarm.cli.video import film, video_line
@@ -47,10 +47,8 @@ def run_analyze(args: argparse.Namespace) -> int:
         print(json.dumps(document, indent=2))
     elif not args.quiet:
         print("\n".join(summary_lines(result, run)))
-        lateness = None if realtime is None else lateness_line(realtime)
-        for extra in (lateness, information_line(information), gaps_line(run)):
-            if extra is not None:
-                print(extra)
+        for extra in extra_lines(run, realtime, information):
+            print(extra)
         if len(run.parts) > 1:
             print(_joined_line(run))
     if args.verbose:  # with --json on stderr: stdout stays the document

@@ -37,11 +37,11 @@ from typing import IO
 from tqdm import tqdm
 
 import swarm.cli.node_agent  # noqa: F401  (the zygote's children run it: imported before fork)
-from swarm.analysis.information import age_of_information, information_line
+from swarm.analysis.information import age_of_information
 from swarm.analysis.metrics import analyze
-from swarm.analysis.netstats import lateness_line, realtime_stats
+from swarm.analysis.netstats import realtime_stats
 from swarm.analysis.plots import PlotStyle, write_plots
-from swarm.analysis.summary import gaps_line, summary_lines
+from swarm.analysis.summary import extra_lines, summary_lines
 from swarm.cli.args import (
     check_video_path,
     node_argv,
@@ -766,9 +766,7 @@ def _analysis(traces: list[Path], args: argparse.Namespace, launch: Launch) -> N
         result = analyze(run)
         if not (args.no_analysis or args.quiet):
             realtime = realtime_stats(traces, run.metadata)
-            late = None if realtime is None else lateness_line(realtime)
-            lines = (late, information_line(age_of_information(run)), gaps_line(run))
-            extra = [line for line in lines if line is not None]
+            extra = extra_lines(run, realtime, age_of_information(run))
             print("\n".join([*summary_lines(result, run), *extra]), flush=True)
         if args.plots:
             style = PlotStyle(args.format, not args.no_title)

@@ -38,6 +38,10 @@ IMAGE = os.environ.get("SWARM_TEST_IMAGE", "swarm-formation:ci")
 SENSING = ("--set", "controller.r_beta=250.0")
 
 
+# How long a recorder may go on writing after the world's end: a hang's limit, not a speed.
+RECORDER_CATCH_UP_S = 300
+
+
 def sh(*cmd: str, timeout: float = 120, check: bool = True, env: dict | None = None) -> str:
     proc = subprocess.run(
         cmd, capture_output=True, text=True, timeout=timeout, env=env, check=False
@@ -238,9 +242,6 @@ def swarm_state() -> str:
 def networks() -> set[str]:
     return set(sh("docker", "network", "ls", "--format", "{{.Name}}").split())
 
-
-# How long a recorder may go on writing after the world's end: a hang's limit, not a speed.
-RECORDER_CATCH_UP_S = 300
 
 # Swarm mode's own network, kept by `swarm leave` (Docker's documentation says so). Removed
 # afterwards when the engine lets it go; dockerd 20.10 sometimes keeps a phantom endpoint on
