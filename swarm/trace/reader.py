@@ -18,6 +18,7 @@ from __future__ import annotations
 import gc
 import itertools
 import json
+import math
 import os
 import struct
 from collections.abc import Iterator
@@ -37,6 +38,7 @@ from swarm.config.scenario import Controller
 from swarm.equations.adaptation import unsensed
 from swarm.trace.writer import METADATA_NAME, PART_METADATA_NAME
 from swarm.wire.keys import Keys, topic_kind
+from swarm.wire.members import COORDINATOR
 from swarm.wire.messages import (
     SCHEMA_VERSION,
     Command,
@@ -533,23 +535,42 @@ def join_parts(runs: list[RunData]) -> RunData:
 def _without_coordinator(
     rks: dict[int, Any], states: dict[int, Any], faults: list[dict[str, Any]], nothing: Any
 ) -> None:
-    """The r_k the agents used in the ticks whose state says the coordinator was lost: the
-    last one before the loss, held, and r_0^alpha from the first ``fallback`` of that loss
-    on (docs/reliability.md)."""
+    """The r_k the agents used in the ticks without one from the coordinator, while it was
+    lost: the last one before the loss, held, and r_0^alpha from the first ``fallback`` of
+    that loss on (docs/reliability.md). Lost means the state says so, or an agent's ``held``
+    event has come without its ``resumed`` yet: the agents notice a killed coordinator by
+    its liveliness token, and may hold a tick or two before the world's state says it."""
     fallbacks = sorted(f["tick"] for f in faults if f["kind"] == "fallback")
+    holds = _hold_windows([f for f in faults if f["node"] == COORDINATOR])
     implied = (nothing.r_k, nothing.r_alpha, nothing.k_d)
     held: Any = implied
     lost_since: int | None = None
     for tick in sorted(states):
-        if states[tick][6]:
-            lost_since = None
-            if tick in rks:
+        lost = not states[tick][6] or any(start <= tick < end for start, end in holds)
+        if tick in rks:
+            if not lost:
+                lost_since = None
+            if lost_since is None:
                 held = rks[tick]
+            continue
+        if not lost:
+            lost_since = None
             continue
         if lost_since is None:
             lost_since = tick
         fell_back = any(lost_since <= f <= tick for f in fallbacks)
-        rks.setdefault(tick, implied if fell_back else held)
+        rks[tick] = implied if fell_back else held
+
+
+def _hold_windows(faults: list[dict[str, Any]]) -> list[tuple[int, float]]:
+    """The ticks [held, resumed) of each ``held`` event of the coordinator, open-ended
+    while no ``resumed`` came after it."""
+    resumed = sorted(f["tick"] for f in faults if f["kind"] == "resumed")
+    windows: list[tuple[int, float]] = []
+    for start in sorted(f["tick"] for f in faults if f["kind"] == "held"):
+        end = next((r for r in resumed if r >= start), math.inf)
+        windows.append((start, end))
+    return windows
 
 
 def _held(values: dict[int, Any], states: dict[int, Any]) -> dict[int, Any]:

@@ -144,9 +144,10 @@ def test_kill_9_of_an_agent_is_braked_restarted_and_rejoins(tmp_path: Path, reap
     assert_braked(killed.run, robot, lost["tick"], rejoined["tick"] - 1)
     run = killed.run
     assert run.u is not None
-    after = run.tick >= rejoined["tick"]
+    # control resumed, every tick but maybe the last, whose commands the interrupt may cut
+    after = (run.tick >= rejoined["tick"]) & (run.tick < run.tick[-1])
     while_lost = (run.tick > lost["tick"]) & (run.tick < rejoined["tick"])
-    assert np.isfinite(run.u[after, robot]).all()  # control resumed, every tick
+    assert np.isfinite(run.u[after, robot]).all()
     assert np.isnan(run.u[while_lost, robot]).all()  # the world braked it meanwhile
 
 
@@ -175,10 +176,10 @@ def test_kill_9_of_the_coordinator_is_held_then_resumed(tmp_path: Path, reaper: 
     assert_nobody_collided(killed)
     # every tick has the r_k the agents used: held, r_0^alpha, then the restarted one's
     run = killed.run
-    # the tick of the loss may lack its r_k, and so may the last one, cut by the interrupt
-    # before its r_k was recorded: no other tick inside the run is missing
+    # from the agents' `held` to the state saying so, the reader fills in the held r_k too:
+    # no tick inside the run is missing, only the last may be, cut by the interrupt
     inside = set(range(int(run.tick[0]), int(run.tick[-1]) + 1)) - set(run.tick.tolist())
-    assert len(inside) <= 1 and killed.analysis["incomplete_ticks"] <= len(inside) + 1
+    assert not inside and killed.analysis["incomplete_ticks"] <= 1
     assert np.isfinite(run.r_k).all() and int(run.tick[-1]) > rejoined["tick"]
 
 

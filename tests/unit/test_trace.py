@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -26,7 +27,8 @@ from swarm.trace.reader import read_run
 from swarm.trace.scene import SCENE_UPDATE_JSONSCHEMA
 from swarm.trace.writer import METADATA_NAME, TraceWriter
 from swarm.wire.keys import Keys, topic_kind
-from swarm.wire.messages import DATA_KINDS, Header, Rk, State
+from swarm.wire.members import COORDINATOR, agent_name
+from swarm.wire.messages import DATA_KINDS, Fault, Header, Rk, State
 from world.messages import sensing_robots
 
 DURATION = 3.0  # s of paper-fig5: 300 ticks, enough for every channel and 7 scenes
@@ -195,6 +197,52 @@ def test_without_implied_rk_a_tick_lacking_rk_is_incomplete(tmp_path: Path) -> N
     _rk_trace(tmp_path / "realtime.mcap", omit_rk=True, mode="realtime")
     with pytest.raises(UserError, match="no tick has both a world state and an rk message"):
         read_run(tmp_path / "realtime.mcap")
+
+
+def _coordinator_loss_trace(path: Path, held_from: int | None) -> list[Any]:
+    """paper-fig5 with every robot sensing (r_k every tick) and its coordinator killed after
+    tick 9: no rk from tick 10 to 20; the world's state says so from tick 12 on, the agents'
+    ``held`` events (``held_from``, or none) and ``resumed`` at 21 say when they held."""
+    loaded = load_scenario("paper-fig5", ["controller.r_beta=1000.0"], duration=0.3)
+    keys = Keys("coordinator-loss")
+    records = list(simulate(loaded.scenario))
+    with TraceWriter(path, keys, loaded, producer="test") as writer:
+        for record in records:
+            tick = record.obs.tick
+            for key, message in tick_messages(keys, record, 1, omit_rk=False):
+                if isinstance(message, Rk) and 10 <= tick <= 20:
+                    continue
+                if isinstance(message, State) and 12 <= tick <= 20:
+                    message = dataclasses.replace(message, coordinator=False)
+                writer.write(key, message)
+            events = {held_from: "held", 21: "resumed"} if held_from is not None else {}
+            if tick in events:
+                for i in range(4):
+                    header = Header(tick, record.obs.t, agent_name(i), 1)
+                    fault = Fault(header, COORDINATOR, events[tick], 0.5, 0.0)
+                    writer.write(keys.fault(agent_name(i)), fault)
+    return records
+
+
+def test_the_ticks_an_agent_held_before_the_world_noticed_have_the_held_r_k(
+    tmp_path: Path,
+) -> None:
+    records = _coordinator_loss_trace(tmp_path / "held.mcap", held_from=10)
+    run = read_run(tmp_path / "held.mcap")
+    assert run.tick.tolist() == list(range(len(records))) and run.incomplete_ticks == 0
+    last_before = records[9].adaptation.r_k
+    assert (run.r_k[10:21] == last_before).all()  # held from the agents' notice on
+    assert run.r_k[21] == records[21].adaptation.r_k  # and the restarted one's after
+
+
+def test_without_the_agents_held_events_the_unnoticed_ticks_are_incomplete(
+    tmp_path: Path,
+) -> None:
+    # Only the world's state says when the coordinator was lost: ticks 10 and 11 have no r_k.
+    _coordinator_loss_trace(tmp_path / "unnoticed.mcap", held_from=None)
+    run = read_run(tmp_path / "unnoticed.mcap")
+    assert 10 not in run.tick and 11 not in run.tick and run.incomplete_ticks == 2
+    assert 12 in run.tick
 
 
 def test_a_trace_of_another_schema_is_one_line_user_error(tmp_path: Path) -> None:
