@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,8 @@ RUN_TIMEOUT_S = 300
 # What a process group is given to end on SIGTERM at a test's end (a launcher stops its
 # nodes in that time) before SIGKILL.
 REAP_GRACE_S = 10.0
+# What a hung run's processes are given to print their stacks (SIGUSR1) before SIGINT.
+STACKS_S = 2.0
 
 
 def free_port() -> int:
@@ -219,13 +222,46 @@ def router(port: int) -> subprocess.Popen[str]:
 
 
 def swarm_run(args: list[str]) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*SWARM, "run", *args, "--no-progress"],
-        capture_output=True,
-        text=True,
-        timeout=RUN_TIMEOUT_S,
-        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
-    )
+    """``swarm run`` to its end. One that hangs past RUN_TIMEOUT_S fails the test with its
+    output and, first, every process's Python stacks (SIGUSR1): the evidence of the hang."""
+    command = [*SWARM, "run", *args, "--no-progress"]
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    with subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    ) as proc:
+        try:
+            out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            for pid in [proc.pid, *descendants(proc.pid)]:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGUSR1)
+            time.sleep(STACKS_S)
+            proc.send_signal(signal.SIGINT)
+            try:
+                out, err = proc.communicate(timeout=REAP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
+            raise AssertionError(
+                f"swarm run {' '.join(args)} still ran after {RUN_TIMEOUT_S} s; its stacks and"
+                f" output:\n{err}\n{out}"
+            ) from None
+    return subprocess.CompletedProcess(command, proc.returncode, out, err)
+
+
+def descendants(pid: int) -> list[int]:
+    """Every live process below ``pid`` (read from /proc: children's children too)."""
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        children = parents.get(todo.pop(), [])
+        found.extend(children)
+        todo.extend(children)
+    return found
 
 
 def simulate(out: Path, args: list[str]) -> Path:

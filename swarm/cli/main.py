@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import faulthandler
 import os
 import re
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
@@ -424,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # `kill -USR1 <pid>` prints every thread's Python stack to stderr, and the process goes
+    # on: how a stalled node or launcher is looked into (docs/reliability.md).
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     parser = build_parser()
     if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions (swarm completion)
         import argcomplete
