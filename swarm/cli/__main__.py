@@ -2,6 +2,6 @@
 
 import sys
 
-from swarm.cli.main import main
+from swarm.cli.main import entry
 
-sys.exit(main())
+sys.exit(entry())

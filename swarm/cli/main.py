@@ -425,10 +425,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    # `kill -USR1 <pid>` prints every thread's Python stack to stderr, and the process goes
-    # on: how a stalled node or launcher is looked into (docs/reliability.md).
+def entry() -> int:
+    """The ``swarm`` command and ``python -m swarm.cli`` (each node's process): :func:`main`
+    with ``kill -USR1 <pid>`` printing every thread's Python stack to stderr while the
+    process goes on, how a stalled node or launcher is looked into (docs/reliability.md).
+    Not in :func:`main`, which tests call in-process with a captured stderr."""
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    return main()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     if "_ARGCOMPLETE" in os.environ:  # the shell asks for completions (swarm completion)
         import argcomplete
