@@ -87,9 +87,12 @@ def run_recorder(
             # What goes into the trace after the run: none of it may raise over the reason
             # the run ended (a full disk fails every write from here on, so each is tried).
             with contextlib.suppress(OSError):
-                # the other nodes' stop lines come after the handshake: wait for the
-                # launcher's end of input (it closes it once every other node has exited)
-                recorder.drain_logs(wait_s=config.peer_timeout + 5.0)
+                # The other nodes' stop lines come after the handshake: wait for the
+                # launcher's end of input (it closes it once every other node has exited).
+                # A recorder stopped while the run goes on has no handshake: it writes what
+                # came and goes, so that the launcher's restart is not 15 s late.
+                ended = recorder.end is not None
+                recorder.drain_logs(wait_s=config.peer_timeout + 5.0 if ended else 0.0)
             if rt.counters.rejected:  # what it refused to record, in the trace it writes
                 header = Header(0, 0.0, RECORDER, rt.clock())
                 rejected = rt.counters.rejected_by_reason()
