@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -40,6 +41,8 @@ SENSING = ("--set", "controller.r_beta=250.0")
 
 # How long a recorder may go on writing after the world's end: a hang's limit, not a speed.
 RECORDER_CATCH_UP_S = 300
+# The world's line when a lost agent is back (world/node.py)
+REJOINED_AGENT = r"agent/\d+ rejoined at tick (?P<tick>\d+)"
 
 
 def sh(*cmd: str, timeout: float = 120, check: bool = True, env: dict | None = None) -> str:
@@ -156,7 +159,9 @@ class Compose:
     # service's name, lockstep resumes where it stopped, and the run ends equal to the
     # reference. paper-fig9: seven scaled replicas claiming their slots. deploy/README.md,
     # "Tests".
-    [("paper-fig5", 4, "60", True), ("paper-fig9", 7, "30", False)],
+    # The router's kill comes once the trace holds 64 KiB (tens of ticks, flushed at least
+    # every second): 2,000 ticks leave well over a second of run after it at any speed.
+    [("paper-fig5", 4, "20", True), ("paper-fig9", 7, "10", False)],
     ids=["paper-fig5-router-killed", "paper-fig9"],
 )
 def test_compose_run_is_lockstep_with_the_reference(
@@ -280,7 +285,7 @@ def test_stack_run_is_lockstep_with_the_reference(
     traces = tmp_path / "traces"
     traces.mkdir()
     stack = f"swarmci{uuid.uuid4().hex[:8]}"
-    run, duration = "ci-stack", "30"  # with SENSING: every kind of message from the first tick
+    run, duration = "ci-stack", "10"  # with SENSING: every kind of message from the first tick
     env = {
         **os.environ,
         "SWARM_IMAGE": image,
@@ -372,17 +377,34 @@ def wait_for_restart(container: str, timeout: float) -> None:
         time.sleep(0.2)
 
 
+def wait_for_log(container: str, pattern: str, timeout: float) -> re.Match[str]:
+    """The first line of the container's log (stdout and stderr) that matches ``pattern``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        logs = subprocess.run(
+            ["docker", "logs", container], capture_output=True, text=True, timeout=60, check=False
+        )
+        found = re.search(pattern, logs.stdout + logs.stderr)
+        if found:
+            return found
+        assert time.monotonic() < deadline, f"no {pattern!r} in {container}'s log in {timeout} s"
+        time.sleep(0.5)
+
+
 @pytest.mark.timeout(900)
 def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) -> None:
     """deploy/README.md, "When a container dies": SIGKILL to the recorder,
     then to one agent, mid-run. Docker's restart policy starts each again in the same
     container: the recorder writes ``<trace>.part2.mcap`` and leaves the first file whole, the
-    agent claims the free slot and rejoins from the current state, and the run completes.
-    The two parts, joined by ``swarm analyze``, show both nodes lost and rejoined, and no
-    collision."""
+    agent claims the free slot and rejoins from the current state, and the run goes on. Once
+    it has gone on past the rejoin, the world is stopped (SIGTERM, as ``docker stop`` does):
+    it ends the run and every node exits 0. The two parts, joined by ``swarm analyze``, show
+    both nodes lost and rejoined, and no collision. (The run is long, 15,000 ticks, so that
+    the kills come inside it however fast the machine; the stop makes its wall time that of
+    the events.)"""
     traces = tmp_path / "traces"
     traces.mkdir()
-    run, duration = "ci-restart", "150"  # 15,000 lockstep ticks: time for two restarts
+    run, duration = "ci-restart", "150"
     compose = Compose(
         image,
         traces,
@@ -408,8 +430,12 @@ def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) ->
         killed_agent = time.monotonic()
         wait_for_restart(agent, timeout=60)
         agent_back = time.monotonic() - killed_agent
-        world_status = compose.exit_code("world", timeout=600)
-        recorder_status = int(sh("docker", "wait", recorder, timeout=60).strip())
+        rejoined = int(wait_for_log(world, REJOINED_AGENT, timeout=120)["tick"])
+        # past the rejoin: the second part grows by what the recorder flushes after it
+        wait_for_file(second, second.stat().st_size + 256 * 1024, world, timeout=300)
+        sh("docker", "kill", "--signal", "TERM", world)
+        world_status = compose.exit_code("world", timeout=120)
+        recorder_status = int(sh("docker", "wait", recorder, timeout=RECORDER_CATCH_UP_S).strip())
         logs = compose("logs", "--no-color", "world", "recorder", "agent")
         assert (world_status, recorder_status) == (0, 0), logs[-4000:]
         for cid in compose("ps", "-q", "agent").split():
@@ -428,13 +454,14 @@ def test_compose_containers_killed_mid_run_rejoin(image: str, tmp_path: Path) ->
     assert metrics["collisions"] == 0, metrics
     assert [p["part"] for p in metrics["parts"]] == [1, 2], metrics["parts"]
     assert metrics["parts"][0]["first_tick"] == 0  # the first file was not overwritten
+    # part 1 ends where its recorder was killed; part 2's recorder closed it at the stop
+    assert metrics["parts"][1]["truncated"] is False, metrics["parts"]
     faults = metrics["faults"]
     print(json.dumps(faults, indent=1), file=sys.stderr)
     lost_agents = [f["node"] for f in faults if f["kind"] == "lost" and f["node"] != "recorder"]
     assert len(lost_agents) == 1 and lost_agents[0].startswith("agent/"), faults
     for node in ("recorder", lost_agents[0]):
         (lost,) = [f for f in faults if f["node"] == node and f["kind"] == "lost"]
-        (rejoined,) = [f for f in faults if f["node"] == node and f["kind"] == "rejoined"]
-        assert rejoined["tick"] > lost["tick"], faults
-    last_tick = max(p["last_tick"] for p in metrics["parts"])
-    assert last_tick >= 14_999, metrics["parts"]  # to the end of the run
+        (back,) = [f for f in faults if f["node"] == node and f["kind"] == "rejoined"]
+        assert back["tick"] > lost["tick"], faults
+    assert max(p["last_tick"] for p in metrics["parts"]) > rejoined, metrics["parts"]
