@@ -163,8 +163,21 @@ class LiveRun:
         return self.finish(timeout)
 
     def finish(self, timeout: float = LINE_TIMEOUT_S) -> str:
-        """Its whole stderr, once the launcher has ended of itself."""
-        self.proc.wait(timeout=timeout)
+        """Its whole stderr, once the launcher has ended of itself. One still running after
+        ``timeout`` fails the test with its output and, first, every process's stacks."""
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            dump_stacks(self.proc.pid)
+            self.proc.send_signal(signal.SIGINT)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(timeout=REAP_GRACE_S)
+            self._reader.join(timeout=REAP_GRACE_S)
+            while not self._unread.empty() and (line := self._unread.get_nowait()) is not None:
+                self.lines.append(line)
+            raise AssertionError(
+                f"swarm run still ran after {timeout} s; its stacks and output:\n{self.output}"
+            ) from None
         self._reader.join(timeout=timeout)
         while (line := self._unread.get()) is not None:
             self.lines.append(line)
@@ -232,10 +245,7 @@ def swarm_run(args: list[str]) -> subprocess.CompletedProcess[str]:
         try:
             out, err = proc.communicate(timeout=RUN_TIMEOUT_S)
         except subprocess.TimeoutExpired:
-            for pid in [proc.pid, *descendants(proc.pid)]:
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGUSR1)
-            time.sleep(STACKS_S)
+            dump_stacks(proc.pid)
             proc.send_signal(signal.SIGINT)
             try:
                 out, err = proc.communicate(timeout=REAP_GRACE_S)
@@ -247,6 +257,15 @@ def swarm_run(args: list[str]) -> subprocess.CompletedProcess[str]:
                 f" output:\n{err}\n{out}"
             ) from None
     return subprocess.CompletedProcess(command, proc.returncode, out, err)
+
+
+def dump_stacks(pid: int) -> None:
+    """SIGUSR1 to ``pid`` and every process below it: each prints its threads' Python stacks
+    on its stderr (swarm.cli.main.entry), which a launcher passes on; then a moment for them."""
+    for each in [pid, *descendants(pid)]:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(each, signal.SIGUSR1)
+    time.sleep(STACKS_S)
 
 
 def descendants(pid: int) -> list[int]:
