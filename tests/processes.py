@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from swarm.trace.reader import read_run
+from swarm.transport.queues import get_within
 from swarm.wire.keys import topic_kind
 from swarm.wire.messages import DATA_KINDS
 
@@ -117,7 +118,7 @@ class LiveRun:
         """The next line (from here on) that matches ``pattern``; fails if the run ends first."""
         while True:
             try:
-                line = self._unread.get(timeout=timeout)
+                line = get_within(self._unread, timeout)
             except queue.Empty:
                 raise AssertionError(
                     f"no line matching {pattern!r} within {timeout:g} s:\n{self.output}"

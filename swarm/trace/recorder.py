@@ -43,6 +43,7 @@ from swarm.trace.scene import scene_update
 from swarm.trace.writer import PART_METADATA_NAME, TraceWriter, sim_ns
 from swarm.transport.events import Inbound, Presence, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected
+from swarm.transport.queues import get_within
 from swarm.transport.wiring import Input, Key, Output, Wiring
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, RECORDER, WORLD, agent_name
@@ -375,8 +376,7 @@ class Recorder(Logic):
         deadline = time.monotonic() + wait_s
         while True:
             try:
-                left = deadline - time.monotonic()
-                raw = self.logs.get(timeout=left) if left > 0 else self.logs.get_nowait()
+                raw = get_within(self.logs, deadline - time.monotonic())
             except queue.Empty:
                 return
             if raw is None:

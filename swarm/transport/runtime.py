@@ -39,6 +39,7 @@ import zenoh
 
 from swarm.transport.endpoints import Endpoints
 from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink, Stop
+from swarm.transport.queues import get_within
 from swarm.transport.session import open_session
 from swarm.wire.control import pack, unpack
 from swarm.wire.keys import Keys
@@ -257,7 +258,7 @@ class Runtime:
         thread.start()
         while thread.is_alive():
             try:
-                item = self._inbox.get(timeout=0.1)
+                item = get_within(self._inbox, 0.1)
             except queue.Empty:
                 continue
             if isinstance(item, Stop):
@@ -467,7 +468,7 @@ class Runtime:
             if watching:
                 wait = min(wait, ROUTER_POLL_S)
             try:
-                item = self._inbox.get(timeout=max(wait, 0.0))
+                item = get_within(self._inbox, wait)
             except queue.Empty:
                 if wait >= remaining:
                     return None
