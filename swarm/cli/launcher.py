@@ -111,6 +111,9 @@ class Node:
     eof: bool = False  # its output is closed
     forked_pid: int = 0  # an agent forked by the zygote: no Popen, the zygote reports its exit
     replaced: bool = False  # it died and the launcher started another in its place
+    # Started in place of one that died: its argv is the one that already ran, so its exit
+    # on "bad input" (a router gone, so no session) is the run's failure, not the user's.
+    restart: bool = False
     tail: deque[str] = field(default_factory=lambda: deque(maxlen=TAIL_LINES))  # --quiet hid
 
     @property
@@ -620,7 +623,7 @@ class Restarts:
                 continue
             node.replaced = True
             self.done[node.name] = self.done.get(node.name, 0) + 1
-            again = Node(node.name, argv)
+            again = Node(node.name, argv, restart=True)
             launch.start(again, self.env)
             launch.say(f"swarm run: {node.name} (pid {node.pid}) exited with status "
                        f"{node.status}; restarted as pid {again.pid} "
@@ -663,7 +666,7 @@ def _restart_recorder(launch: Launch, parts: RecorderParts) -> None:
     part = len(parts.written) + 2
     parts.written.append(path)
     argv = node_argv("record", f"--output={path}", f"--part={part}", *parts.argv)
-    launch.start(Node("recorder", argv), parts.env, log_sink=True)
+    launch.start(Node("recorder", argv, restart=True), parts.env, log_sink=True)
     launch.say(f"swarm run: the recorder exited with status {old.status} (last progress: "
                f"tick {launch.last_tick}); restarted it (pid {launch.nodes[-1].pid}), part "
                f"{part}: {path}")  # fmt: skip
@@ -738,7 +741,7 @@ def _supervise(
         launch.wait(lambda: launch.alive({"router"}), KILL_GRACE_S)
     launch.pump(0)
     world = next((n for n in launch.nodes if n.name == "world"), None)
-    if any(n.status == EXIT_USAGE for n in launch.nodes):
+    if any(n.status == EXIT_USAGE and not n.restart for n in launch.nodes):
         return EXIT_USAGE  # bad input (a full disk, an unwritable trace): as the node said
     return EXIT_OK if world is not None and world.status == 0 else EXIT_FAILED
 
