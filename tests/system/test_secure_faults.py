@@ -75,4 +75,7 @@ def test_a_secure_agent_killed_restarts_with_its_own_certificate_and_rejoins(
     assert_nobody_collided(killed)
     run = killed.run
     assert run.u is not None
-    assert np.isfinite(run.u[run.tick >= rejoined["tick"], 1]).all()  # its commands again
+    # its commands again, every tick but maybe the last, whose commands the interrupt may cut
+    # (as in test_node_loss)
+    after = (run.tick >= rejoined["tick"]) & (run.tick < run.tick[-1])
+    assert np.isfinite(run.u[after, 1]).all()
