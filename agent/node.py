@@ -33,8 +33,9 @@ from swarm.config.run import RunConfig
 from swarm.equations.adaptation import Adaptation, balance_gain, interaction_range, unsensed
 from swarm.equations.controller import command_step, repulsion_step
 from swarm.equations.forces import NeighbourView, ObstacleForce
-from swarm.transport.events import Presence
-from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
+from swarm.transport.events import Presence, RouterLink
+from swarm.transport.loop import Logic, NodeFailure, Rejected, say, tally_after
+from swarm.transport.stall import COMMAND_STALL_S, RK_STALL_S
 from swarm.transport.wiring import Input, Key, Output, Wiring, channels_of
 from swarm.wire.keys import Keys
 from swarm.wire.members import COORDINATOR, WORLD, agent_name
@@ -141,6 +142,7 @@ class Agent(Logic):
         # up at the first state that does not list it as lost, whatever its tick
         # (docs/protocol.md)
         self.joining = joining
+        self.thawed = False  # it started over after a stop of its own (on_thaw)
         self.hold = RkHold()
         self.rk_at = 0.0  # monotonic time of the last r_k taken
         self.robot, self.keys, self.config, self.counts, self.clock = (
@@ -273,6 +275,29 @@ class Agent(Logic):
     def on_release(self, now: float) -> list[Out]:
         return self.mode.on_release(now)
 
+    def on_router(self, link: RouterLink) -> list[Out]:
+        self.mode.on_router(link)
+        return []
+
+    def on_thaw(self, now: float, frozen_s: float) -> None:
+        if self.rk_at:
+            self.rk_at = now  # its own freeze is no silence of the coordinator
+        self.mode.on_thaw(now)
+        if self.started and frozen_s >= COMMAND_STALL_S:
+            # The world waits COMMAND_STALL_S for its command: it was lost, though the
+            # states that say so may have gone with its session (the router drops a client
+            # silent for its lease); a state of the current tick would be a `future` one.
+            say(f"stopped for {frozen_s:.1f} s: counted as stalled, it takes up again")
+            self.found_lost()
+            self.thawed = True
+
+    def found_lost(self) -> None:
+        """A state lists this robot as lost while it took part (its token went, or the
+        world found it stalled): it starts over as a restart does, and declares its token
+        again, so that the world readmits it (docs/reliability.md, "Stalled")."""
+        self.started, self.joining = False, True
+        self.announce_again = True
+
     # -- the coordinator lost: hold the last r_k, then fall back (RK_HOLD_S)
     def fault_event(self, event: str, detected: float, recovered: float) -> Out:
         header = Header(max(self.mode.event_tick(), 0), self._t(), self.member, self.clock())
@@ -323,6 +348,12 @@ class Agent(Logic):
     def on_presence(self, presence: Presence) -> list[Out]:
         # the world's token goes only when the world exits: the run is over, started or not
         if presence.member == WORLD and not presence.alive:
+            if self.thawed and not self.started:
+                # lost while it was stopped, the run went on, and its end went with the
+                # session: the world's own exit status says how it ended
+                say("the world left while this agent was out of the run")
+                self.finished = True
+                return []
             raise NodeFailure("the world left the run without ending it")
         if presence.member == COORDINATOR and self.started:
             # Lost: stop waiting now, for the r_k of this tick too (the state that says so
@@ -352,6 +383,8 @@ class AgentMode(Protocol):
     def on_sensing(self, sensing: Sensing) -> list[Out]: ...
     def on_rk(self, rk: Rk) -> list[Out]: ...
     def on_coordinator_lost(self) -> list[Out]: ...
+    def on_router(self, link: RouterLink) -> None: ...
+    def on_thaw(self, now: float) -> None: ...
     def deadline(self) -> float | None: ...
     def on_timer(self, now: float) -> list[Out]: ...
     def release_at(self) -> float | None: ...
@@ -397,6 +430,10 @@ class LockstepAgent:
             NeighbourLinks(network, [agent.robot]) if network.neighbours_modelled else None
         )
         self.neighbours: NeighbourView | None = None  # what they hold at self.repulsion_tick
+        # since when it waits for the coordinator's r_k of its tick (None: it does not); a
+        # coordinator that sends none within RK_STALL_S is stalled, and the agent holds
+        self.rk_wait_since: float | None = None
+        self.router_away = False
 
     def _check_tick(self, tick: int, what: str) -> None:
         due = self.commanded_tick + 1
@@ -418,9 +455,10 @@ class LockstepAgent:
     def on_state(self, state: State) -> list[Out]:
         agent, tick = self.agent, state.header.tick
         if state.lost.size and agent.robot in state.lost.tolist():
-            if agent.started:  # the world gave up on it: start over
-                self._check_tick(tick, "state")  # the real next state only
-                agent.started, agent.joining = False, True
+            if agent.started:  # the world gave up on it (gone, or stalled): start over
+                if tick <= self.commanded_tick:
+                    self._check_tick(tick, "state")  # a stale one is rejected, as ever
+                agent.found_lost()
             return []  # the world brakes this robot; it waits for a state that names it
         if tick < self.joined_at:
             return []  # queued before it took up, handled after (the runtime's backlog)
@@ -493,6 +531,8 @@ class LockstepAgent:
             out.extend(self._without_coordinator(state))
         elif agent.rk is not None and agent.rk.header.tick == tick:
             out.extend(self._command(adaptation_of(agent.rk), tick))
+        else:
+            self.rk_wait_since = time.monotonic()  # the coordinator's r_k is awaited
         return out
 
     def _without_coordinator(self, state: State) -> list[Out]:
@@ -511,6 +551,8 @@ class LockstepAgent:
             return []
         if tick == self.no_rk_tick or tick < self.joined_at:
             return []  # of a tick commanded without the coordinator, or before this one joined
+        if tick <= self.commanded_tick and agent.hold.held_since_t is not None:
+            return []  # a late r_k of a tick commanded on the held one: a thawed coordinator
         self._check_tick(tick, "rk")
         agent.rk = rk
         agent.rk_at = time.monotonic()
@@ -527,6 +569,7 @@ class LockstepAgent:
         assert self.view is not None  # set with self.repulsion in _repulsion
         u = agent.command(self.view, self.repulsion, adaptation, self.neighbours)
         self.commanded_tick = tick
+        self.rk_wait_since = None
         out = [] if held else self._resumed_if_waited(state)
         out.append(agent.command_out(tick, state.header.t, u))
         return out
@@ -549,11 +592,29 @@ class LockstepAgent:
             return self._without_coordinator(state)
         return []
 
+    def on_thaw(self, now: float) -> None:
+        if self.rk_wait_since is not None:
+            self.rk_wait_since = now
+
+    def on_router(self, link: RouterLink) -> None:
+        self.router_away = not link.up
+        if link.up and self.rk_wait_since is not None:
+            self.rk_wait_since = time.monotonic()  # nobody answered without the router
+
     def deadline(self) -> float | None:
-        return None  # lockstep runs on its inputs alone
+        # lockstep runs on its inputs alone, but for a coordinator that stalls
+        if self.rk_wait_since is None or self.router_away:
+            return None
+        return self.rk_wait_since + RK_STALL_S
 
     def on_timer(self, now: float) -> list[Out]:
-        return []
+        """No r_k of its tick within RK_STALL_S: the coordinator stalled; hold, as for a
+        coordinator whose token went (the world's next state says so too)."""
+        self.rk_wait_since = None
+        state = self.agent.state
+        if not self.agent.started or state is None or self.commanded_tick >= self.repulsion_tick:
+            return []  # waiting to take up again, or commanded meanwhile
+        return self._without_coordinator(state)
 
     def release_at(self) -> float | None:
         return None
@@ -630,6 +691,11 @@ class RealtimeAgent:
     def _take_state(self, state: State) -> None:
         agent = self.agent
         if state.lost.size and agent.robot in state.lost.tolist():
+            if agent.started and not _older(state, agent.state):
+                # the world gave up on it (gone, or stalled): no command from what it held
+                # then; it declares its token again and waits for a state that names it
+                agent.found_lost()
+                agent.state = None
             return  # the world brakes this robot; it waits for a state that names it
         if not state.coordinator:
             agent.hold.lost_notice = False  # the world knows: from here on its flag rules
@@ -656,6 +722,12 @@ class RealtimeAgent:
 
     def on_coordinator_lost(self) -> list[Out]:
         return []  # the next timer holds r_k
+
+    def on_router(self, link: RouterLink) -> None:
+        pass  # the timer holds r_k after RK_HOLD_S without one, whatever the cause
+
+    def on_thaw(self, now: float) -> None:
+        pass  # the agent's rk_at is waited from the thaw
 
     def release_at(self) -> float | None:
         return self.links.release_at()

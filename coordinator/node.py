@@ -27,14 +27,16 @@ from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
 from swarm.equations.adaptation import Adaptation, adapt
-from swarm.transport.events import Presence
-from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
+from swarm.transport.events import Presence, RouterLink
+from swarm.transport.loop import Logic, NodeFailure, Rejected, say, tally_after
+from swarm.transport.stall import RK_STALL_S, STALL_TIMEOUT_S
 from swarm.transport.wiring import Input, Key, Output, Wiring, channels_of
 from swarm.wire.keys import Keys
-from swarm.wire.members import COORDINATOR, WORLD, robot_of_member
+from swarm.wire.members import COORDINATOR, WORLD, agent_name, robot_of_member
 from swarm.wire.messages import (
     NO_ROBOTS,
     End,
+    Fault,
     Header,
     Net,
     Out,
@@ -63,6 +65,7 @@ WIRING = Wiring(
         Output(Key("rk"), Rk),
         Output(Key("tally", "member"), Tally),
         Output(Key("net", "member"), Net),
+        Output(Key("fault", "member"), Fault),
     ),
 )
 
@@ -86,6 +89,7 @@ class Coordinator(Logic):
         # joining: restarted in a run in progress; in lockstep it takes up at the first
         # state it gets and drops the repulsions before it (docs/protocol.md)
         self.joining = joining
+        self.thawed = False  # it started over after a stop of its own (on_thaw)
         self.ctrl = config.scenario.controller
         self.n = config.scenario.n_robots
         # Each robot's eq. 19 inputs: lockstep, what it sent for the tick being gathered (zero
@@ -115,8 +119,29 @@ class Coordinator(Logic):
         if message.robot >= self.n:
             raise Rejected(f"robot {message.robot} is not in this run of {self.n}", Reason.SENDER)
 
+    def fault_event(self, tick: int, node: str, detected: float) -> Out:
+        """``node`` stalled in ``tick``, as the coordinator saw it (docs/reliability.md)."""
+        fault = Fault(
+            Header(tick, self.t, COORDINATOR, self.clock()), node, "stalled", detected, 0.0
+        )
+        return (self.keys.fault(COORDINATOR), fault)
+
     def rk_message(self, tick: int, adaptation: Adaptation) -> Out:
         return rk_message(self.keys, tick, self.t, adaptation, self.clock())
+
+    def on_router(self, link: RouterLink) -> list[Out]:
+        self.mode.on_router(link.up)
+        return []
+
+    def on_thaw(self, now: float, frozen_s: float) -> None:
+        self.mode.on_thaw(now)
+        if self.started and not self.joining and frozen_s >= RK_STALL_S:
+            # The world waits RK_STALL_S for its r_k: it was lost, though the states that
+            # say so may have gone with its session. Back as a restart is.
+            say(f"stopped for {frozen_s:.1f} s: counted as stalled, it takes up again")
+            self.mode.start_over()
+            self.announce_again = True
+            self.thawed = True
 
     def deadline(self) -> float | None:
         return self.mode.deadline()
@@ -148,6 +173,10 @@ class Coordinator(Logic):
     def on_presence(self, presence: Presence) -> list[Out]:
         # the world's token goes only when the world exits: the run is over, started or not
         if presence.member == WORLD and not presence.alive:
+            if self.thawed and self.joining:
+                say("the world left while the coordinator was out of the run")
+                self.finished = True
+                return []
             raise NodeFailure("the world left the run without ending it")
         robot = robot_of_member(presence.member)
         if robot is not None:
@@ -171,6 +200,9 @@ class CoordinatorMode(Protocol):
     def on_state(self, state: State) -> list[Out]: ...
     def on_repulsion(self, message: Repulsion) -> list[Out]: ...
     def on_agent(self, robot: int, alive: bool) -> list[Out]: ...
+    def on_router(self, up: bool) -> None: ...
+    def on_thaw(self, now: float) -> None: ...
+    def start_over(self) -> None: ...
     def deadline(self) -> float | None: ...
     def on_timer(self, now: float) -> list[Out]: ...
     def release_at(self) -> float | None: ...
@@ -198,6 +230,11 @@ class LockstepCoordinator:
         # of that tick may come out of the runtime's backlog after them)
         self.early: dict[int, Repulsion] = {}
         self.joined_at = 0  # the tick it took up at: older repulsions were the agents' to drop
+        self.counted = True  # whether the last state counted on this coordinator
+        # since when it waits for repulsions of the tick whose state it holds (None: it does
+        # not); a sensing robot that sends none within STALL_TIMEOUT_S is stalled
+        self.wait_since: float | None = None
+        self.router_away = False
         # the tick being gathered, how many robots send a repulsion for it (as the
         # repulsions say; None until the first is in) and who has sent
         self.tick = 0
@@ -213,6 +250,11 @@ class LockstepCoordinator:
 
     def on_state(self, state: State) -> list[Out]:
         tick = state.header.tick
+        if not self.c.joining and self.counted and not state.coordinator and tick > self.state_tick:
+            # The world no longer counts on it (its token went, or it stalled): it starts
+            # over as a restart does, and declares its token again to be readmitted.
+            self.start_over()
+            self.c.announce_again = True
         if self.c.joining:
             return self._take_up(state)
         self._check_state_tick(tick)
@@ -247,6 +289,8 @@ class LockstepCoordinator:
         self.state_tick, self.state_sensed = state.header.tick, state.sensed
         needs = bool(state.sensed.size) or not self.c.omit_rk
         self.state_needs_rk = state.coordinator and needs
+        self.counted = state.coordinator
+        self.wait_since = time.monotonic() if self.state_needs_rk and state.sensed.size else None
 
     def _check_state_tick(self, tick: int) -> None:
         """The world publishes every tick, in order, and tick k + 1 only once r_k of tick k
@@ -336,6 +380,7 @@ class LockstepCoordinator:
         self.expected_count = None
         self.dropped.clear()
         self.tick += 1
+        self.wait_since = None
         return out
 
     def _held(self, robot: int, tick: int, magnitude: float, count: float) -> tuple[float, float]:
@@ -357,11 +402,37 @@ class LockstepCoordinator:
             return self._rk()
         return []
 
+    def start_over(self) -> None:
+        """Take up at the next state that counts on it, as a restarted coordinator does."""
+        self.c.joining = True
+        self.early.clear()
+
+    def on_thaw(self, now: float) -> None:
+        if self.wait_since is not None:
+            self.wait_since = now  # its own freeze is no stall of the agents
+
+    def on_router(self, up: bool) -> None:
+        self.router_away = not up
+        if up and self.wait_since is not None:
+            self.wait_since = time.monotonic()  # nobody answered without the router
+
     def deadline(self) -> float | None:
-        return None
+        if self.wait_since is None or self.router_away:
+            return None
+        return self.wait_since + STALL_TIMEOUT_S
 
     def on_timer(self, now: float) -> list[Out]:
-        return []
+        """A sensing robot sent no repulsion for this tick within STALL_TIMEOUT_S: its agent
+        stalled. r_k goes without it, as for an agent whose token went (the world brakes it),
+        and the trace says so: an r_k without a robot's repulsion is not the reference's."""
+        waited = 0.0 if self.wait_since is None else now - self.wait_since
+        self.wait_since = None
+        if self.c.joining or self.state_tick != self.tick:
+            return []
+        missing = [i for i in self.state_sensed.tolist() if i < self.c.n and not self.have[i]]
+        self.dropped.update(missing)
+        faults = [self.c.fault_event(self.tick, agent_name(i), waited) for i in missing]
+        return [*faults, *self._rk()]
 
     def release_at(self) -> float | None:
         return None
@@ -424,6 +495,15 @@ class RealtimeCoordinator:
 
     def on_agent(self, robot: int, alive: bool) -> list[Out]:
         return []  # nobody waits for a repulsion in realtime
+
+    def on_router(self, up: bool) -> None:
+        pass
+
+    def on_thaw(self, now: float) -> None:
+        pass  # nobody waits for a repulsion in realtime
+
+    def start_over(self) -> None:
+        pass  # its timer sends r_k; the world counts on it again once its token is back
 
     def deadline(self) -> float | None:
         if not self.c.started:

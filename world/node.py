@@ -17,7 +17,7 @@ from typing import Any, Protocol, cast
 
 import numpy as np
 
-from swarm.channel.model import network_model
+from swarm.channel.model import network_model, rk_omitted
 from swarm.channel.realtime import RealtimeLinks
 from swarm.channel.receiver import Arrival, Delivery, Direct, LinkName, LockstepReceiver, Receiver
 from swarm.config.run import RunConfig
@@ -25,6 +25,7 @@ from swarm.equations.dynamics import braking
 from swarm.equations.world_model import WorldModel
 from swarm.transport.events import Inbound, Presence, Request, RouterLink
 from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
+from swarm.transport.stall import COMMAND_STALL_S, RK_STALL_S
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, channels_of, handlers_of
 from swarm.wire.control import NO_FREE_SLOT, progress_line
 from swarm.wire.keys import Keys
@@ -41,6 +42,7 @@ from swarm.wire.messages import (
     Obstacles,
     Out,
     Reason,
+    Rk,
     Sensing,
     State,
     Tally,
@@ -52,6 +54,8 @@ WIRING = Wiring(
     inputs=(
         Input(Key("commands"), Command, "on_command", channel="command"),
         Input(Key("tally", "member", RECORDER), Tally, "on_tally"),
+        # only to see the coordinator make progress: one that does not is stalled
+        Input(Key("rk"), Rk, "on_rk"),
     ),
     outputs=(
         Output(Key("state"), State),
@@ -233,6 +237,15 @@ class World(Logic):
         self.lost_at: dict[str, float] = {}  # member -> monotonic time of its loss notice
         self.heard = np.zeros(self.n)  # monotonic time of each robot's last command
         self.state_at = 0.0  # monotonic time of the last state published
+        # Stalls (swarm.transport.stall): since when the world waits for this tick's answers
+        # (its state, or the router's return), whether its agents wait for r_k in it, the
+        # newest tick of an r_k heard and when (realtime), and who was lost to a stall.
+        self.waiting_since = 0.0
+        self.needs_rk = False
+        self.omit_rk = rk_omitted(config.mode, scenario)
+        self.rk_tick = -1
+        self.rk_at: float | None = None
+        self.stalled_members: set[str] = set()
         self._ended_at = 0.0
         self._recorder_gone_at: float | None = None
         self._recorder_lost_at = 0.0  # monotonic time of the running recorder's loss
@@ -279,7 +292,6 @@ class World(Logic):
         return (self.keys.fault(WORLD), Fault(header, node, event, detected, recovered))
 
     def _agent_presence(self, robot: int, alive: bool) -> list[Out]:
-        name, now = agent_name(robot), time.monotonic()
         if alive:
             if robot in self.lost:
                 self.rejoining.add(robot)  # from the next state on
@@ -287,10 +299,24 @@ class World(Logic):
         if robot in self.lost:
             self.rejoining.discard(robot)
             return []
+        return self.lose_agent(robot, "lost")
+
+    def lose_agent(self, robot: int, event: str) -> list[Out]:
+        """Robot ``robot``'s agent is lost (``event``: its token went, or it ``stalled``):
+        the world brakes the robot and waits for it no more, until its token returns."""
+        name, now = agent_name(robot), time.monotonic()
         self.lost.add(robot)
         self.lost_at[name] = now
-        self.say(f"{name} left the run at tick {self.model.tick}; the world brakes it")
-        out = [self._fault(name, "lost", max(now - self.heard[robot], 0.0), 0.0)]
+        silent = max(now - self.heard[robot], 0.0)
+        if event == "stalled":
+            self.stalled_members.add(name)
+            self.say(
+                f"{name} stalled at tick {self.model.tick}: alive but no command for "
+                f"{silent:.1f} s; the world brakes it"
+            )
+        else:
+            self.say(f"{name} left the run at tick {self.model.tick}; the world brakes it")
+        out = [self._fault(name, event, silent, 0.0)]
         if len(self.lost) == self.n:  # nobody controls any robot: nothing left to run
             return out + self.end(
                 False, f"every agent left the run ({name} left the run at tick {self.model.tick})"
@@ -304,13 +330,33 @@ class World(Logic):
         self.coordinator_back = False
         if self.coordinator_lost:
             return []
+        return self.lose_coordinator("lost")
+
+    def lose_coordinator(self, event: str) -> list[Out]:
+        """The coordinator is lost (its token went, or it ``stalled``): the next state says
+        so, and the agents hold r_k, then fall back (docs/reliability.md)."""
         self.coordinator_lost = True
         now = time.monotonic()
         self.lost_at[COORDINATOR] = now
-        self.say(f"{COORDINATOR} left the run at tick {self.model.tick}")
-        # The world hears nothing from the coordinator: the time since its last state (to
-        # which the coordinator's r_k answers) is the world's proxy for the detection time.
-        return [self._fault(COORDINATOR, "lost", max(now - self.state_at, 0.0), 0.0)]
+        if event == "stalled":
+            self.stalled_members.add(COORDINATOR)
+            self.say(
+                f"{COORDINATOR} stalled at tick {self.model.tick}: alive but no r_k for "
+                f"{now - self.waiting_since:.1f} s"
+            )
+        else:
+            self.say(f"{COORDINATOR} left the run at tick {self.model.tick}")
+        # The world's proxy for the detection time is the time since its last state, to which
+        # the coordinator's r_k answers (realtime: since its last r_k).
+        since = self.state_at if self.rk_at is None or event != "stalled" else self.rk_at
+        return [self._fault(COORDINATOR, event, max(now - since, 0.0), 0.0)]
+
+    def on_rk(self, rk: Rk) -> list[Out]:
+        """The coordinator's r_k, only as a sign of its progress (swarm.transport.stall)."""
+        if rk.header.tick > self.rk_tick:
+            self.rk_tick = rk.header.tick
+        self.rk_at = time.monotonic()
+        return []
 
     def _readmit(self) -> list[Out]:
         """At a tick's start, before its state: the members that are back take part again."""
@@ -320,12 +366,17 @@ class World(Logic):
             self.lost.discard(robot)
             name = agent_name(robot)
             out.append(self._fault(name, "rejoined", 0.0, now - self.lost_at.get(name, now)))
+            self.stalled_members.discard(name)
             self.heard[robot] = now
             self.last_command[robot] = now
             self.u[robot] = 0.0  # realtime holds u: not its first life's last command
+            self.mode.on_readmitted(robot)
         self.rejoining.clear()
         if self.coordinator_back:
             self.coordinator_lost = self.coordinator_back = False
+            self.stalled_members.discard(COORDINATOR)
+            if self.rk_at is not None:
+                self.rk_at = now  # its r_k is waited for from here
             since = now - self.lost_at.get(COORDINATOR, now)
             out.append(self._fault(COORDINATOR, "rejoined", 0.0, since))
         for robot in self.lost:  # nobody's command to wait for: the brake of advance()
@@ -410,15 +461,20 @@ class World(Logic):
         if faulted:
             out = self._readmit()
         self.published += 1
-        self.state_at = time.monotonic()
+        self.state_at = self.waiting_since = time.monotonic()
         truth = self.config.recorder
         if not faulted:  # the fault-free path: what it always sent
-            return world_messages(self.keys, self.model.observe(), self.clock(), truth)
-        lost = np.array(sorted(self.lost), dtype=np.int64)
-        coordinator = not self.coordinator_lost
-        return out + world_messages(
-            self.keys, self.model.observe(), self.clock(), truth, lost, coordinator
-        )
+            messages = world_messages(self.keys, self.model.observe(), self.clock(), truth)
+        else:
+            lost = np.array(sorted(self.lost), dtype=np.int64)
+            coordinator = not self.coordinator_lost
+            messages = out + world_messages(
+                self.keys, self.model.observe(), self.clock(), truth, lost, coordinator
+            )
+        state = messages[len(out)][1]
+        assert isinstance(state, State)  # world_messages puts the state first
+        self.needs_rk = not self.coordinator_lost and (bool(state.sensed.size) or not self.omit_rk)
+        return messages
 
     def on_command(self, message: Command) -> list[Out]:
         if self.ended is not None:
@@ -445,10 +501,25 @@ class World(Logic):
         return self.observe()
 
     def deadline(self) -> float | None:
-        return self.mode.deadline()
+        due, stall = self.mode.deadline(), self.stall_due()
+        if stall is None:
+            return due
+        return stall if due is None else min(due, stall)
+
+    def stall_due(self) -> float | None:
+        """When a member that makes no progress is next judged stalled (lockstep: by the
+        answers to the tick it is at; realtime judges at each tick)."""
+        if not self.started or self.ended is not None or self._router_loss is not None:
+            return None
+        return self.mode.stall_due()
 
     def on_timer(self, now: float) -> list[Out]:
-        return self.mode.on_timer(now)
+        stall = self.stall_due()
+        out = self.mode.on_stall() if stall is not None and now >= stall else []
+        due = self.mode.deadline()
+        if due is not None and now >= due and self.ended is None:
+            out += self.mode.on_timer(now)
+        return out
 
     def release_at(self) -> float | None:
         return self.mode.release_at()
@@ -456,9 +527,19 @@ class World(Logic):
     def on_release(self, now: float) -> list[Out]:
         return self.mode.on_release(now)
 
+    def on_thaw(self, now: float, frozen_s: float) -> None:
+        """Its own freeze is nobody's stall: every answer is waited for from the thaw."""
+        self.waiting_since = now
+        self.rk_at = None if self.rk_at is None else now
+        np.maximum(self.last_command, now, out=self.last_command)
+        np.maximum(self.heard, now, out=self.heard)
+
     def on_router(self, link: RouterLink) -> list[Out]:
         self.router_lost = self.router_lost or self.mode.runs_without_router
         now = time.monotonic()
+        if link.up:  # nobody made progress without the router: stalls are counted from here
+            self.waiting_since = now
+            self.rk_at = None if self.rk_at is None else now
         if not link.up:
             # detected after: the world's silence from its last command to the notice
             silent = now - float(self.heard.max()) if self.heard.any() else 0.0
@@ -545,6 +626,9 @@ class WorldMode(Protocol):
     def start(self, now: float) -> None: ...
     def on_command(self, message: Command) -> list[Out]: ...
     def on_agent_lost(self, robot: int) -> list[Out]: ...
+    def on_readmitted(self, robot: int) -> None: ...
+    def stall_due(self) -> float | None: ...
+    def on_stall(self) -> list[Out]: ...
     def on_router_back(self, now: float) -> None: ...
     def holds_next_state(self) -> bool: ...
     def deadline(self) -> float | None: ...
@@ -617,6 +701,33 @@ class LockstepWorld:
             w.have[robot] = True
             w.commands_held += 1
         return self._advance_if_complete()
+
+    def on_readmitted(self, robot: int) -> None:
+        pass
+
+    def _waits_for_rk(self) -> bool:
+        w = self.w
+        return w.needs_rk and w.rk_tick < w.model.tick
+
+    def stall_due(self) -> float | None:
+        w = self.w
+        if self._held or w.commands_held >= w.n:
+            return None  # paced, its state is not out yet; or nothing is awaited
+        limit = RK_STALL_S if self._waits_for_rk() else COMMAND_STALL_S
+        return w.waiting_since + limit
+
+    def on_stall(self) -> list[Out]:
+        """No r_k for this tick: the coordinator stalled (the agents hold meanwhile, on
+        their own clocks); else no command from some agents: each of them stalled."""
+        w = self.w
+        if self._waits_for_rk():
+            w.needs_rk = False
+            return w.lose_coordinator("stalled")
+        out: list[Out] = []
+        for robot in np.flatnonzero(~w.have).tolist():
+            if w.ended is None and robot not in w.lost:
+                out += w.lose_agent(robot, "stalled")
+        return out
 
     def on_router_back(self, now: float) -> None:
         pass
@@ -701,6 +812,30 @@ class RealtimeWorld:
     def on_agent_lost(self, robot: int) -> list[Out]:
         return []  # braked from the next step on; nothing waits for its command
 
+    def on_readmitted(self, robot: int) -> None:
+        # what it sent before the world readmitted it was computed from what it held then
+        self.command_tick[robot] = self.w.model.tick
+
+    def stall_due(self) -> float | None:
+        return None  # judged at each tick (on_timer), from each robot's last command
+
+    def on_stall(self) -> list[Out]:
+        return []
+
+    def _stalls(self, now: float, stale: np.ndarray) -> list[Out]:
+        """The agents whose commands stopped COMMAND_STALL_S ago, and a coordinator whose
+        r_k did RK_STALL_S ago, while their tokens say they are alive: stalled."""
+        w, out = self.w, list[Out]()
+        if w._router_loss is not None:
+            return out  # nobody is heard while the router is away
+        if w.rk_at is not None and not w.coordinator_lost and now - w.rk_at > RK_STALL_S:
+            out += w.lose_coordinator("stalled")
+        if stale.any():
+            for robot in np.flatnonzero(w.last_command < now - COMMAND_STALL_S).tolist():
+                if w.ended is None and robot not in w.lost:
+                    out += w.lose_agent(robot, "stalled")
+        return out
+
     def on_router_back(self, now: float) -> None:
         # the silence of the agents is counted from here (they brake until then)
         w = self.w
@@ -716,9 +851,12 @@ class RealtimeWorld:
         w = self.w
         self._keep_pace(now)
         stale = w.last_command < now - self.command_timeout
+        out = self._stalls(now, stale)
         if stale.any():
             w.u[stale] = braking(w.model.v[stale], w.config.scenario.robots.mass)
-        return w.advance(w.u.copy())
+        if w.ended is not None:
+            return out  # every agent stalled: the run has ended
+        return out + w.advance(w.u.copy())
 
     def _keep_pace(self, now: float) -> None:
         """Count this tick's lag; once, early on, say in one line that the machine cannot

@@ -194,6 +194,9 @@ class Recorder(Logic):
         # members lost during the run (a Fault "lost"): their keys skip ticks, and a
         # restarted one's tally counts only what its new process sent (docs/reliability.md)
         self.faulted: set[str] = set()
+        # of those, the ones lost to a stall: the same process takes up again, and what it
+        # sent while it was cut off (its session dropped, its ticks gone) is lost, not missing
+        self.stalled_members: set[str] = set()
         self.last_u = np.zeros((scenario.n_robots, 2))  # realtime: each robot's latest u
         self.last_sensed = np.zeros(scenario.n_robots, dtype=np.int64)
         self.summaries = 0
@@ -263,8 +266,10 @@ class Recorder(Logic):
             self._check_tick(event.key, message.kind, header.tick)
         self.writer.write_raw(event.key, event.payload, header.stamp_ns, log_ns)
         self.writer.flush_if_due()
-        if isinstance(message, Fault) and message.event == "lost":
+        if isinstance(message, Fault) and message.event in ("lost", "stalled"):
             self.faulted.add(message.node)
+            if message.event == "stalled":
+                self.stalled_members.add(message.node)
         if isinstance(message, State):
             self.state = message
             if not self.lockstep and message.header.t >= self.next_scene_t:
@@ -446,9 +451,11 @@ class Recorder(Logic):
                 if self.keys.kind_of(key) in DATA_KINDS:
                     got = self.writer.counts.get(key, 0)
                     expected = self._expected(key, sent)
-                    restarted = self.keys.owner_of(key) in self.faulted
+                    owner = self.keys.owner_of(key)
+                    restarted = owner in self.faulted
                     lost_with_router = self.router_lost and got < sent
-                    excused = lost_with_router or (restarted and got > sent)
+                    cut_off = owner in self.stalled_members and got < sent
+                    excused = lost_with_router or cut_off or (restarted and got > sent)
                     if expected is not None and got != expected and not excused:
                         out.append(f"{key}: sent {sent}, recorded {got}")
         return out

@@ -12,7 +12,7 @@ import signal
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from swarm.config.errors import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, UserError
@@ -21,6 +21,16 @@ from swarm.transport.events import Event, Inbound, Presence, Request, RouterLink
 from swarm.transport.runtime import POLL_S, RouterLost, Runtime, log
 from swarm.transport.wiring import Handler, Wiring, handlers_of, phase_keys
 from swarm.wire.messages import Header, Out, Reason, Tally, max_payload
+
+# A main-loop turn this much later than the last one, when a turn comes at least every
+# POLL_S: the process itself was stopped (SIGSTOP, a debugger, a frozen VM), not its peers.
+THAW_GAP_S = POLL_S + 1.5
+
+
+def say(text: str) -> None:
+    """A line a node's logic tells whoever runs it, on stdout (the launcher shows it under
+    the node's name; its log lines go to stderr)."""
+    print(text, flush=True)
 
 
 class Rejected(Exception):
@@ -42,6 +52,9 @@ class Logic:
 
     wiring: ClassVar[Wiring | None] = None
     finished: bool = False
+    # set by a node that learns it was counted as stalled (a state lists it as lost): the
+    # loop withdraws its liveliness token and declares it again, and the world readmits it
+    announce_again: bool = False
 
     def handlers(self) -> dict[str, Handler]:
         """Message kind -> handler; by default, what the node's wiring says."""
@@ -81,6 +94,12 @@ class Logic:
         """A reason to give up after ``idle`` seconds without input, or None to keep waiting."""
         return None
 
+    def on_thaw(self, now: float, frozen_s: float) -> None:
+        """This node was stopped for ``frozen_s`` (SIGSTOP, a debugger, a frozen VM: the loop
+        did not turn for THAW_GAP_S): whatever it waits for is waited for from ``now``, so
+        that its own freeze is not counted as its peers' silence; a node stopped for longer
+        than its peers wait for it was counted as stalled, and starts over."""
+
 
 def drive(rt: Runtime, logic: Logic) -> None:
     """Run ``logic`` until it is finished; raises NodeFailure or Interrupted.
@@ -92,18 +111,46 @@ def drive(rt: Runtime, logic: Logic) -> None:
     # Everything set up so far lives for the run: out of the cyclic collector's passes, which
     # would otherwise walk it again in the middle of some tick.
     gc.freeze()
-    handlers = logic.handlers()
-    last_input = time.monotonic()
-    failure: list[Exception] = []  # what a handler raised, re-raised on this thread
-    awaited: float | None = None  # the timer deadline this thread is waiting for
+    loop = _Loop(rt, logic, logic.handlers(), time.monotonic())
+    with rt.lock:
+        rt._sink = loop.on_inbound
+    try:
+        while True:
+            with rt.lock:
+                if loop.over():
+                    return
+                due = loop.awaited = _wake_at(logic)
+            now = time.monotonic()
+            event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
+            with rt.lock:
+                if loop.over():
+                    return  # no timer after the end: a node's tally must be its last message
+                loop.step(event)
+    finally:
+        with rt.lock:
+            rt._sink = None
 
-    def on_inbound(event: Inbound) -> None:  # lock held, on either thread
-        nonlocal last_input
-        if logic.finished or failure:
+
+@dataclass
+class _Loop:
+    """What :func:`drive` keeps between events: the time of the last input, what a handler
+    raised on Zenoh's thread (re-raised on the main one), the deadline being waited for."""
+
+    rt: Runtime
+    logic: Logic
+    handlers: dict[str, Handler]
+    last_input: float
+    failure: list[Exception] = field(default_factory=list)
+    awaited: float | None = None
+    turned_at: float = field(default_factory=time.monotonic)  # the main thread's last turn
+
+    def on_inbound(self, event: Inbound) -> None:  # lock held, on either thread
+        rt, logic = self.rt, self.logic
+        if logic.finished or self.failure:
             return
-        last_input = time.monotonic()
+        self.last_input = time.monotonic()
         kind = event.message.kind
-        handler = handlers.get(kind)
+        handler = self.handlers.get(kind)
         if handler is None:
             rt.reject(Reason.UNEXPECTED, event.key, f"a {kind} is not expected by {rt.member}")
             return
@@ -112,52 +159,48 @@ def drive(rt: Runtime, logic: Logic) -> None:
         except Rejected as exc:
             rt.reject(exc.reason, event.key, str(exc))
         except Exception as exc:  # a NodeFailure, or a bug: never lost on Zenoh's thread
-            failure.append(exc)
-        due = _wake_at(logic)
-        if logic.finished or failure or (due is not None and (awaited is None or due < awaited)):
-            rt.wake()  # the end, or a timer or a held message that this one moved up
+            self.failure.append(exc)
+        due, awaited = _wake_at(logic), self.awaited
+        moved_up = due is not None and (awaited is None or due < awaited)
+        if logic.finished or self.failure or moved_up or logic.announce_again:
+            rt.wake()  # the end, a timer or a held message moved up, or a token to redeclare
 
-    def over() -> bool:  # lock held: from here on, messages wait in the inbox again
-        if failure or logic.finished:
-            rt._sink = None
-        if failure:
-            raise failure[0]
-        return logic.finished
+    def over(self) -> bool:  # lock held: from here on, messages wait in the inbox again
+        if self.failure or self.logic.finished:
+            self.rt._sink = None
+        if self.failure:
+            raise self.failure[0]
+        return self.logic.finished
 
-    with rt.lock:
-        rt._sink = on_inbound
-    try:
-        while True:
-            with rt.lock:
-                if over():
-                    return
-                due = awaited = _wake_at(logic)
-            now = time.monotonic()
-            event = rt.next(POLL_S if due is None else min(POLL_S, due - now))
-            with rt.lock:
-                if over():
-                    return  # no timer after the end: a node's tally must be its last message
-                _handle(rt, logic, event, on_inbound)
-                if isinstance(event, RouterLink) and event.up:
-                    last_input = time.monotonic()  # silence is counted from the return
-                if logic.finished or failure:
-                    continue
-                now = time.monotonic()
-                release = logic.release_at()
-                if release is not None and now >= release:
-                    rt.publish_all(logic.on_release(now))
-                due = logic.deadline()
-                if due is not None and now >= due:
-                    rt.publish_all(logic.on_timer(now))
-                elif rt.router_away():
-                    pass  # nobody is silent while the router is away: --router-timeout
-                elif event is None or not isinstance(event, Inbound):
-                    reason = logic.stalled(now - last_input)
-                    if reason is not None:
-                        raise NodeFailure(reason)
-    finally:
-        with rt.lock:
-            rt._sink = None
+    def step(self, event: Event | None) -> None:
+        """One turn of the main thread, lock held: the event, then the timers."""
+        rt, logic = self.rt, self.logic
+        now = time.monotonic()
+        if now - self.turned_at > THAW_GAP_S:  # this process itself was stopped meanwhile
+            self.last_input = now
+            logic.on_thaw(now, now - self.turned_at)
+        self.turned_at = now
+        _handle(rt, logic, event, self.on_inbound)
+        if isinstance(event, RouterLink) and event.up:
+            self.last_input = time.monotonic()  # silence is counted from the return
+        if logic.finished or self.failure:
+            return
+        now = time.monotonic()
+        release = logic.release_at()
+        if release is not None and now >= release:
+            rt.publish_all(logic.on_release(now))
+        due = logic.deadline()
+        if due is not None and now >= due:
+            rt.publish_all(logic.on_timer(now))
+        elif rt.router_away():
+            pass  # nobody is silent while the router is away: --router-timeout
+        elif event is None or not isinstance(event, Inbound):
+            reason = logic.stalled(now - self.last_input)
+            if reason is not None:
+                raise NodeFailure(reason)
+        if logic.announce_again:  # it learnt it was counted as stalled: back as a restart
+            logic.announce_again = False
+            rt.announce_again()
 
 
 def tally_after(header: Header, sent: Counter[str], before: list[Out]) -> Tally:

@@ -371,6 +371,14 @@ class Runtime:
         that sees the token can rely on the subscriptions being in place)."""
         self._token = self.session.liveliness().declare_token(self.keys.alive(self.member))
 
+    def announce_again(self) -> None:
+        """Withdraw and declare this node's token again: a node that learns it was counted as
+        stalled (docs/reliability.md) comes back as a restart does, and the world, seeing the
+        token return, readmits it at its next state."""
+        if self._token is not None:
+            self._token.undeclare()
+        self.announce()
+
     # -- sending
     def publish(self, key: str, message: Message) -> None:
         if isinstance(message, Tally) and key == self.keys.tally(self.member):
@@ -515,6 +523,12 @@ class Runtime:
         session has dropped the router. While the router is away no departure is reported."""
         if presence.alive:
             self._members.add(presence.member)
+            # a token withdrawn and declared again (announce_again) is no departure
+            if self._departures:
+                kept = [(d, p) for d, p in self._departures if p.member != presence.member]
+                self._departures = kept
+                if not kept and self._router_lost_at is None:
+                    self._resends_until = 0.0  # as for a departure: no router loss
             return presence
         if self._router_lost_at is not None:
             return None  # gone with the router; _router_link says if it does not come back

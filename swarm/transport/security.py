@@ -611,7 +611,7 @@ def grants(run_id: str, robots: int) -> tuple[Grant, ...]:
     config_query = (k.config(),)
     table = [
         Grant("world", "publish", (f"{p}/world/**",)),
-        Grant("world", "subscribe", (f"{p}/agent/*/command", k.tally("recorder"))),
+        Grant("world", "subscribe", (f"{p}/agent/*/command", k.tally("recorder"), k.rk())),
         Grant("world", "serve", (k.config(), k.slots())),
         Grant("world", "token", (k.alive("world"),)),
         Grant("coordinator", "publish", (f"{p}/coordinator/**",)),

@@ -220,7 +220,7 @@ class Fault:
     recovered_after_s: float  # wall s from the loss to this recovery; 0 for a loss
 
 
-FAULT_EVENTS = ("lost", "restarted", "rejoined", "held", "fallback", "resumed")
+FAULT_EVENTS = ("lost", "stalled", "restarted", "rejoined", "held", "fallback", "resumed")
 MAX_NET_BATCH = 4096
 MAX_REJECTED_KEYS = 256  # distinct keys a node counts rejections for; the rest share OTHER_KEY
 MAX_KEY_CHARS = 200  # a rejected key is counted under its first 200 characters

@@ -128,8 +128,8 @@ def test_forged_messages_are_rejected_and_the_run_equals_the_reference(tmp_path:
     assert by_key[keys.state()] == {"future": 4 + 1 + 1}  # agents, coordinator, recorder
     assert by_key[keys.command(0)] == {"future": 1 + 1}  # world, recorder
     assert by_key[keys.command(1)] == {"out_of_range": 1 + 1}
-    assert by_key[keys.rk()] == {"sender": 4 + 1}
-    assert rejected["total"] == 6 + 6 + 2 + 2 + 5
+    assert by_key[keys.rk()] == {"sender": 4 + 1 + 1}  # agents, world, recorder
+    assert rejected["total"] == 6 + 6 + 2 + 2 + 6
 
 
 @pytest.mark.parametrize("size", [1 << 20, 10 << 20], ids=["1MB", "10MB"])
