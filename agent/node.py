@@ -456,8 +456,9 @@ class LockstepAgent:
         agent, tick = self.agent, state.header.tick
         if state.lost.size and agent.robot in state.lost.tolist():
             if agent.started:  # the world gave up on it (gone, or stalled): start over
-                if tick <= self.commanded_tick:
-                    self._check_tick(tick, "state")  # a stale one is rejected, as ever
+                # The real next state only: a forged one ahead must not knock it out. One
+                # that missed those states while stopped knows it from its thaw (on_thaw).
+                self._check_tick(tick, "state")
                 agent.found_lost()
             return []  # the world brakes this robot; it waits for a state that names it
         if tick < self.joined_at:

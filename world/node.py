@@ -515,7 +515,9 @@ class World(Logic):
 
     def on_timer(self, now: float) -> list[Out]:
         stall = self.stall_due()
-        out = self.mode.on_stall() if stall is not None and now >= stall else []
+        if stall is None or now < stall:
+            return self.mode.on_timer(now)
+        out = self.mode.on_stall()  # then the mode's own timer, if it is due too
         due = self.mode.deadline()
         if due is not None and now >= due and self.ended is None:
             out += self.mode.on_timer(now)

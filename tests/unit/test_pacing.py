@@ -50,13 +50,13 @@ def _states(out: list) -> list[int]:
 
 def test_a_paced_world_holds_a_complete_tick_until_its_time() -> None:
     world, clock = _world(paced=True, speed=0.5)  # 0.01 s ticks at 0.5x: one per 0.02 s
-    assert world.deadline() is None  # nothing held before the first tick is complete
+    assert world.mode.deadline() is None  # nothing held before the first tick is complete
     assert _commands(world, 0) == []  # complete, but its time (100.02) has not come
-    assert world.deadline() == pytest.approx(100.02)
+    assert world.mode.deadline() == pytest.approx(100.02)
     assert world.model.tick == 1  # advanced already: only the publishing waits
     clock.now = 100.02
     assert _states(world.on_timer(clock.now)) == [1]
-    assert world.deadline() is None
+    assert world.mode.deadline() is None
     clock.now = 100.5  # behind the clock: the next tick goes out at once
     assert _states(_commands(world, 1)) == [2]
 
@@ -64,7 +64,7 @@ def test_a_paced_world_holds_a_complete_tick_until_its_time() -> None:
 def test_an_unpaced_lockstep_world_publishes_at_once() -> None:
     world, _clock = _world(paced=False)
     assert _states(_commands(world, 0)) == [1]
-    assert world.deadline() is None
+    assert world.mode.deadline() is None
 
 
 def test_the_run_configuration_carries_the_pacing_to_every_node() -> None:
