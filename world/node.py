@@ -308,20 +308,25 @@ class World(Logic):
         self.lost.add(robot)
         self.lost_at[name] = now
         silent = max(now - self.heard[robot], 0.0)
-        if event == "stalled":
-            self.stalled_members.add(name)
-            self.say(
-                f"{name} stalled at tick {self.model.tick}: alive but no command for "
-                f"{silent:.1f} s; the world brakes it"
-            )
-        else:
-            self.say(f"{name} left the run at tick {self.model.tick}; the world brakes it")
+        self._say_lost(name, event, "command", silent, "; the world brakes it")
         out = [self._fault(name, event, silent, 0.0)]
         if len(self.lost) == self.n:  # nobody controls any robot: nothing left to run
             return out + self.end(
                 False, f"every agent left the run ({name} left the run at tick {self.model.tick})"
             )
         return out + self.mode.on_agent_lost(robot)
+
+    def _say_lost(self, name: str, event: str, awaited: str, silent: float, then: str = "") -> None:
+        """The line for a member lost: ``stalled`` (alive, but no ``awaited`` for ``silent``
+        seconds; counted so in the end accounting), or gone; ``then`` says what follows."""
+        tick = self.model.tick
+        if event == "stalled":
+            self.stalled_members.add(name)
+            self.say(
+                f"{name} stalled at tick {tick}: alive but no {awaited} for {silent:.1f} s{then}"
+            )
+        else:
+            self.say(f"{name} left the run at tick {tick}{then}")
 
     def _coordinator_presence(self, alive: bool) -> list[Out]:
         if alive:
@@ -338,14 +343,7 @@ class World(Logic):
         self.coordinator_lost = True
         now = time.monotonic()
         self.lost_at[COORDINATOR] = now
-        if event == "stalled":
-            self.stalled_members.add(COORDINATOR)
-            self.say(
-                f"{COORDINATOR} stalled at tick {self.model.tick}: alive but no r_k for "
-                f"{now - self.waiting_since:.1f} s"
-            )
-        else:
-            self.say(f"{COORDINATOR} left the run at tick {self.model.tick}")
+        self._say_lost(COORDINATOR, event, "r_k", now - self.waiting_since)
         # The world's proxy for the detection time is the time since its last state, to which
         # the coordinator's r_k answers (realtime: since its last r_k).
         since = self.state_at if self.rk_at is None or event != "stalled" else self.rk_at
