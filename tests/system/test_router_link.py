@@ -48,6 +48,16 @@ def events_until(rt: Runtime, wanted: type, limit_s: float = 30.0) -> list[Event
     raise AssertionError(f"no {wanted.__name__} among {seen}")
 
 
+def until_member(rt: Runtime, member: str) -> None:
+    """Until ``rt`` sees ``member``'s token. A node declares it after its subscriptions, so
+    from then on what ``rt`` publishes reaches them (before, the router may not have passed
+    the subscription on yet, and under load a put was lost)."""
+    while True:
+        presence = events_until(rt, Presence)[-1]
+        if isinstance(presence, Presence) and presence.member == member and presence.alive:
+            return
+
+
 def test_a_resend_after_the_routers_return_is_a_counted_copy_and_no_departure() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -61,7 +71,7 @@ def test_a_resend_after_the_routers_return_is_a_counted_copy_and_no_departure() 
             for rt in (world, agent):
                 rt.watch_members()
                 rt.announce()
-            events_until(world, Presence)  # the agent's token (or its own) is seen
+            until_member(agent, "world")  # the world's subscription is in place
             command = Command(Header(3, 0.03, "agent/0", time.time_ns()), 0, np.array([1.0, 2.0]))
             agent.publish(keys.command(0), command)
             assert isinstance(events_until(world, Inbound)[-1], Inbound)
