@@ -24,7 +24,7 @@ from swarm.config.run import RunConfig
 from swarm.equations.dynamics import braking
 from swarm.equations.world_model import WorldModel
 from swarm.transport.events import Inbound, Presence, Request, RouterLink
-from swarm.transport.loop import Logic, NodeFailure, Rejected, tally_after
+from swarm.transport.loop import Logic, NodeFailure, Rejected, say, tally_after
 from swarm.transport.stall import COMMAND_STALL_S, RK_STALL_S
 from swarm.transport.wiring import Handler, Input, Key, Output, Wiring, channels_of, handlers_of
 from swarm.wire.control import NO_FREE_SLOT, progress_line
@@ -120,10 +120,6 @@ class Pace:
         )
 
 
-def say_on_stdout(text: str) -> None:
-    print(text, flush=True)
-
-
 @dataclass
 class Slots:
     """Which robot slots are claimed, and which members hold a liveliness token."""
@@ -202,7 +198,7 @@ class World(Logic):
         config: RunConfig,
         counts: Counter[str],
         clock: Callable[[], int] = time.time_ns,
-        say: Callable[[str], None] = say_on_stdout,
+        say: Callable[[str], None] = say,
         monotonic: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__()
